@@ -1,0 +1,191 @@
+"""The NMPC of one vehicle: paper Algorithm 1 around the OCP of ``agents.ocp``.
+
+Owns the solver instance (built once, reused every step), the warm start by shifting the
+previous solution, the caps on each solve, the fallback to the shifted previous plan when a
+solve fails, and the solve statistics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from agents.model import N_INPUT, N_STATE, VehicleModel
+from agents.ocp import OcpParameters, TranscribedOcp, transcribe
+from swarm.mission import ControllerSpec
+
+SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+
+
+@dataclass
+class ControlStep:
+    """What one controller step decided."""
+
+    tau: np.ndarray
+    """Commanded generalized force τ*(k) [N, N·m; body], shape (6,)."""
+    planned_states: np.ndarray
+    """ξ*(k..k+N) of the plan used, shape (N+1, 12)."""
+    planned_inputs: np.ndarray
+    """τ*(k..k+N−1) [N, N·m; body], shape (N, 6)."""
+    clf_slack: float
+    """s_v(0) of the plan used."""
+    cbf_slack_min: float
+    """min over active slots of s_h(slot, 0); 1.0 with no active slot."""
+    status: str
+    """Solver return status, or ``fallback:<status>`` when the shifted previous plan was used."""
+    solve_ms: float
+    """Wall time of the whole step (parameter packing, solve, extraction) [ms]."""
+    iterations: int
+    fallback: bool
+
+
+class NmpcController:
+    """``make_step(parameters)`` solves OCP_1/OCP_i and returns the first input (Algorithm 1)."""
+
+    def __init__(
+        self,
+        model: VehicleModel,
+        spec: ControllerSpec,
+        dt: float,
+        n_slots: int,
+        cbf_slack_nonnegative: bool = True,
+    ) -> None:
+        self.spec = spec
+        self.ocp: TranscribedOcp = transcribe(model, spec, dt, n_slots, cbf_slack_nonnegative)
+        self.layout = self.ocp.layout
+        self._solvers = {
+            cap: self._build_solver(cap)
+            for cap in (spec.solver_options.max_solve_time_s, spec.solver_options.initial_solve_time_s)
+        }
+        self._w: np.ndarray | None = None
+        self._lam_g: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+        self._plan_age = 0
+        self.solves = 0
+        self.failures = 0
+        self.solve_times_ms: list[float] = []
+
+    def _build_solver(self, time_cap_s: float) -> ca.Function:
+        ocp = self.ocp
+        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.objective, "g": ocp.constraints}
+        options = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": self.spec.solver_options.max_iterations,
+            "ipopt.max_wall_time": float(time_cap_s),
+            "ipopt.tol": 1e-6,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.acceptable_iter": 5,
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-6,
+            "ipopt.warm_start_mult_bound_push": 1e-6,
+            "ipopt.mu_init": 1e-3,
+        }
+        return ca.nlpsol("ocp", "ipopt", nlp, options)
+
+    # ---- Algorithm 1 -----------------------------------------------------------------------
+    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep:
+        started = time.perf_counter()
+        p = parameters.flatten()
+        if self._w is None:
+            self._w = self._cold_start(parameters)
+            initial = True
+        cap = self.spec.solver_options.initial_solve_time_s if initial else self.spec.solver_options.max_solve_time_s
+        solver = self._solvers[cap]
+        # The measured state is pinned by an equality constraint; put it into the guess too.
+        w0 = self._w.copy()
+        w0[: N_STATE] = parameters.state
+        kwargs = {"x0": w0, "p": p, "lbx": self.ocp.lbw, "ubx": self.ocp.ubw, "lbg": self.ocp.lbg, "ubg": self.ocp.ubg}
+        if self._lam_g is not None:
+            kwargs["lam_g0"] = self._lam_g
+            kwargs["lam_x0"] = self._lam_x
+        result = solver(**kwargs)
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        iterations = int(stats.get("iter_count", -1))
+        w = np.asarray(result["x"]).ravel()
+        ok = status in SUCCESS_STATUSES and np.all(np.isfinite(w))
+        self.solves += 1
+        if ok:
+            self._w = w
+            self._lam_g = np.asarray(result["lam_g"]).ravel()
+            self._lam_x = np.asarray(result["lam_x"]).ravel()
+            self._plan_age = 0
+            used = w
+        else:
+            # The previous plan, shifted once per step since it was made, is the fallback.
+            self.failures += 1
+            self._lam_g = None
+            self._lam_x = None
+            used = self._w
+            status = f"fallback:{status}"
+        step = self._extract(used, parameters, status, iterations, fallback=not ok)
+        self._shift()
+        step.solve_ms = (time.perf_counter() - started) * 1e3
+        self.solve_times_ms.append(step.solve_ms)
+        return step
+
+    def _extract(
+        self, w: np.ndarray, parameters: OcpParameters, status: str, iterations: int, fallback: bool
+    ) -> ControlStep:
+        layout = self.layout
+        states = layout.states(w)
+        inputs = layout.inputs(w)
+        active = parameters.sphere_active > 0.5
+        s_h = layout.cbf_slacks(w)
+        return ControlStep(
+            tau=inputs[0].copy(),
+            planned_states=states.copy(),
+            planned_inputs=inputs.copy(),
+            clf_slack=float(layout.clf_slacks(w)[0]),
+            cbf_slack_min=float(s_h[active, 0].min()) if active.any() else 1.0,
+            status=status,
+            solve_ms=0.0,
+            iterations=iterations,
+            fallback=fallback,
+        )
+
+    def _shift(self) -> None:
+        """Shift the plan one step: Algorithm 1's Shift(ξ*, τ*), the next warm start."""
+        layout = self.layout
+        w = self._w
+        shifted = w.copy()
+        for sl, width in ((layout.x, N_STATE), (layout.u, N_INPUT)):
+            block = w[sl].reshape(-1, width)
+            shifted[sl] = np.vstack([block[1:], block[-1:]]).ravel()
+        n = layout.dims.horizon
+        for sl, rows in ((layout.s_v, 1), (layout.s_h, layout.dims.n_slots), (layout.s_c, 1)):
+            block = w[sl].reshape(rows, n)
+            shifted[sl] = np.hstack([block[:, 1:], block[:, -1:]]).ravel()
+        self._w = shifted
+        if self._lam_g is not None:
+            self._lam_g = None  # multipliers do not shift cleanly with the CBF slot reordering
+            self._lam_x = None
+        self._plan_age += 1
+
+    def _cold_start(self, parameters: OcpParameters) -> np.ndarray:
+        """First iterate: the vehicle at rest at its measured state, zero input, slacks at rest."""
+        layout = self.layout
+        w = np.zeros(layout.n_w)
+        w[layout.x] = np.tile(parameters.state, layout.dims.horizon + 1)
+        w[layout.s_v] = 0.0
+        w[layout.s_h] = 1.0
+        return w
+
+    @property
+    def plan_age(self) -> int:
+        """Steps since the plan in use was solved (0 right after a successful solve)."""
+        return self._plan_age
+
+    def reset(self) -> None:
+        self._w = None
+        self._lam_g = None
+        self._lam_x = None
+
+
+def zero_input() -> np.ndarray:
+    return np.zeros(N_INPUT)

@@ -1,0 +1,131 @@
+"""The truth simulation of one vehicle: the world the controller does not see directly.
+
+Owns what lies between a commanded generalized force and the motion it produces:
+- thruster allocation and saturation of the BlueROV2 Heavy (eight T200 thrusters);
+- the ocean current (constant part plus a seeded first-order Gauss-Markov variation, NED);
+- integration of ``agents.model`` at the plant rate, finer than the control rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.model import N_STATE, VehicleModel
+
+# BlueROV2 Heavy thruster configuration matrix: column j is the generalized force [N; N·m, body]
+# produced by 1 N of thrust from thruster j. Thrusters 1-4 are the horizontal, 45°-vectored ones,
+# 5-8 the vertical ones. Geometry as published by von Benzon et al. (2022), J. Mar. Sci. Eng.
+# 10(12):1898, eq. (12).
+THRUSTER_CONFIGURATION = np.array(
+    [
+        [0.707, 0.707, -0.707, -0.707, 0.0, 0.0, 0.0, 0.0],
+        [-0.707, 0.707, -0.707, 0.707, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.0, 0.0, -1.0, 1.0, 1.0, -1.0],
+        [0.06, -0.06, 0.06, -0.06, -0.218, -0.218, 0.218, 0.218],
+        [0.06, 0.06, -0.06, -0.06, 0.120, -0.120, 0.120, -0.120],
+        [-0.1888, 0.1888, 0.1888, -0.1888, 0.0, 0.0, 0.0, 0.0],
+    ]
+)
+# Blue Robotics T200 at 16 V (datasheet): 5.25 kgf forward, 4.1 kgf reverse.
+THRUST_FORWARD_MAX_N = 51.5
+THRUST_REVERSE_MAX_N = 40.2
+
+
+class ThrusterAllocation:
+    """τ → per-thruster thrust (least-squares, pseudo-inverse) → clip → τ actually produced."""
+
+    def __init__(
+        self,
+        configuration: np.ndarray = THRUSTER_CONFIGURATION,
+        forward_max_n: float = THRUST_FORWARD_MAX_N,
+        reverse_max_n: float = THRUST_REVERSE_MAX_N,
+    ) -> None:
+        self.configuration = np.asarray(configuration, dtype=float)
+        self.forward_max_n = forward_max_n
+        self.reverse_max_n = reverse_max_n
+        self._pinv = np.linalg.pinv(self.configuration)
+
+    def thrusts(self, tau: np.ndarray) -> np.ndarray:
+        """Per-thruster thrust [N] that produces ``tau`` [N, N·m; body], before saturation."""
+        return self._pinv @ np.asarray(tau, dtype=float)
+
+    def saturate(self, tau: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Generalized force [N, N·m; body] the thrusters really produce, and whether any clipped."""
+        thrust = self.thrusts(tau)
+        clipped = np.clip(thrust, -self.reverse_max_n, self.forward_max_n)
+        return self.configuration @ clipped, bool(np.any(clipped != thrust))
+
+
+class OceanCurrent:
+    """Irrotational current in NED: mean + first-order Gauss-Markov variation, seeded.
+
+    Each NED component b follows ḃ = −b/T + w, with w white noise scaled so that b has the
+    stationary standard deviation ``std_m_s`` (Fossen 2011, §8.3), discretised exactly.
+    """
+
+    def __init__(
+        self,
+        mean_ned: np.ndarray,
+        std_m_s: float,
+        time_constant_s: float,
+        seed: int,
+    ) -> None:
+        self.mean_ned = np.asarray(mean_ned, dtype=float)
+        self.std_m_s = float(std_m_s)
+        self.time_constant_s = float(time_constant_s)
+        self._rng = np.random.default_rng(seed)
+        self._variation = self._rng.normal(0.0, self.std_m_s, 3) if self.std_m_s > 0 else np.zeros(3)
+
+    @property
+    def velocity_ned(self) -> np.ndarray:
+        """Current water velocity [m/s; NED world]."""
+        return self.mean_ned + self._variation
+
+    def advance(self, dt: float) -> None:
+        if self.std_m_s <= 0:
+            return
+        decay = np.exp(-dt / self.time_constant_s)
+        innovation_std = self.std_m_s * np.sqrt(1.0 - decay**2)
+        self._variation = decay * self._variation + self._rng.normal(0.0, innovation_std, 3)
+
+
+class Plant:
+    """One vehicle's truth state, advanced at the plant rate under current and saturation.
+
+    ``make_step(tau)`` holds the commanded τ for one control period (zero-order hold) and
+    integrates ``control_dt / plant_dt`` RK4 steps, updating the current at each one.
+    """
+
+    def __init__(
+        self,
+        model: VehicleModel,
+        initial_state: np.ndarray,
+        control_dt: float,
+        plant_dt: float,
+        current: OceanCurrent,
+        allocation: ThrusterAllocation | None = None,
+    ) -> None:
+        substeps = round(control_dt / plant_dt)
+        if substeps < 1 or abs(substeps * plant_dt - control_dt) > 1e-9:
+            raise ValueError(
+                f"control_dt ({control_dt} s) must be a whole multiple of plant_dt ({plant_dt} s)"
+            )
+        self._substeps = substeps
+        self._plant_dt = control_dt / substeps
+        self._step = model.discrete_step(self._plant_dt, 1)
+        self.state = np.asarray(initial_state, dtype=float).reshape(N_STATE).copy()
+        self.current = current
+        self.allocation = allocation or ThrusterAllocation()
+        self.applied_tau = np.zeros(6)
+        self.saturated = False
+
+    def make_step(self, tau_command: np.ndarray) -> np.ndarray:
+        """Apply τ [N, N·m; body] for one control period; return the new truth state ξ."""
+        tau, self.saturated = self.allocation.saturate(tau_command)
+        self.applied_tau = tau
+        x = self.state
+        for _ in range(self._substeps):
+            x = np.asarray(self._step(x, tau, self.current.velocity_ned)).reshape(N_STATE)
+            self.current.advance(self._plant_dt)
+        self.state = x
+        return x.copy()

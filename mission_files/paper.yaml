@@ -1,0 +1,58 @@
+# The paper's Results section (Nguyen et al., "Real-Time Reconfiguration and Connectivity
+# Maintenance for AUVs Network Under External Disturbances using DNMPC"), exactly:
+# reference, initial poses, Table 1's four formation segments, two static obstacles and one
+# moving obstacle, no current. Controller settings are the documented defaults (swarm/mission.py).
+version: 1
+name: paper
+duration_s: 110
+seed: 1
+
+team:
+  - id: auv1
+    initial_pose: [-3, -3, -3, 0, 0, 0]
+  - id: auv2
+    leader: auv1
+    initial_pose: [0, 0, 0, 0, 0, 0]
+  - id: auv3
+    leader: auv2
+    initial_pose: [0, -7, 1, 0, 0, 0]
+
+# ξ_r = [0.7t − 3, −3, 2, 0, 0, 0] for 0-70 s, then [0.5t + 11.3, −3, 0.5t − 32.7, 0, 0, 0] to 110 s.
+reference:
+  - start_s: 0
+    end_s: 70
+    pose: {a: [-3, -3, 2, 0, 0, 0], b: [0.7, 0, 0, 0, 0, 0]}
+  - start_s: 70
+    end_s: 110
+    pose: {a: [11.3, -3, -32.7, 0, 0, 0], b: [0.5, 0, 0.5, 0, 0, 0]}
+
+# Table 1: A_i(t) = a + b·t, the offset of AUV i from its leader (NED position, Euler angles).
+formation:
+  - start_s: 0
+    end_s: 30
+    vectors:
+      auv2: {a: [0, 1, 4, 0, 0, 0]}
+      auv3: {a: [0, -2, 0, 0, 0, 0]}
+  - start_s: 30
+    end_s: 70
+    vectors:
+      auv2: {a: [-5, 0, 0, 0, 0, 0]}
+      auv3: {a: [-5, 0, 0, 0, 0, 0]}
+  - start_s: 70
+    end_s: 90
+    vectors:
+      auv2: {a: [39.7, -5, 0, 0, 0, 5.5], b: [-0.56, 0.07, 0, 0, 0, -0.08]}
+      auv3: {a: [0, 9.9, 0, 0, 0, -11], b: [0, -0.14, 0, 0, 0, 0.16]}
+  - start_s: 90
+    end_s: 110
+    vectors:
+      auv2: {a: [39.7, -5, 0, 0, -10.5, 0], b: [-0.56, 0.07, 0, 0, 0.1, 0]}
+      auv3: {a: [0, 9.9, 0, 0, -10.5, 0], b: [0, -0.14, 0, 0, 0.1, 0]}
+
+obstacles:
+  - {position: [25, -3, 2], radius: 1.0}
+  - {position: [55, -3, 10], radius: 2.0}
+  - {position: [70, -4, 4], velocity: [-0.33, 0, 0], radius: 0.5}
+
+communication_range_m: 20
+sensing_range_m: 15

@@ -1,0 +1,376 @@
+"""The mission file: its schema (pydantic, unknown keys rejected, versioned) and its loading.
+
+A mission says who is in the team and in what chain, what AUV1 is to track, which formation
+each follower is to hold and when, what is in the water (obstacles, current), how the
+controllers are tuned, and how results are judged. Every default is written here, with its reason.
+
+All positions are [m; NED world], velocities [m/s; NED world] unless said otherwise, angles
+[rad], times [s] from mission start.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+SCHEMA_VERSION = 1
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
+Vec12 = Annotated[list[float], Field(min_length=12, max_length=12)]
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class AffineVector(Strict):
+    """A 6-vector that is affine in mission time: value(t) = a + b·t (paper Table 1)."""
+
+    a: Vec6
+    """Constant part [m, m, m, rad, rad, rad]."""
+    b: Vec6 = [0.0] * 6
+    """Rate [m/s, m/s, m/s, rad/s, rad/s, rad/s]."""
+
+    def value(self, t: float) -> np.ndarray:
+        return np.asarray(self.a) + np.asarray(self.b) * t
+
+    def rate(self) -> np.ndarray:
+        return np.asarray(self.b, dtype=float)
+
+
+class Segment(Strict):
+    start_s: NonNegativeFloat
+    end_s: PositiveFloat
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Segment:
+        if self.end_s <= self.start_s:
+            raise ValueError(f"end_s ({self.end_s}) must be after start_s ({self.start_s})")
+        return self
+
+
+class ReferenceSegment(Segment):
+    """AUV1's reference pose η_r(t) = a + b·t over [start_s, end_s] (NED, Euler zyx)."""
+
+    pose: AffineVector
+
+
+class FormationSegment(Segment):
+    """Formation vectors A_i(t) = a + b·t of the followers over [start_s, end_s].
+
+    A_i is the offset of follower i from its own leader's pose: target = η_L + A_i, the
+    position part in the NED world frame (paper, Fig. 2a and Table 1).
+    """
+
+    vectors: dict[str, AffineVector]
+
+
+class VehicleSpec(Strict):
+    id: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
+    """Agent id; also used in key expressions, so lower-case letters, digits, underscores."""
+    leader: str | None = None
+    """The agent this one follows; None for the chain head (AUV1), the only one with the reference."""
+    initial_pose: Vec6
+    """η(0) = [x, y, z, φ, θ, ψ] [m; NED world, rad]."""
+    initial_velocity: Vec6 = [0.0] * 6
+    """ν(0) = [u, v, w, p, q, r] [m/s, rad/s; body]."""
+
+
+class ObstacleSpec(Strict):
+    """A sphere obstacle; moving ones move at constant velocity."""
+
+    position: Vec3
+    """Centre at t = 0 [m; NED world]."""
+    velocity: Vec3 = [0.0, 0.0, 0.0]
+    """[m/s; NED world]."""
+    radius: PositiveFloat
+    """r_ob [m]."""
+
+    def position_at(self, t: float) -> np.ndarray:
+        return np.asarray(self.position) + np.asarray(self.velocity) * t
+
+
+class GaussMarkov(Strict):
+    std_m_s: NonNegativeFloat = 0.05
+    """Stationary standard deviation of each NED component [m/s]."""
+    time_constant_s: PositiveFloat = 30.0
+    """Correlation time T [s]."""
+
+
+class CurrentSpec(Strict):
+    """Irrotational ocean current (Fossen 2011, §8.3): mean + Gauss-Markov variation."""
+
+    velocity_ned: Vec3 = [0.0, 0.0, 0.0]
+    """Mean water velocity [m/s; NED world]."""
+    gauss_markov: GaussMarkov | None = None
+    """Slow random variation; None for a constant current."""
+    estimate: bool = True
+    """Controllers estimate the current from their own motion and use it in their model."""
+
+
+class Weights(Strict):
+    """Cost and CLF weights (paper eq. 9 and 10). Defaults: the measured set in
+    shared/notes/solver-measurements.md (W_x = diag(10,10,10,5,5,5,1,...), W_u = 0.01·I)."""
+
+    state: Vec12 = [10.0, 10.0, 10.0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    """Diagonal of W_ξ (tracking error) [1/m², 1/rad², s²/m², s²/rad²]."""
+    input: Vec6 = [0.01] * 6
+    """Diagonal of W_u [1/N², 1/(N·m)²]."""
+    clf: Vec12 = [1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
+    """Diagonal of W_v, the CLF V = e^T W_v e."""
+    clf_slack: PositiveFloat = 1.0e3
+    """W1 in Λ(s_v) = W1·s_v²."""
+    cbf_slack: PositiveFloat = 1.0e2
+    """W2 in Γ(s_h) = W2·(s_h − 1)²."""
+    range_slack: PositiveFloat = 1.0e4
+    """Exact-penalty weight on the communication-range slack [1/m²]; see ``ControllerSpec``."""
+
+
+class SolverOptions(Strict):
+    max_solve_time_s: PositiveFloat = 1.0
+    """Wall-time cap of one solve; past it the step falls back to the shifted previous plan."""
+    max_iterations: Annotated[int, Field(ge=1)] = 150
+    """IPOPT iteration cap."""
+    initial_solve_time_s: PositiveFloat = 30.0
+    """Cap of the solve at t = 0, before the mission clock starts (cold start)."""
+
+
+class ControllerSpec(Strict):
+    """NMPC-CLF-CBF settings. The paper gives no dt, N, weights, α, γ or r_rb: these defaults
+    are the ones measured in shared/notes/solver-measurements.md and the issue's suggestion."""
+
+    solver: Literal["baseline"] = "baseline"
+    """``baseline``: the paper-faithful IPOPT (exact Hessian) through CasADi."""
+    horizon: Annotated[int, Field(ge=2, le=200)] = 20
+    """N, prediction steps (N·dt = 2 s, about the distance a vehicle needs to stop from 1 m/s)."""
+    clf_decay: Annotated[float, Field(gt=0, lt=1)] = 0.1
+    """α in V(k+1) ≤ (1 − α)·V(k) + s_v."""
+    cbf_decay: Annotated[float, Field(gt=0, le=1)] = 0.1
+    """γ in B(k+1) ≥ s_h·(1 − γ)·B(k)."""
+    safety_radius_m: PositiveFloat = 0.5
+    """r_rb, radius of the AUV's safety sphere (a BlueROV2 is 0.46 × 0.58 × 0.38 m)."""
+    weights: Weights = Weights()
+    force_limit_n: PositiveFloat = 50.0
+    """|τ_x|, |τ_y|, |τ_z| ≤ this [N] (inside what the eight T200s can give)."""
+    torque_limit_nm: PositiveFloat = 10.0
+    """|τ_φ|, |τ_θ|, |τ_ψ| ≤ this [N·m]."""
+    linear_speed_limit_m_s: PositiveFloat = 2.0
+    """|u|, |v|, |w| ≤ this [m/s]."""
+    angular_speed_limit_rad_s: PositiveFloat = 1.5
+    """|p|, |q|, |r| ≤ this [rad/s]."""
+    attitude_limit_rad: Annotated[float, Field(gt=0, lt=1.5)] = 1.0
+    """|φ|, |θ| ≤ this [rad]: keeps the Euler-angle singularity at θ = ±π/2 away."""
+    reference_attitude_limit_rad: Annotated[float, Field(gt=0, lt=1.5)] = 0.6
+    """Roll and pitch references (and formation targets) are clipped to ± this [rad]."""
+    leader_prediction: Literal["hold", "extrapolate"] = "extrapolate"
+    """How a follower uses ξ_L over its horizon: ``hold`` freezes it (the paper), ``extrapolate``
+    predicts it at constant velocity (a held target lags a moving leader)."""
+    avoid_vehicles: bool = True
+    """Keep clear of every vehicle heard from, with the same CBF as for obstacles."""
+    max_heard_vehicles: Annotated[int, Field(ge=0, le=32)] = 4
+    """CBF slots for heard vehicles (nearest first)."""
+    max_obstacles: Annotated[int, Field(ge=0, le=32)] = 4
+    """CBF slots for sensed obstacles (nearest first)."""
+    solver_options: SolverOptions = SolverOptions()
+    safety_filter: bool = True
+    """Guard every applied input with a one-step CBF filter (a small QP)."""
+
+
+class TimingSpec(Strict):
+    control_dt_s: PositiveFloat = 0.1
+    """Δt of the controller (paper eq. rk4)."""
+    plant_dt_s: PositiveFloat = 0.01
+    """Integration step of the truth simulation; must divide control_dt_s."""
+
+    @model_validator(mode="after")
+    def _divides(self) -> TimingSpec:
+        ratio = self.control_dt_s / self.plant_dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"plant_dt_s ({self.plant_dt_s}) must divide control_dt_s ({self.control_dt_s})"
+            )
+        return self
+
+
+class MetricsSpec(Strict):
+    settle_s: NonNegativeFloat = 20.0
+    """RMS tracking error is taken over t ≥ settle_s."""
+    transient_s: NonNegativeFloat = 10.0
+    """Steady windows exclude this long after a switch of reference or formation segment."""
+    obstacle_margin_m: NonNegativeFloat = 2.0
+    """Steady windows exclude times when the reference lies within r_ob + r_rb + this of an obstacle."""
+
+
+class Mission(Strict):
+    version: Literal[1]
+    """Schema version of this file."""
+    name: str
+    duration_s: PositiveFloat
+    seed: int = 0
+    """Seeds every random process (current, link losses) so a run is reproducible."""
+    timing: TimingSpec = TimingSpec()
+    team: Annotated[list[VehicleSpec], Field(min_length=1)]
+    reference: Annotated[list[ReferenceSegment], Field(min_length=1)]
+    formation: list[FormationSegment] = []
+    obstacles: list[ObstacleSpec] = []
+    current: CurrentSpec = CurrentSpec()
+    controller: ControllerSpec = ControllerSpec()
+    communication_range_m: PositiveFloat = 20.0
+    """d_c, acoustic communication range (paper eq. 3)."""
+    sensing_range_m: PositiveFloat = 15.0
+    """Obstacles farther than this from a vehicle are not sensed by it [m]."""
+    metrics: MetricsSpec = MetricsSpec()
+
+    @field_validator("reference", "formation")
+    @classmethod
+    def _segments_in_order(cls, segments: list[Segment]) -> list[Segment]:
+        for i in range(1, len(segments)):
+            if segments[i].start_s < segments[i - 1].end_s - 1e-9:
+                raise ValueError(
+                    f"segment {i} starts at {segments[i].start_s} s, before segment {i - 1} "
+                    f"ends at {segments[i - 1].end_s} s: segments must be in time order, not overlapping"
+                )
+        return segments
+
+    @model_validator(mode="after")
+    def _team_is_a_chain(self) -> Mission:
+        ids = [v.id for v in self.team]
+        duplicates = sorted({i for i in ids if ids.count(i) > 1})
+        if duplicates:
+            raise ValueError(f"team: duplicate ids {duplicates}")
+        heads = [v.id for v in self.team if v.leader is None]
+        if len(heads) != 1:
+            raise ValueError(f"team: exactly one vehicle must have no leader (the chain head), found {heads}")
+        for v in self.team:
+            if v.leader is not None and v.leader not in ids:
+                raise ValueError(f"team: {v.id}.leader is {v.leader!r}, which is not in the team")
+            if v.leader == v.id:
+                raise ValueError(f"team: {v.id} cannot lead itself")
+        followers_of: dict[str, list[str]] = {}
+        for v in self.team:
+            if v.leader is not None:
+                followers_of.setdefault(v.leader, []).append(v.id)
+        for leader, followers in followers_of.items():
+            if len(followers) > 1:
+                raise ValueError(f"team: {leader} leads {followers}; a chain has one follower per leader")
+        if len(self.chain_order()) != len(ids):
+            raise ValueError("team: the leader links do not form one chain from the head")
+        positions = np.array([v.initial_pose[:3] for v in self.team])
+        r_rb = self.controller.safety_radius_m
+        for i in range(len(ids)):
+            for j in range(i + 1, len(ids)):
+                d = float(np.linalg.norm(positions[i] - positions[j]))
+                if d < 2 * r_rb:
+                    raise ValueError(
+                        f"team: {ids[i]} and {ids[j]} start {d:.2f} m apart, closer than 2·r_rb = {2 * r_rb} m"
+                    )
+        for seg_index, seg in enumerate(self.formation):
+            for vid in seg.vectors:
+                if vid not in ids or vid == heads[0]:
+                    raise ValueError(
+                        f"formation[{seg_index}].vectors: {vid!r} is not a follower in the team"
+                    )
+        if self.reference[0].start_s > 0:
+            raise ValueError("reference: the first segment must start at 0 s")
+        return self
+
+    # ---- derived views -------------------------------------------------------------------
+    def chain_order(self) -> list[str]:
+        """Agent ids from the chain head down."""
+        by_leader = {v.leader: v.id for v in self.team}
+        order: list[str] = []
+        current: str | None = None
+        while current in by_leader and len(order) <= len(self.team):
+            current = by_leader[current]
+            order.append(current)
+        return order
+
+    def vehicle(self, agent_id: str) -> VehicleSpec:
+        for v in self.team:
+            if v.id == agent_id:
+                return v
+        raise KeyError(f"no agent {agent_id!r} in mission {self.name!r}; agents: {[v.id for v in self.team]}")
+
+    @property
+    def head(self) -> str:
+        return self.chain_order()[0]
+
+    def followers_below(self, agent_id: str) -> list[str]:
+        order = self.chain_order()
+        return order[order.index(agent_id) + 1 :]
+
+    def reference_at(self, t: float) -> tuple[np.ndarray, np.ndarray, int]:
+        """AUV1's reference at time t: pose η_r [m, rad; NED], its rate [m/s, rad/s; NED/Euler],
+        and the segment index. Past the last segment the final pose is held (rate zero)."""
+        return _affine_schedule_at([(s, s.pose) for s in self.reference], t)
+
+    def formation_at(self, agent_id: str, t: float) -> tuple[np.ndarray, np.ndarray, int]:
+        """A_i(t) of a follower [m; NED, rad], its rate, and the formation segment index (−1 with
+        no segment yet: a zero vector). Past the last segment that names it, the last value is held."""
+        segments = [(s, s.vectors[agent_id]) for s in self.formation if agent_id in s.vectors]
+        if not segments or t < segments[0][0].start_s:
+            return np.zeros(6), np.zeros(6), -1
+        return _affine_schedule_at(segments, t)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration_s / self.timing.control_dt_s))
+
+
+def _affine_schedule_at(
+    segments: list[tuple[Segment, AffineVector]], t: float
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Value, rate and index of the segment in force at t. A segment covers (start, end]
+    (Table 1's "30 < t ≤ 70"); the first also covers its start. Between or after segments the
+    last value reached is held."""
+    index = 0
+    for i, (segment, _) in enumerate(segments):
+        if t > segment.start_s or i == 0:
+            index = i
+    segment, vector = segments[index]
+    if t > segment.end_s:
+        return vector.value(segment.end_s), np.zeros(6), index
+    return vector.value(t), vector.rate(), index
+
+
+class MissionError(Exception):
+    """A mission file that cannot be used; the message names the file and the field."""
+
+
+def _format_validation_error(path: Path, error: ValidationError) -> str:
+    lines = [f"{path}: invalid mission file ({error.error_count()} problem(s))"]
+    for item in error.errors():
+        location = ".".join(str(part) for part in item["loc"]) or "(top level)"
+        message = item["msg"].removeprefix("Value error, ")
+        lines.append(f"  {location}: {message}")
+    return "\n".join(lines)
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission file; raise MissionError with a readable message."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise MissionError(f"{path}: cannot read mission file: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise MissionError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise MissionError(f"{path}: a mission file must be a YAML mapping, got {type(data).__name__}")
+    try:
+        return Mission.model_validate(data)
+    except ValidationError as exc:
+        raise MissionError(_format_validation_error(path, exc)) from None
+
+
+def mission_from_dict(data: dict) -> Mission:
+    return Mission.model_validate(data)
