@@ -80,10 +80,6 @@ class NmpcController:
             "ipopt.tol": 1e-6,
             "ipopt.acceptable_tol": 1e-4,
             "ipopt.acceptable_iter": 5,
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.warm_start_bound_push": 1e-6,
-            "ipopt.warm_start_mult_bound_push": 1e-6,
-            "ipopt.mu_init": 1e-3,
         }
         return ca.nlpsol("ocp", "ipopt", nlp, options)
 
@@ -94,12 +90,23 @@ class NmpcController:
         if self._w is None:
             self._w = self._cold_start(parameters)
             initial = True
-        cap = self.spec.solver_options.initial_solve_time_s if initial else self.spec.solver_options.max_solve_time_s
+        cap = (
+            self.spec.solver_options.initial_solve_time_s
+            if initial
+            else self.spec.solver_options.max_solve_time_s
+        )
         solver = self._solvers[cap]
         # The measured state is pinned by an equality constraint; put it into the guess too.
         w0 = self._w.copy()
-        w0[: N_STATE] = parameters.state
-        kwargs = {"x0": w0, "p": p, "lbx": self.ocp.lbw, "ubx": self.ocp.ubw, "lbg": self.ocp.lbg, "ubg": self.ocp.ubg}
+        w0[:N_STATE] = parameters.state
+        kwargs = {
+            "x0": w0,
+            "p": p,
+            "lbx": self.ocp.lbw,
+            "ubx": self.ocp.ubw,
+            "lbg": self.ocp.lbg,
+            "ubg": self.ocp.ubg,
+        }
         if self._lam_g is not None:
             kwargs["lam_g0"] = self._lam_g
             kwargs["lam_x0"] = self._lam_x

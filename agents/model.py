@@ -147,7 +147,8 @@ class VehicleModel:
     params: BlueROV2Parameters = field(default_factory=BlueROV2Parameters)
 
     @cached_property
-    def dynamics(self) -> ca.Function:
+    def _symbols(self) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        """ξ, τ, v_c and the sum of every force but τ, h(ξ, v_c), such that M ν̇ = τ − h."""
         p = self.params
         xi = ca.SX.sym("xi", N_STATE)
         tau = ca.SX.sym("tau", N_INPUT)
@@ -166,23 +167,41 @@ class VehicleModel:
         m_rb = p.rigid_body_mass_matrix
         m_a = p.added_mass_matrix
         damping = ca.diag(ca.DM(p.linear_damping)) + ca.diag(ca.DM(p.quadratic_damping) * ca.fabs(nu_r))
-        forces = (
-            tau
-            - ca.mtimes(coriolis_matrix(m_rb, nu), nu)
-            - ca.mtimes(coriolis_matrix(m_a, nu_r), nu_r)
-            - ca.mtimes(damping, nu_r)
-            - restoring_forces(p, attitude)
-            + ca.mtimes(ca.DM(m_a), nu_c_dot)
+        other_forces = (
+            ca.mtimes(coriolis_matrix(m_rb, nu), nu)
+            + ca.mtimes(coriolis_matrix(m_a, nu_r), nu_r)
+            + ca.mtimes(damping, nu_r)
+            + restoring_forces(p, attitude)
+            - ca.mtimes(ca.DM(m_a), nu_c_dot)
         )
-        m_inv = np.linalg.inv(m_rb + m_a)
-        nu_dot = ca.mtimes(ca.DM(m_inv), forces)
-        eta_dot = ca.vertcat(ca.mtimes(rot, xi[LINEAR_VELOCITY]), ca.mtimes(euler_rate_matrix(attitude), omega))
+        return xi, tau, current_ned, other_forces
+
+    @cached_property
+    def dynamics(self) -> ca.Function:
+        xi, tau, current_ned, other_forces = self._symbols
+        p = self.params
+        attitude = xi[ATTITUDE]
+        m_inv = np.linalg.inv(p.rigid_body_mass_matrix + p.added_mass_matrix)
+        nu_dot = ca.mtimes(ca.DM(m_inv), tau - other_forces)
+        rot = rotation_body_to_ned(attitude)
+        eta_dot = ca.vertcat(
+            ca.mtimes(rot, xi[LINEAR_VELOCITY]), ca.mtimes(euler_rate_matrix(attitude), xi[ANGULAR_VELOCITY])
+        )
         return ca.Function(
             "bluerov2_dynamics",
             [xi, tau, current_ned],
             [ca.vertcat(eta_dot, nu_dot)],
             ["xi", "tau", "current_ned"],
             ["xi_dot"],
+        )
+
+    @cached_property
+    def equilibrium_input(self) -> ca.Function:
+        """τ_eq(ξ, v_c) = h(ξ, v_c): the input that gives ν̇ = 0 at ξ [N, N·m; body]; what it
+        takes to hold a velocity against drag, current and net buoyancy."""
+        xi, _, current_ned, other_forces = self._symbols
+        return ca.Function(
+            "bluerov2_equilibrium_input", [xi, current_ned], [other_forces], ["xi", "current_ned"], ["tau"]
         )
 
     def discrete_step(self, dt: float, substeps: int = 1) -> ca.Function:

@@ -98,7 +98,7 @@ class StageFunctions:
     dynamics: ca.Function
     """F(ξ, τ, v_c) → ξ⁺ (RK4, paper eq. rk4)."""
     stage_cost: ca.Function
-    """ℓ(ξ, τ, target) = e^T W_ξ e + τ^T W_u τ."""
+    """ℓ(ξ, τ, target, v_c) = eᵀ W_ξ e + (τ − τ_eq)ᵀ W_u (τ − τ_eq), τ_eq = τ_eq(target, v_c)."""
     clf: ca.Function
     """V(ξ, target) = e^T W_v e."""
     cbf: ca.Function
@@ -109,11 +109,18 @@ def build_stage_functions(model: VehicleModel, spec: ControllerSpec, dt: float) 
     xi = ca.SX.sym("xi", N_STATE)
     tau = ca.SX.sym("tau", N_INPUT)
     target = ca.SX.sym("target", N_STATE)
+    current = ca.SX.sym("current", N_CURRENT)
     error = xi - target
     w_state = ca.DM(spec.weights.state)
     w_input = ca.DM(spec.weights.input)
     w_clf = ca.DM(spec.weights.clf)
-    cost = ca.sum1(w_state * error**2) + ca.sum1(w_input * tau**2)
+    # The paper penalizes τᵀW_uτ; penalizing the departure from the thrust that holds the target
+    # (drag, current, net buoyancy) instead removes the steady tracking lag that τᵀW_uτ trades
+    # for thrust. ``input_cost: absolute`` gives the paper's form.
+    tau_ref = (
+        model.equilibrium_input(target, current) if spec.input_cost == "equilibrium" else ca.SX.zeros(N_INPUT)
+    )
+    cost = ca.sum1(w_state * error**2) + ca.sum1(w_input * (tau - tau_ref) ** 2)
     v = ca.sum1(w_clf * error**2)
     p = ca.SX.sym("p", 3)
     centre = ca.SX.sym("centre", 3)
@@ -121,7 +128,7 @@ def build_stage_functions(model: VehicleModel, spec: ControllerSpec, dt: float) 
     barrier = ca.sumsqr(p - centre) - radius**2
     return StageFunctions(
         dynamics=model.discrete_step(dt, 1),
-        stage_cost=ca.Function("stage_cost", [xi, tau, target], [cost]),
+        stage_cost=ca.Function("stage_cost", [xi, tau, target, current], [cost]),
         clf=ca.Function("clf", [xi, target], [v]),
         cbf=ca.Function("cbf", [p, centre, radius], [barrier]),
     )
@@ -230,7 +237,7 @@ def transcribe(
     g_eq, g_clf, g_cbf, g_range = [xs[:, 0] - x_fb], [], [], []
     for m in range(n):
         x_m, x_next, u_m = xs[:, m], xs[:, m + 1], us[:, m]
-        objective += stage.stage_cost(x_m, u_m, target[:, m]) + wts.clf_slack * s_v[m] ** 2
+        objective += stage.stage_cost(x_m, u_m, target[:, m], current) + wts.clf_slack * s_v[m] ** 2
         g_eq.append(x_next - stage.dynamics(x_m, u_m, current))
         g_clf.append(
             (1 - alpha) * stage.clf(x_m, target[:, m]) + s_v[m] - stage.clf(x_next, target[:, m + 1])

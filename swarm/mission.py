@@ -18,6 +18,13 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 SCHEMA_VERSION = 1
+RESERVED_IDS = frozenset(
+    {"obstacles", "coordinator", "emulator", "link_emulator", "recorder", "world", "router"}
+)
+"""Names the runtime uses for its own processes and files; no vehicle may take one."""
+
+AGENT_ID_PATTERN = r"^[a-z][a-z0-9_]{0,31}$"
+"""Agent ids appear in key expressions and file names: lower-case letters, digits, underscores."""
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
@@ -73,7 +80,7 @@ class FormationSegment(Segment):
 
 
 class VehicleSpec(Strict):
-    id: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
+    id: Annotated[str, Field(pattern=AGENT_ID_PATTERN)]
     """Agent id; also used in key expressions, so lower-case letters, digits, underscores."""
     leader: str | None = None
     """The agent this one follows; None for the chain head (AUV1), the only one with the reference."""
@@ -157,6 +164,9 @@ class ControllerSpec(Strict):
     safety_radius_m: PositiveFloat = 0.5
     """r_rb, radius of the AUV's safety sphere (a BlueROV2 is 0.46 × 0.58 × 0.38 m)."""
     weights: Weights = Weights()
+    input_cost: Literal["equilibrium", "absolute"] = "equilibrium"
+    """``absolute``: the paper's τᵀW_uτ. ``equilibrium``: (τ − τ_eq)ᵀW_u(τ − τ_eq), τ_eq the thrust that
+    holds the target's velocity against drag, current and net buoyancy (no steady tracking lag)."""
     force_limit_n: PositiveFloat = 50.0
     """|τ_x|, |τ_y|, |τ_z| ≤ this [N] (inside what the eight T200s can give)."""
     torque_limit_nm: PositiveFloat = 10.0
@@ -174,13 +184,17 @@ class ControllerSpec(Strict):
     predicts it at constant velocity (a held target lags a moving leader)."""
     avoid_vehicles: bool = True
     """Keep clear of every vehicle heard from, with the same CBF as for obstacles."""
-    max_heard_vehicles: Annotated[int, Field(ge=0, le=32)] = 4
+    max_heard_vehicles: Annotated[int, Field(ge=0, le=32)] = 3
     """CBF slots for heard vehicles (nearest first)."""
-    max_obstacles: Annotated[int, Field(ge=0, le=32)] = 4
+    max_obstacles: Annotated[int, Field(ge=0, le=32)] = 3
     """CBF slots for sensed obstacles (nearest first)."""
     solver_options: SolverOptions = SolverOptions()
     safety_filter: bool = True
     """Guard every applied input with a one-step CBF filter (a small QP)."""
+    leader_timeout_s: PositiveFloat = 10.0
+    """A follower predicts its leader from the last message for this long, then holds position."""
+    vehicle_prediction_limit_s: PositiveFloat = 5.0
+    """A heard vehicle is predicted at constant velocity for at most this long past its last message."""
 
 
 class TimingSpec(Strict):
@@ -193,9 +207,7 @@ class TimingSpec(Strict):
     def _divides(self) -> TimingSpec:
         ratio = self.control_dt_s / self.plant_dt_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(
-                f"plant_dt_s ({self.plant_dt_s}) must divide control_dt_s ({self.control_dt_s})"
-            )
+            raise ValueError(f"plant_dt_s ({self.plant_dt_s}) must divide control_dt_s ({self.control_dt_s})")
         return self
 
 
@@ -228,6 +240,14 @@ class Mission(Strict):
     """Obstacles farther than this from a vehicle are not sensed by it [m]."""
     metrics: MetricsSpec = MetricsSpec()
 
+    @field_validator("version", "seed", mode="before")
+    @classmethod
+    def _whole_number(cls, value: object) -> object:
+        # YAML's `true` and `1.0` compare equal to 1; a version or seed must be written as an integer.
+        if type(value) is not int:
+            raise ValueError(f"expected an integer, got {value!r}")
+        return value
+
     @field_validator("reference", "formation")
     @classmethod
     def _segments_in_order(cls, segments: list[Segment]) -> list[Segment]:
@@ -245,6 +265,9 @@ class Mission(Strict):
         duplicates = sorted({i for i in ids if ids.count(i) > 1})
         if duplicates:
             raise ValueError(f"team: duplicate ids {duplicates}")
+        reserved = sorted(set(ids) & RESERVED_IDS)
+        if reserved:
+            raise ValueError(f"team: ids {reserved} are reserved for the runtime ({sorted(RESERVED_IDS)})")
         heads = [v.id for v in self.team if v.leader is None]
         if len(heads) != 1:
             raise ValueError(f"team: exactly one vehicle must have no leader (the chain head), found {heads}")
@@ -269,14 +292,22 @@ class Mission(Strict):
                 d = float(np.linalg.norm(positions[i] - positions[j]))
                 if d < 2 * r_rb:
                     raise ValueError(
-                        f"team: {ids[i]} and {ids[j]} start {d:.2f} m apart, closer than 2·r_rb = {2 * r_rb} m"
+                        f"team: {ids[i]} and {ids[j]} start {d:.2f} m apart, "
+                        f"closer than 2·r_rb = {2 * r_rb} m"
                     )
         for seg_index, seg in enumerate(self.formation):
             for vid in seg.vectors:
                 if vid not in ids or vid == heads[0]:
-                    raise ValueError(
-                        f"formation[{seg_index}].vectors: {vid!r} is not a follower in the team"
-                    )
+                    raise ValueError(f"formation[{seg_index}].vectors: {vid!r} is not a follower in the team")
+        followers = [v.id for v in self.team if v.leader is not None]
+        if followers:
+            first = self.formation[0] if self.formation else None
+            missing = [f for f in followers if first is None or first.start_s > 0 or f not in first.vectors]
+            if missing:
+                raise ValueError(
+                    f"formation: followers {missing} have no formation vector at t = 0; the first "
+                    "formation segment must start at 0 s and name every follower"
+                )
         if self.reference[0].start_s > 0:
             raise ValueError("reference: the first segment must start at 0 s")
         return self
@@ -309,15 +340,12 @@ class Mission(Strict):
     def reference_at(self, t: float) -> tuple[np.ndarray, np.ndarray, int]:
         """AUV1's reference at time t: pose η_r [m, rad; NED], its rate [m/s, rad/s; NED/Euler],
         and the segment index. Past the last segment the final pose is held (rate zero)."""
-        return _affine_schedule_at([(s, s.pose) for s in self.reference], t)
+        return reference_at(self.reference, t)
 
     def formation_at(self, agent_id: str, t: float) -> tuple[np.ndarray, np.ndarray, int]:
         """A_i(t) of a follower [m; NED, rad], its rate, and the formation segment index (−1 with
         no segment yet: a zero vector). Past the last segment that names it, the last value is held."""
-        segments = [(s, s.vectors[agent_id]) for s in self.formation if agent_id in s.vectors]
-        if not segments or t < segments[0][0].start_s:
-            return np.zeros(6), np.zeros(6), -1
-        return _affine_schedule_at(segments, t)
+        return formation_at(self.formation, agent_id, t)
 
     @property
     def n_steps(self) -> int:
@@ -338,6 +366,21 @@ def _affine_schedule_at(
     if t > segment.end_s:
         return vector.value(segment.end_s), np.zeros(6), index
     return vector.value(t), vector.rate(), index
+
+
+def reference_at(segments: list[ReferenceSegment], t: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """η_r(t), its rate and the segment index, from a list of reference segments."""
+    return _affine_schedule_at([(s, s.pose) for s in segments], t)
+
+
+def formation_at(
+    segments: list[FormationSegment], agent_id: str, t: float
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """A_i(t), its rate and the segment index (−1 before any segment names the agent: zero)."""
+    named = [(s, s.vectors[agent_id]) for s in segments if agent_id in s.vectors]
+    if not named or t < named[0][0].start_s:
+        return np.zeros(6), np.zeros(6), -1
+    return _affine_schedule_at(named, t)
 
 
 class MissionError(Exception):

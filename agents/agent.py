@@ -1,0 +1,341 @@
+"""One AUV's per-step logic, pure and transport-free (shared by ``swarm simulate`` and ``swarm agent``).
+
+Owns what the agent knows (the command it got, the last message from its leader, the last
+message heard from every other vehicle), the formation relay down the chain (paper Fig. 2b),
+the tracking target it derives from that knowledge, the hold failsafe, and the step itself:
+
+    ξ_fb ← StateFeedback();  ξ_r / ξ_L, A_i ← Commands();  φ_ob ← Sensors
+    P ← (ξ_fb, ξ_r / ξ_L, A_i, φ_ob);  τ* ← NMPC(P);  τ ← SafetyFilter(τ*)
+
+(paper Algorithm 1). The driver integrates the plant with τ and moves messages between agents.
+An agent never reads another agent's truth state: only messages.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents.controller import NmpcController
+from agents.estimator import CurrentEstimator
+from agents.model import N_STATE, VehicleModel, body_to_ned, wrap_angle
+from agents.ocp import OcpParameters
+from agents.plant import ThrusterAllocation
+from agents.safety_filter import SafetyFilter
+from swarm.mission import Mission, formation_at, reference_at
+from swarm.wire import Broadcast, Command, FormationEntry, Message
+
+
+@dataclass(frozen=True)
+class SensedObstacle:
+    """An obstacle as the vehicle's sonar reports it at the current time."""
+
+    position: np.ndarray
+    """Centre [m; NED world], (3,)."""
+    velocity: np.ndarray
+    """[m/s; NED world], (3,)."""
+    radius: float
+    """r_ob [m]."""
+
+
+def sense_obstacles(
+    obstacles: Iterable[SensedObstacle], own_position: np.ndarray, sensing_range_m: float
+) -> list[SensedObstacle]:
+    """Obstacles whose surface lies within the sensing range, nearest first."""
+    seen = []
+    for ob in obstacles:
+        gap = float(np.linalg.norm(ob.position - own_position)) - ob.radius
+        if gap <= sensing_range_m:
+            seen.append((gap, ob))
+    return [ob for _, ob in sorted(seen, key=lambda item: item[0])]
+
+
+@dataclass
+class Decision:
+    """What the agent decided at one step, with the telemetry the recorder keeps."""
+
+    tau: np.ndarray
+    """Input to apply [N, N·m; body], (6,)."""
+    target: np.ndarray
+    """Tracking target at stage 0, (12,)."""
+    mode: str
+    """``track`` or ``hold``."""
+    clf_slack: float
+    cbf_slack_min: float
+    status: str
+    solve_ms: float
+    iterations: int
+    fallback: bool
+    filter_active: bool
+    current_estimate_ned: np.ndarray
+    leader_message_age_s: float
+    planned_positions: np.ndarray
+    """Planned positions over the horizon [m; NED], (N+1, 3)."""
+
+
+@dataclass
+class Knowledge:
+    command: Command | None = None
+    leader: Broadcast | None = None
+    heard: dict[str, Broadcast] = field(default_factory=dict)
+    hold_pose: np.ndarray | None = None
+    """Pose [m; NED, rad] held while the leader is unknown or lost."""
+
+
+class AuvAgent:
+    def __init__(
+        self,
+        mission: Mission,
+        agent_id: str,
+        model: VehicleModel | None = None,
+        cbf_slack_nonnegative: bool = True,
+    ) -> None:
+        """``cbf_slack_nonnegative=False`` drops s_h ≥ 0 from the OCP: only to show what it guards."""
+        self.mission = mission
+        self.id = agent_id
+        self.spec = mission.controller
+        self.leader_id = mission.vehicle(agent_id).leader
+        self.below = mission.followers_below(agent_id)
+        self.dt = mission.timing.control_dt_s
+        self.horizon = self.spec.horizon
+        model = model or VehicleModel()
+        self.n_obstacle_slots = self.spec.max_obstacles
+        self.n_vehicle_slots = self.spec.max_heard_vehicles if self.spec.avoid_vehicles else 0
+        n_slots = self.n_obstacle_slots + self.n_vehicle_slots
+        self.controller = NmpcController(model, self.spec, self.dt, n_slots, cbf_slack_nonnegative)
+        self.safety_filter = SafetyFilter(
+            model, self.dt, n_slots, self.spec.cbf_decay, self.spec.force_limit_n, self.spec.torque_limit_nm
+        )
+        self.estimator = CurrentEstimator(model, self.dt, enabled=mission.current.estimate)
+        self.allocation = ThrusterAllocation()
+        self.knowledge = Knowledge()
+        self._previous: tuple[np.ndarray, np.ndarray] | None = None
+        self.messages_ignored = 0
+
+    @property
+    def is_head(self) -> bool:
+        return self.leader_id is None
+
+    # ---- communication ---------------------------------------------------------------------
+    def transmit(self, step: int, t: float, state: np.ndarray) -> Broadcast:
+        """The acoustic broadcast at step k: own state and the formation vectors for those below.
+
+        Sent before this step's deliveries are read, so a relayed vector is one hop older at
+        each level of the chain, as on a real relay."""
+        return Broadcast(self.id, step, t, tuple(float(v) for v in state), self._relayed_formation(t))
+
+    def _relayed_formation(self, t: float) -> dict[str, FormationEntry]:
+        if self.is_head:
+            command = self.knowledge.command
+            if command is None:
+                return {}
+            relayed = {}
+            for agent_id in self.below:
+                a, rate, _ = formation_at(list(command.formation), agent_id, t)
+                relayed[agent_id] = FormationEntry(tuple(a.tolist()), tuple(rate.tolist()), t)
+            return relayed
+        leader_msg = self.knowledge.leader
+        if leader_msg is None:
+            return {}
+        return {k: v for k, v in leader_msg.formation.items() if k in self.below}
+
+    def receive(self, messages: Iterable[Message]) -> None:
+        """Take what the link delivered. Stale or out-of-order messages are ignored; formation
+        information is taken from the leader only; every vehicle heard is kept for avoidance."""
+        for msg in messages:
+            if msg.sender == self.id:
+                continue
+            if isinstance(msg, Command):
+                if self.is_head and (
+                    self.knowledge.command is None or msg.step >= self.knowledge.command.step
+                ):
+                    self.knowledge.command = msg
+                else:
+                    self.messages_ignored += 1
+                continue
+            last = self.knowledge.heard.get(msg.sender)
+            if last is not None and msg.step <= last.step:
+                self.messages_ignored += 1
+                continue
+            self.knowledge.heard[msg.sender] = msg
+            if msg.sender == self.leader_id:
+                self.knowledge.leader = msg
+
+    # ---- the step ----------------------------------------------------------------------------
+    def act(self, step: int, t: float, state: np.ndarray, obstacles: list[SensedObstacle]) -> Decision:
+        """Algorithm 1, one pass. ``state`` is ξ_fb; ``obstacles`` what the sensors report now."""
+        xi_fb = np.asarray(state, dtype=float)
+        current = self._estimate_current(xi_fb)
+        target, leader_positions, mode, leader_age = self._commands(t, xi_fb)
+        spheres = self._spheres(t, xi_fb, obstacles)
+        parameters = OcpParameters(
+            state=xi_fb,
+            target=target,
+            current_ned=current,
+            leader_positions=leader_positions,
+            range_active=1.0 if (leader_positions is not None and mode == "track") else 0.0,
+            range_m=self.mission.communication_range_m,
+            sphere_centres=spheres.centres,
+            sphere_radii=spheres.radii,
+            sphere_active=spheres.active,
+        )
+        if parameters.leader_positions is None:
+            parameters.leader_positions = np.zeros((self.horizon + 1, 3))
+        plan = self.controller.make_step(parameters, initial=step == 0)
+        tau = plan.tau
+        filter_active = False
+        if self.spec.safety_filter:
+            guarded = self.safety_filter.filter(
+                xi_fb,
+                tau,
+                current,
+                spheres.centres[:, 0, :],
+                spheres.velocities,
+                spheres.radii,
+                spheres.active,
+            )
+            tau, filter_active = guarded.tau, guarded.active
+        if not np.all(np.isfinite(tau)):
+            tau = np.zeros(6)
+        self._previous = (xi_fb.copy(), self.allocation.saturate(tau)[0])
+        return Decision(
+            tau=tau,
+            target=target[0].copy(),
+            mode=mode,
+            clf_slack=plan.clf_slack,
+            cbf_slack_min=plan.cbf_slack_min,
+            status=plan.status,
+            solve_ms=plan.solve_ms,
+            iterations=plan.iterations,
+            fallback=plan.fallback,
+            filter_active=filter_active,
+            current_estimate_ned=current.copy(),
+            leader_message_age_s=leader_age,
+            planned_positions=plan.planned_states[:, :3].copy(),
+        )
+
+    def _estimate_current(self, xi_fb: np.ndarray) -> np.ndarray:
+        if self._previous is not None:
+            previous_state, applied_tau = self._previous
+            self.estimator.update(previous_state, applied_tau, xi_fb)
+        return self.estimator.estimate_ned.copy()
+
+    # ---- Commands(): what to track ----------------------------------------------------------
+    def _commands(self, t: float, xi_fb: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, str, float]:
+        """Target along the horizon (N+1, 12), the leader's predicted positions (N+1, 3) or None,
+        the mode, and the age of the leader message used [s] (NaN for the head)."""
+        times = t + self.dt * np.arange(self.horizon + 1)
+        if self.is_head:
+            command = self.knowledge.command
+            if command is None:
+                return self._hold_target(xi_fb), None, "hold", float("nan")
+            poses, rates = zip(*(reference_at(list(command.reference), tk)[:2] for tk in times), strict=True)
+            target = self._pose_target(np.array(poses), np.array(rates), xi_fb)
+            self.knowledge.hold_pose = None
+            return target, None, "track", float("nan")
+
+        leader_msg = self.knowledge.leader
+        age = float("nan") if leader_msg is None else t - leader_msg.t
+        if leader_msg is None or age > self.spec.leader_timeout_s or self.id not in leader_msg.formation:
+            return self._hold_target(xi_fb), None, "hold", age
+        self.knowledge.hold_pose = None
+        leader_state = np.asarray(leader_msg.state)
+        entry = leader_msg.formation[self.id]
+        if self.spec.leader_prediction == "hold":
+            # The paper: ξ_L and A_i as received, frozen over the horizon.
+            a = np.asarray(entry.value(leader_msg.t))
+            row = leader_state.copy()
+            row[:6] += a
+            row[3:5] = np.clip(
+                row[3:5], -self.spec.reference_attitude_limit_rad, self.spec.reference_attitude_limit_rad
+            )
+            target = np.tile(row, (self.horizon + 1, 1))
+            target[:, 5] = self._unwrap_yaw(target[:, 5], xi_fb[5])
+            leader_positions = np.tile(leader_state[:3], (self.horizon + 1, 1))
+            return target, leader_positions, "track", age
+        # Constant-velocity prediction of the leader from its message time.
+        leader_velocity_ned = body_to_ned(leader_state[3:6]) @ leader_state[6:9]
+        elapsed = times - leader_msg.t
+        leader_positions = leader_state[:3] + np.outer(elapsed, leader_velocity_ned)
+        leader_attitude = np.tile(leader_state[3:6], (self.horizon + 1, 1))
+        leader_attitude[:, 2] += elapsed * leader_state[11]
+        formation = np.array([entry.value(tk) for tk in times])
+        poses = np.hstack([leader_positions, leader_attitude]) + formation
+        rates = np.hstack(
+            [np.tile(leader_velocity_ned, (self.horizon + 1, 1)), np.zeros((self.horizon + 1, 3))]
+        )
+        rates[:, 5] = leader_state[11]
+        rates += np.asarray(entry.rate)
+        return self._pose_target(poses, rates, xi_fb), leader_positions, "track", age
+
+    def _pose_target(self, poses: np.ndarray, rates: np.ndarray, xi_fb: np.ndarray) -> np.ndarray:
+        """Full 12-state targets from poses [m; NED, rad] and their rates [m/s; NED, rad/s]:
+        attitude clipped away from the Euler singularity, yaw unwrapped to the vehicle's, and
+        the linear velocity expressed in the target's body frame."""
+        limit = self.spec.reference_attitude_limit_rad
+        target = np.zeros((len(poses), N_STATE))
+        target[:, :6] = poses
+        target[:, 3:5] = np.clip(target[:, 3:5], -limit, limit)
+        target[:, 5] = self._unwrap_yaw(target[:, 5], xi_fb[5])
+        for m in range(len(poses)):
+            target[m, 6:9] = body_to_ned(target[m, 3:6]).T @ rates[m, :3]
+        target[:, 9:12] = rates[:, 3:6]
+        return target
+
+    @staticmethod
+    def _unwrap_yaw(yaw: np.ndarray, vehicle_yaw: float) -> np.ndarray:
+        """Yaw targets moved by whole turns so that the first lies within π of the vehicle's yaw
+        and the rest follow on continuously: the tracking error is the wrapped yaw error."""
+        yaw = np.unwrap(yaw)
+        return yaw + (vehicle_yaw + wrap_angle(yaw[0] - vehicle_yaw) - yaw[0])
+
+    def _hold_target(self, xi_fb: np.ndarray) -> np.ndarray:
+        if self.knowledge.hold_pose is None:
+            self.knowledge.hold_pose = np.concatenate([xi_fb[:3], [0.0, 0.0, xi_fb[5]]])
+        row = np.zeros(N_STATE)
+        row[:6] = self.knowledge.hold_pose
+        row[5] = xi_fb[5] + wrap_angle(row[5] - xi_fb[5])
+        return np.tile(row, (self.horizon + 1, 1))
+
+    # ---- Sensors: obstacles and vehicles heard ----------------------------------------------
+    @dataclass
+    class _Spheres:
+        centres: np.ndarray
+        velocities: np.ndarray
+        radii: np.ndarray
+        active: np.ndarray
+
+    def _spheres(self, t: float, xi_fb: np.ndarray, obstacles: list[SensedObstacle]) -> _Spheres:
+        n_slots = self.n_obstacle_slots + self.n_vehicle_slots
+        steps = self.dt * np.arange(self.horizon + 1)
+        centres = np.zeros((n_slots, self.horizon + 1, 3))
+        centres[:] = xi_fb[:3] + 1e3  # empty slots: far away and switched off
+        velocities = np.zeros((n_slots, 3))
+        radii = np.ones(n_slots)
+        active = np.zeros(n_slots)
+        r_rb = self.spec.safety_radius_m
+        for slot, ob in enumerate(obstacles[: self.n_obstacle_slots]):
+            centres[slot] = ob.position + np.outer(steps, ob.velocity)
+            velocities[slot] = ob.velocity
+            radii[slot] = r_rb + ob.radius
+            active[slot] = 1.0
+        if self.n_vehicle_slots:
+            heard = []
+            limit = self.spec.vehicle_prediction_limit_s
+            for msg in self.knowledge.heard.values():
+                state = np.asarray(msg.state)
+                velocity = body_to_ned(state[3:6]) @ state[6:9]
+                elapsed = np.minimum(t - msg.t + steps, limit)
+                path = state[:3] + np.outer(elapsed, velocity)
+                moving = velocity if (t - msg.t) < limit else np.zeros(3)
+                heard.append((float(np.linalg.norm(path[0] - xi_fb[:3])), path, moving))
+            heard.sort(key=lambda item: item[0])
+            for i, (_, path, velocity) in enumerate(heard[: self.n_vehicle_slots]):
+                slot = self.n_obstacle_slots + i
+                centres[slot] = path
+                velocities[slot] = velocity
+                radii[slot] = 2 * r_rb
+                active[slot] = 1.0
+        return self._Spheres(centres, velocities, radii, active)

@@ -1,0 +1,113 @@
+"""The ``swarm`` command line (typer): one subcommand per thing a user runs."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from swarm.mission import Mission, MissionError, load_mission
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Distributed NMPC (CLF + CBF) for chains of BlueROV2 AUVs: simulate, run, report.",
+)
+console = Console(stderr=True)
+
+
+def _load(mission_path: Path) -> Mission:
+    try:
+        return load_mission(mission_path)
+    except MissionError as exc:
+        console.print(f"[bold red]error:[/] {exc}", highlight=False)
+        raise typer.Exit(code=2) from None
+
+
+def _finish_run(out: Path, extra: dict | None = None, plots: bool = True) -> dict:
+    from swarm.plots import make_plots
+    from swarm.results import compute_summary, load_run, print_summary_table, write_summary
+
+    run = load_run(out)
+    summary = compute_summary(run)
+    if extra:
+        summary.update(extra)
+    write_summary(out, summary)
+    if plots:
+        for path in make_plots(run, out):
+            console.print(f"plot: {path}")
+    print_summary_table(summary)
+    console.print(f"results in {out}/ (timeseries/*.csv, summary.json, *.png)")
+    return summary
+
+
+@app.command()
+def simulate(
+    mission_file: Path = typer.Argument(..., help="Mission file (YAML)."),
+    out: Path = typer.Option(Path("runs/simulate"), "--out", "-o", help="Output directory."),
+    steps: int | None = typer.Option(
+        None, help="Stop after this many control steps (default: the whole mission)."
+    ),
+    plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
+) -> None:
+    """Run a mission in one process (every agent, its plant and an ideal channel) and write results."""
+    from swarm.simulate import simulate as run_simulation
+
+    mission = _load(mission_file)
+    total = mission.n_steps if steps is None else min(steps, mission.n_steps)
+    dt = mission.timing.control_dt_s
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("t = {task.fields[sim_t]:.1f} / {task.fields[duration]:.1f} s"),
+        TextColumn("real-time factor {task.fields[rtf]:.2f}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task(mission.name, total=total, sim_t=0.0, duration=total * dt, rtf=0.0)
+
+        def progress(done: int, _total: int, wall_s: float) -> None:
+            bar.update(task, completed=done, sim_t=done * dt, rtf=(done * dt) / max(wall_s, 1e-9))
+
+        result = run_simulation(mission, out, mission_path=mission_file, progress=progress, steps=steps)
+    console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
+    _finish_run(out, {"wall_s": result.wall_s}, plots=plots)
+
+
+@app.command()
+def report(run_dir: Path = typer.Argument(..., help="A run directory written by simulate or run.")) -> None:
+    """Redraw a run's plots and print its summary as a table."""
+    if not (run_dir / "timeseries").is_dir():
+        console.print(f"[bold red]error:[/] {run_dir}: no timeseries/ directory (not a run directory)")
+        raise typer.Exit(code=2)
+    import json
+
+    extra = {}
+    summary_path = run_dir / "summary.json"
+    if summary_path.exists():
+        previous = json.loads(summary_path.read_text())
+        extra = {k: v for k, v in previous.items() if k not in ("mission", "team", "agents")}
+    _finish_run(run_dir, extra)
+
+
+@app.command()
+def validate(mission_file: Path = typer.Argument(..., help="Mission file (YAML).")) -> None:
+    """Check a mission file and print what it holds."""
+    mission = _load(mission_file)
+    chain = " → ".join(mission.chain_order())
+    console.print(
+        f"{mission_file}: valid (schema v{mission.version}); chain {chain}; {mission.duration_s} s; "
+        f"{len(mission.obstacles)} obstacle(s); d_c = {mission.communication_range_m} m"
+    )
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

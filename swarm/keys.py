@@ -1,0 +1,71 @@
+"""The key-expression layout of a run, in one place.
+
+Every key starts with ``swarm/<run_id>/`` so that two runs on one machine never hear each other.
+
+    swarm/<run>/clock/tick              coordinator → all      Tick: step k may start (lockstep), world truth
+    swarm/<run>/clock/done/<id>         agent → coordinator    Done: agent finished step k
+    swarm/<run>/cmd/<id>                coordinator → head     Command: reference + formation schedule
+    swarm/<run>/acoustic/tx/<id>        agent → emulator       Broadcast (the acoustic transmission)
+    swarm/<run>/acoustic/rx/<id>        emulator → agent       Delivery: what reached agent <id>
+    swarm/<run>/truth/<id>              agent → emulator       Truth: true state (simulation only)
+    swarm/<run>/telemetry/<id>          agent → launcher       Telemetry: one time-series row
+    swarm/<run>/alive/<role>/<id>       liveliness token of every process
+
+An agent subscribes only to its own ``acoustic/rx``, its ``cmd`` and the clock: the emulator is
+the only path between agents.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+ROOT = "swarm"
+RUN_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+@dataclass(frozen=True)
+class Keys:
+    run_id: str
+
+    def __post_init__(self) -> None:
+        if not RUN_ID_PATTERN.match(self.run_id):
+            raise ValueError(f"run id {self.run_id!r}: use 1-64 letters, digits, '-' or '_'")
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.run_id}"
+
+    @property
+    def all(self) -> str:
+        return f"{self.prefix}/**"
+
+    @property
+    def tick(self) -> str:
+        return f"{self.prefix}/clock/tick"
+
+    def done(self, agent_id: str = "*") -> str:
+        return f"{self.prefix}/clock/done/{agent_id}"
+
+    def command(self, agent_id: str) -> str:
+        return f"{self.prefix}/cmd/{agent_id}"
+
+    def tx(self, agent_id: str = "*") -> str:
+        return f"{self.prefix}/acoustic/tx/{agent_id}"
+
+    def rx(self, agent_id: str = "*") -> str:
+        return f"{self.prefix}/acoustic/rx/{agent_id}"
+
+    def truth(self, agent_id: str = "*") -> str:
+        return f"{self.prefix}/truth/{agent_id}"
+
+    def telemetry(self, agent_id: str = "*") -> str:
+        return f"{self.prefix}/telemetry/{agent_id}"
+
+    def alive(self, role: str = "*", process_id: str = "*") -> str:
+        return f"{self.prefix}/alive/{role}/{process_id}"
+
+    @staticmethod
+    def last_chunk(key: str) -> str:
+        """The id at the end of a key such as ``.../acoustic/tx/auv2``."""
+        return str(key).rsplit("/", 1)[-1]

@@ -1,0 +1,143 @@
+"""The single-process driver: every agent, its plant and the channel, stepped in one loop.
+
+Information moves exactly as in the networked runtime (see DESIGN: the lockstep step): at step k
+every agent transmits (its state at t_k and the formation vectors it relays), the channel
+delivers, every agent reads its deliveries, decides, and its plant integrates to t_{k+1}.
+Messages go through the wire encoding both ways, so both drivers see the same numbers.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agents.agent import AuvAgent, Decision, sense_obstacles
+from agents.model import INPUT_NAMES, STATE_NAMES, VehicleModel
+from agents.plant import Plant
+from link_emulator.channel import IdealChannel
+from swarm import wire
+from swarm.mission import Mission
+from swarm.results import TimeSeriesWriter
+from swarm.world import obstacles_at, ocean_current_for
+
+COORDINATOR_ID = "coordinator"
+
+ProgressCallback = Callable[[int, int, float], None]
+"""Called after each step with (step done, total steps, wall seconds so far)."""
+
+
+def command_for(mission: Mission, step: int, t: float) -> wire.Command:
+    """What the base computer sends AUV1: its reference and the formation schedule."""
+    return wire.Command(COORDINATOR_ID, step, t, tuple(mission.reference), tuple(mission.formation))
+
+
+def telemetry_row(
+    step: int, t: float, state: np.ndarray, decision: Decision, plant: Plant, leader_age: float
+) -> dict[str, float | str]:
+    """One time-series row (columns: ``swarm.results.AGENT_COLUMNS``)."""
+    row: dict[str, float | str] = {"step": step, "t": t}
+    row.update({name: float(v) for name, v in zip(STATE_NAMES, state, strict=True)})
+    row.update({f"target_{name}": float(v) for name, v in zip(STATE_NAMES, decision.target, strict=True)})
+    row.update({f"tau_{name}": float(v) for name, v in zip(INPUT_NAMES, decision.tau, strict=True)})
+    row.update({f"applied_{name}": float(v) for name, v in zip(INPUT_NAMES, plant.applied_tau, strict=True)})
+    current = plant.current.velocity_ned
+    row.update(
+        {
+            "s_v": decision.clf_slack,
+            "s_h_min": decision.cbf_slack_min,
+            "solve_ms": decision.solve_ms,
+            "iterations": decision.iterations,
+            "status": decision.status,
+            "fallback": int(decision.fallback),
+            "filter_active": int(decision.filter_active),
+            "saturated": int(plant.saturated),
+            "mode": decision.mode,
+            "current_est_n": float(decision.current_estimate_ned[0]),
+            "current_est_e": float(decision.current_estimate_ned[1]),
+            "current_est_d": float(decision.current_estimate_ned[2]),
+            "current_n": float(current[0]),
+            "current_e": float(current[1]),
+            "current_d": float(current[2]),
+            "leader_msg_age_s": leader_age,
+        }
+    )
+    return row
+
+
+@dataclass
+class SimulationResult:
+    out_dir: Path
+    steps: int
+    wall_s: float
+
+
+def simulate(
+    mission: Mission,
+    out_dir: Path,
+    mission_path: Path | None = None,
+    progress: ProgressCallback | None = None,
+    steps: int | None = None,
+) -> SimulationResult:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _copy_mission(mission, mission_path, out_dir)
+    model = VehicleModel()
+    dt = mission.timing.control_dt_s
+    order = mission.chain_order()
+    agents = {agent_id: AuvAgent(mission, agent_id, model) for agent_id in order}
+    plants = {
+        agent_id: Plant(
+            model,
+            np.concatenate(
+                [mission.vehicle(agent_id).initial_pose, mission.vehicle(agent_id).initial_velocity]
+            ),
+            dt,
+            mission.timing.plant_dt_s,
+            ocean_current_for(mission, index),
+        )
+        for index, agent_id in enumerate(order)
+    }
+    channel = IdealChannel(mission.communication_range_m)
+    n_steps = mission.n_steps if steps is None else min(steps, mission.n_steps)
+    started = time.perf_counter()
+    with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
+        for k in range(n_steps):
+            t = k * dt
+            states = {agent_id: plants[agent_id].state.copy() for agent_id in order}
+            transmissions = {
+                agent_id: wire.encode(agents[agent_id].transmit(k, t, states[agent_id])) for agent_id in order
+            }
+            inbox = channel.deliver(transmissions, {agent_id: states[agent_id][:3] for agent_id in order})
+            if k == 0:
+                inbox[mission.head].append((COORDINATOR_ID, wire.encode(command_for(mission, k, t))))
+            world = obstacles_at(mission, t)
+            writer.add_obstacle_row(k, t, [(ob.position, ob.radius) for ob in world])
+            for agent_id in order:
+                agent = agents[agent_id]
+                agent.receive(wire.decode(payload) for _, payload in inbox[agent_id])
+                sensed = sense_obstacles(world, states[agent_id][:3], mission.sensing_range_m)
+                decision = agent.act(k, t, states[agent_id], sensed)
+                plants[agent_id].make_step(decision.tau)
+                writer.add_agent_row(
+                    agent_id,
+                    telemetry_row(
+                        k, t, states[agent_id], decision, plants[agent_id], decision.leader_message_age_s
+                    ),
+                )
+            if progress is not None:
+                progress(k + 1, n_steps, time.perf_counter() - started)
+    return SimulationResult(out_dir, n_steps, time.perf_counter() - started)
+
+
+def _copy_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
+    target = out_dir / "mission.yaml"
+    if mission_path is not None:
+        shutil.copyfile(mission_path, target)
+    else:
+        import yaml
+
+        target.write_text(yaml.safe_dump(mission.model_dump(mode="json"), sort_keys=False))

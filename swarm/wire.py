@@ -1,0 +1,181 @@
+"""The message schema, defined once: what travels between processes, and how it is encoded.
+
+Every message is a msgpack map with ``v`` (schema version), ``kind``, ``sender``, ``step`` and
+``t`` (the sender's control step and mission time [s]). Decoding validates types, lengths and
+finiteness and raises ``WireError`` for anything else; callers drop and count such messages.
+The single-process simulation passes its messages through the same encode/decode, so both
+drivers see bit-identical numbers.
+
+Kinds:
+- ``broadcast`` (agent → acoustic channel): the sender's state ξ (12 floats; position [m; NED],
+  Euler angles [rad], velocities [m/s, rad/s; body]) and the formation vectors it relays down the
+  chain: ``formation[agent] = [a (6), rate (6), t_eval]`` meaning A(t) = a + rate·(t − t_eval)
+  [m; NED, rad; m/s, rad/s].
+- ``command`` (coordinator → chain head): AUV1's reference and the formation schedule, as the
+  mission's own segment types (validated by the same pydantic models as the mission file).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from swarm.mission import AGENT_ID_PATTERN, FormationSegment, ReferenceSegment
+
+SCHEMA_VERSION = 1
+MAX_MESSAGE_BYTES = 64 * 1024
+MAX_FORMATION_ENTRIES = 64
+MAX_SEGMENTS = 256
+ID_MAX_LENGTH = 32
+_ID = re.compile(AGENT_ID_PATTERN)
+
+
+class WireError(ValueError):
+    """A message that is not a valid message of this schema."""
+
+
+@dataclass(frozen=True)
+class FormationEntry:
+    a: tuple[float, ...]
+    """A at t_eval [m; NED, rad], 6 values."""
+    rate: tuple[float, ...]
+    """dA/dt [m/s; NED, rad/s], 6 values."""
+    t_eval: float
+    """Mission time at which ``a`` holds [s]."""
+
+    def value(self, t: float) -> list[float]:
+        dt = t - self.t_eval
+        return [a + r * dt for a, r in zip(self.a, self.rate, strict=True)]
+
+
+@dataclass(frozen=True)
+class Broadcast:
+    sender: str
+    step: int
+    t: float
+    state: tuple[float, ...]
+    """ξ of the sender at t, 12 values (see module docstring for frames)."""
+    formation: dict[str, FormationEntry] = field(default_factory=dict)
+    kind: str = "broadcast"
+
+
+@dataclass(frozen=True)
+class Command:
+    sender: str
+    step: int
+    t: float
+    reference: tuple[ReferenceSegment, ...]
+    formation: tuple[FormationSegment, ...]
+    kind: str = "command"
+
+
+Message = Broadcast | Command
+
+
+class _Segments(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    reference: list[ReferenceSegment]
+    formation: list[FormationSegment]
+
+
+def encode(message: Message) -> bytes:
+    header = {
+        "v": SCHEMA_VERSION,
+        "kind": message.kind,
+        "sender": message.sender,
+        "step": message.step,
+        "t": message.t,
+    }
+    if isinstance(message, Broadcast):
+        body = {
+            "state": list(message.state),
+            "formation": {k: [list(e.a), list(e.rate), e.t_eval] for k, e in message.formation.items()},
+        }
+    else:
+        body = {
+            "reference": [s.model_dump() for s in message.reference],
+            "formation": [s.model_dump() for s in message.formation],
+        }
+    return msgpack.packb({**header, **body}, use_bin_type=True)
+
+
+def _float(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise WireError(f"{name}: expected a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise WireError(f"{name}: not finite")
+    return value
+
+
+def _floats(value: Any, length: int, name: str) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple) or len(value) != length:
+        raise WireError(f"{name}: expected {length} numbers")
+    return tuple(_float(v, f"{name}[{i}]") for i, v in enumerate(value))
+
+
+def _identifier(value: Any, name: str) -> str:
+    if not isinstance(value, str) or not _ID.match(value):
+        raise WireError(f"{name}: expected an id matching {AGENT_ID_PATTERN}")
+    return value
+
+
+def decode(payload: bytes) -> Message:
+    """Parse and validate one message; raise WireError if it is not a valid one."""
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise WireError("payload is not bytes")
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise WireError(f"message of {len(payload)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    try:
+        data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types for corrupt input
+        raise WireError(f"not msgpack: {type(exc).__name__}") from None
+    if not isinstance(data, dict):
+        raise WireError("message is not a map")
+    version = data.get("v")
+    if type(version) is not int or version != SCHEMA_VERSION:
+        raise WireError(f"schema version {data.get('v')!r}, expected {SCHEMA_VERSION}")
+    kind = data.get("kind")
+    sender = _identifier(data.get("sender"), "sender")
+    step = data.get("step")
+    if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+        raise WireError("step: expected a non-negative integer")
+    t = _float(data.get("t"), "t")
+    if kind == "broadcast":
+        expected = {"v", "kind", "sender", "step", "t", "state", "formation"}
+        if set(data) != expected:
+            raise WireError(f"broadcast fields {sorted(data)}, expected {sorted(expected)}")
+        formation_raw = data["formation"]
+        if not isinstance(formation_raw, dict) or len(formation_raw) > MAX_FORMATION_ENTRIES:
+            raise WireError("formation: expected a map of at most 64 entries")
+        formation = {}
+        for key, entry in formation_raw.items():
+            name = f"formation[{_identifier(key, 'formation key')}]"
+            if not isinstance(entry, list | tuple) or len(entry) != 3:
+                raise WireError(f"{name}: expected [a, rate, t_eval]")
+            formation[key] = FormationEntry(
+                _floats(entry[0], 6, f"{name}.a"),
+                _floats(entry[1], 6, f"{name}.rate"),
+                _float(entry[2], f"{name}.t"),
+            )
+        return Broadcast(sender, step, t, _floats(data["state"], 12, "state"), formation)
+    if kind == "command":
+        expected = {"v", "kind", "sender", "step", "t", "reference", "formation"}
+        if set(data) != expected:
+            raise WireError(f"command fields {sorted(data)}, expected {sorted(expected)}")
+        for key in ("reference", "formation"):
+            if not isinstance(data[key], list) or len(data[key]) > MAX_SEGMENTS:
+                raise WireError(f"{key}: expected a list of at most {MAX_SEGMENTS} segments")
+        try:
+            segments = _Segments(reference=data["reference"], formation=data["formation"])
+        except ValidationError as exc:
+            raise WireError(f"command segments invalid: {exc.errors()[0]['msg']}") from None
+        if not segments.reference:
+            raise WireError("command: empty reference")
+        return Command(sender, step, t, tuple(segments.reference), tuple(segments.formation))
+    raise WireError(f"unknown kind {kind!r}")

@@ -1,0 +1,367 @@
+"""Tests of swarm.results (time-series files, summary.json) and swarm.plots, on a tiny synthetic
+run whose every metric can be worked out by hand.
+
+The synthetic run (dt = 0.5 s, t = 0 … 40 s, 81 steps; r_rb = 0.5 m, d_c = 20 m):
+
+- auv1 (head) tracks η_r = [t, 0, 0] with a constant true offset of 0.3 m east:
+  p1 = [t, 0.3, 0].
+- auv2 follows auv1 with A_2 = [-4, 0, 0] on [0, 20], [-25, 0, 0] on (20, 30] (beyond d_c),
+  [-6, 0, 0] on (30, 40]; its true position is p1 + A_2 + [0, 0, 0.4], except 1.4 m below
+  instead of 0.4 m during the transient after the switch at 30 s (t = 30.5 … 34).
+- One static obstacle at (8, 0.3, 1.8), radius 1 m; obstacle_margin 1 m, so the steady windows
+  exclude a reference within 2.5 m of its centre.
+- The agents' own targets are deliberately wrong: the summary must not use them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from swarm.mission import mission_from_dict
+from swarm.plots import make_plots
+from swarm.results import (
+    AGENT_COLUMNS,
+    STRING_COLUMNS,
+    TimeSeriesWriter,
+    compute_summary,
+    load_run,
+    print_summary_table,
+    read_csv_columns,
+    tracking_series,
+    write_summary,
+)
+
+DT = 0.5
+N_STEPS = 81  # t = 0, 0.5, …, 40
+OBSTACLE = np.array([8.0, 0.3, 1.8])
+OBSTACLE_RADIUS = 1.0
+
+
+def mission_dict() -> dict:
+    return {
+        "version": 1,
+        "name": "tiny",
+        "duration_s": 40.0,
+        "timing": {"control_dt_s": DT, "plant_dt_s": DT},
+        "team": [
+            {"id": "auv1", "initial_pose": [0, 0.3, 0, 0, 0, 0]},
+            {"id": "auv2", "leader": "auv1", "initial_pose": [-4, 0.3, 0.4, 0, 0, 0]},
+        ],
+        "reference": [
+            {"start_s": 0, "end_s": 40, "pose": {"a": [0, 0, 0, 0, 0, 0], "b": [1, 0, 0, 0, 0, 0]}}
+        ],
+        "formation": [
+            {"start_s": 0, "end_s": 20, "vectors": {"auv2": {"a": [-4, 0, 0, 0, 0, 0]}}},
+            {"start_s": 20, "end_s": 30, "vectors": {"auv2": {"a": [-25, 0, 0, 0, 0, 0]}}},
+            {"start_s": 30, "end_s": 40, "vectors": {"auv2": {"a": [-6, 0, 0, 0, 0, 0]}}},
+        ],
+        "obstacles": [{"position": OBSTACLE.tolist(), "radius": OBSTACLE_RADIUS}],
+        "communication_range_m": 20.0,
+        "controller": {"safety_radius_m": 0.5},
+        "metrics": {"settle_s": 5.0, "transient_s": 4.0, "obstacle_margin_m": 1.0},
+    }
+
+
+def formation_x(t: float) -> float:
+    if t <= 20:
+        return -4.0
+    if t <= 30:
+        return -25.0
+    return -6.0
+
+
+def follower_depth_offset(t: float) -> float:
+    return 1.4 if 30.5 <= t <= 34.0 else 0.4
+
+
+def agent_row(step: int, t: float, position: np.ndarray) -> dict:
+    row: dict = {column: 0.0 for column in AGENT_COLUMNS}
+    row.update(step=step, t=t, x=position[0], y=position[1], z=position[2])
+    # A belief far from the truth: any use of target_* in the summary shows up in the numbers.
+    row.update(target_x=position[0] + 3.0, target_y=position[1] - 2.0, target_z=position[2] + 1.0)
+    row.update(tau_X=10.0 * math.sin(t), tau_N=2.0 * math.cos(t))
+    row.update(
+        solve_ms=float(step),
+        iterations=12,
+        status="fallback:Restoration_Failed" if step % 10 == 0 else "Solve_Succeeded",
+        fallback=1 if step % 10 == 0 else 0,
+        filter_active=1 if step % 2 == 0 else 0,
+        saturated=1 if step < 8 else 0,
+        mode="hold" if step >= N_STEPS - 3 else "track",
+        leader_msg_age_s=math.nan,
+    )
+    return row
+
+
+def write_tiny_run(run_dir: Path, mission: dict | None = None) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    mission = mission_dict() if mission is None else mission
+    mission_from_dict(mission)  # the file must be a valid mission
+    (run_dir / "mission.yaml").write_text(yaml.safe_dump(mission, sort_keys=False))
+    with TimeSeriesWriter(run_dir, ["auv1", "auv2"], n_obstacles=1) as writer:
+        for step in range(N_STEPS):
+            t = step * DT
+            p1 = np.array([t, 0.3, 0.0])
+            p2 = p1 + np.array([formation_x(t), 0.0, follower_depth_offset(t)])
+            writer.add_agent_row("auv1", agent_row(step, t, p1))
+            follower = agent_row(step, t, p2)
+            follower["leader_msg_age_s"] = 0.0
+            writer.add_agent_row("auv2", follower)
+            writer.add_obstacle_row(step, t, [(OBSTACLE.copy(), OBSTACLE_RADIUS)])
+
+
+@pytest.fixture()
+def tiny_run(tmp_path: Path) -> Path:
+    run_dir = tmp_path / "run"
+    write_tiny_run(run_dir)
+    return run_dir
+
+
+# ---- files -----------------------------------------------------------------------------------
+
+
+def test_writer_round_trips_numbers_and_strings_exactly(tmp_path: Path) -> None:
+    awkward = [0.1 + 0.2, 1.0 / 3.0, -1e-300, 123456789.123456789, math.pi * 1e7, 5e-324]
+    with TimeSeriesWriter(tmp_path, ["auv1"], n_obstacles=2) as writer:
+        for step, value in enumerate(awkward):
+            row = {column: value for column in AGENT_COLUMNS}
+            row.update(step=step, status='odd, "quoted"\nstatus', mode="track", leader_msg_age_s=math.nan)
+            writer.add_agent_row("auv1", row)
+            writer.add_obstacle_row(step, value, [(np.array([value, 1.0, 2.0]), 0.5), (np.zeros(3), value)])
+
+    header = (tmp_path / "timeseries" / "auv1.csv").read_text().splitlines()[0]
+    assert header == ",".join(AGENT_COLUMNS)
+    columns = read_csv_columns(tmp_path / "timeseries" / "auv1.csv", STRING_COLUMNS)
+    assert columns["step"].tolist() == list(range(len(awkward)))
+    assert columns["x"].tolist() == awkward  # bit-exact, not approximately
+    assert columns["solve_ms"].tolist() == awkward
+    assert np.isnan(columns["leader_msg_age_s"]).all()
+    assert columns["status"].tolist() == ['odd, "quoted" status'] * len(awkward)
+    assert columns["mode"].dtype.kind == "U"
+
+    obstacles = read_csv_columns(tmp_path / "timeseries" / "obstacles.csv")
+    assert list(obstacles) == ["step", "t", "o0_x", "o0_y", "o0_z", "o0_r", "o1_x", "o1_y", "o1_z", "o1_r"]
+    assert obstacles["o0_x"].tolist() == awkward
+    assert obstacles["o1_r"].tolist() == awkward
+
+
+def test_writer_rejects_malformed_rows(tmp_path: Path) -> None:
+    with TimeSeriesWriter(tmp_path, ["auv1"], n_obstacles=1) as writer:
+        row = {column: 0.0 for column in AGENT_COLUMNS}
+        with pytest.raises(KeyError):
+            writer.add_agent_row("auv9", row)
+        with pytest.raises(ValueError, match="missing columns \\['t'\\]"):
+            writer.add_agent_row("auv1", {k: v for k, v in row.items() if k != "t"})
+        with pytest.raises(ValueError, match="unknown columns \\['extra'\\]"):
+            writer.add_agent_row("auv1", {**row, "extra": 1.0})
+        with pytest.raises(ValueError, match="expected 1 obstacles"):
+            writer.add_obstacle_row(0, 0.0, [])
+    with pytest.raises(ValueError, match="obstacles"):
+        TimeSeriesWriter(tmp_path / "other", ["obstacles"], n_obstacles=0)
+
+
+def test_pandas_reads_the_files(tiny_run: Path) -> None:
+    pd = pytest.importorskip("pandas")
+    frame = pd.read_csv(tiny_run / "timeseries" / "auv2.csv")
+    assert list(frame.columns) == list(AGENT_COLUMNS)
+    assert len(frame) == N_STEPS
+    assert frame["x"].iloc[-1] == 40.0 - 6.0
+
+
+CRASHING_WRITER = textwrap.dedent(
+    """
+    import os, sys
+    from pathlib import Path
+    import numpy as np
+    from swarm.results import AGENT_COLUMNS, TimeSeriesWriter
+
+    writer = TimeSeriesWriter(Path(sys.argv[1]), ["auv1", "auv2"], n_obstacles=1, flush_every=50)
+    for step in range(120):
+        for agent_id in ("auv1", "auv2"):
+            row = {column: float(step) for column in AGENT_COLUMNS}
+            row.update(status="Solve_Succeeded", mode="track")
+            writer.add_agent_row(agent_id, row)
+        writer.add_obstacle_row(step, float(step), [(np.zeros(3), 1.0)])
+    os._exit(3)  # dies without closing the writer or running any clean-up
+    """
+)
+
+
+def test_crash_midway_leaves_flushed_rows_readable(tmp_path: Path) -> None:
+    run_dir = tmp_path / "crashed"
+    result = subprocess.run([sys.executable, "-c", CRASHING_WRITER, str(run_dir)], check=False)
+    assert result.returncode == 3
+    for name in ("auv1", "auv2", "obstacles"):
+        columns = read_csv_columns(run_dir / "timeseries" / f"{name}.csv", STRING_COLUMNS)
+        # Rows 0-99 went out in the flushes at 50 and 100; rows 100-119 were still pending.
+        assert columns["step"].tolist() == list(range(100))
+        assert columns["t"].tolist() == [float(k) for k in range(100)]
+
+
+def test_half_written_last_line_is_dropped(tiny_run: Path) -> None:
+    path = tiny_run / "timeseries" / "auv1.csv"
+    with open(path, "a") as f:
+        f.write("81,40.5,41.0,0.3")  # a crash in the middle of a row
+    run = load_run(tiny_run)
+    assert len(run.agents["auv1"]["step"]) == N_STEPS
+    assert compute_summary(run)["team"]["steps"] == N_STEPS
+
+
+def test_agents_cut_off_at_different_steps_are_aligned(tiny_run: Path) -> None:
+    path = tiny_run / "timeseries" / "auv2.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[: 1 + 60]))  # header + steps 0-59
+    run = load_run(tiny_run)
+    summary = compute_summary(run)
+    assert summary["team"]["steps"] == 60
+    assert summary["team"]["duration_s"] == 29.5
+    assert summary["agents"]["auv1"]["solver"]["solves"] == N_STEPS
+    assert summary["agents"]["auv2"]["solver"]["solves"] == 60
+
+
+# ---- summary ---------------------------------------------------------------------------------
+
+
+def test_team_metrics_are_ground_truth(tiny_run: Path) -> None:
+    team = compute_summary(load_run(tiny_run))["team"]
+    # auv2 passes 1.8 − 0.4 = 1.4 m from the obstacle centre at t = 12 s: 1.4 − 0.5 − 1.0.
+    assert team["min_obstacle_clearance_m"] == pytest.approx(-0.1, abs=1e-12)
+    # Closest in the first formation: ‖[-4, 0, 0.4]‖.
+    assert team["min_inter_agent_distance_m"] == pytest.approx(math.sqrt(16.16), abs=1e-12)
+    # The pair is ‖[-25, 0, 0.4]‖ > d_c apart on (20, 30]: the 20 steps t = 20.5 … 30.
+    assert team["connectivity_fraction"] == pytest.approx(61 / 81, abs=1e-15)
+    assert team["max_leader_distance_m"] == pytest.approx(math.sqrt(625.16), abs=1e-12)
+    assert team["d_c_m"] == 20.0
+    assert team["r_rb_m"] == 0.5
+    assert team["duration_s"] == 40.0
+    assert team["steps"] == N_STEPS
+
+
+def test_tracking_errors_rms_and_steady_windows(tiny_run: Path) -> None:
+    summary = compute_summary(load_run(tiny_run))
+    leader, follower = summary["agents"]["auv1"], summary["agents"]["auv2"]
+
+    assert leader["role"] == "leader" and leader["leader"] is None
+    assert follower["role"] == "follower" and follower["leader"] == "auv1"
+
+    # Head: a constant 0.3 m from η_r. Its steady window is t ≥ 5 (71 steps) minus the 7 steps
+    # t = 6.5 … 9.5 when η_r = [t, 0, 0] is within 2.5 m of the obstacle centre.
+    assert leader["rms_tracking_error_m"] == pytest.approx(0.3, abs=1e-12)
+    assert leader["steady_rms_tracking_error_m"] == pytest.approx(0.3, abs=1e-12)
+    assert leader["max_tracking_error_m"] == pytest.approx(0.3, abs=1e-12)
+    assert leader["steady_fraction"] == pytest.approx(64 / 81, abs=1e-15)
+
+    # Follower, against the head's TRUE position: 0.4 m, 1.4 m on the 8 steps t = 30.5 … 34.
+    assert follower["rms_tracking_error_m"] == pytest.approx(
+        math.sqrt((63 * 0.16 + 8 * 1.96) / 71), abs=1e-12
+    )
+    assert follower["max_tracking_error_m"] == pytest.approx(1.4, abs=1e-12)
+    # Excluded from its 71 settled steps: the 7 steps t = 10.5 … 13.5 when p1 + A is within
+    # 2.5 m of the obstacle, the 20 steps with ‖A‖ = 25 m > d_c, and the 8 steps of the
+    # transient after the switch at 30 s. The large errors all fall in that transient.
+    assert follower["steady_rms_tracking_error_m"] == pytest.approx(0.4, abs=1e-12)
+    assert follower["steady_fraction"] == pytest.approx(36 / 81, abs=1e-15)
+
+
+def test_steady_window_masks_step_by_step(tiny_run: Path) -> None:
+    series = tracking_series(load_run(tiny_run))
+    t = series["auv2"].t
+    excluded = t[series["auv2"].settled & ~series["auv2"].steady].tolist()
+    expected = (
+        [10.5 + 0.5 * k for k in range(7)]  # obstacle neighbourhood
+        + [20.5 + 0.5 * k for k in range(20)]  # A beyond d_c (contains the first transient)
+        + [30.5 + 0.5 * k for k in range(8)]  # transient after the switch at 30 s
+    )
+    assert excluded == expected
+    # The reference the follower is judged against is built from the leader's truth.
+    np.testing.assert_allclose(series["auv2"].reference[24], [12.0 - 4.0, 0.3, 0.0], atol=1e-12)
+
+
+def test_transient_after_formation_switch_alone(tmp_path: Path) -> None:
+    # Without the out-of-range segment and the obstacle, only the two 4 s transients remain:
+    # after the switches at 20 s and at 30 s (8 steps each).
+    mission = mission_dict()
+    mission["formation"][1]["vectors"]["auv2"]["a"] = [-25, 0, 0, 0, 0, 0]
+    mission["communication_range_m"] = 30.0
+    mission["metrics"]["obstacle_margin_m"] = 0.0
+    mission["obstacles"][0]["position"] = [8.0, 0.3, 100.0]
+    run_dir = tmp_path / "run"
+    write_tiny_run(run_dir, mission)
+    # The recorded obstacle stays where write_tiny_run puts it; move it as the mission says.
+    path = run_dir / "timeseries" / "obstacles.csv"
+    path.write_text(path.read_text().replace(",1.8,", ",100.0,"))
+    run = load_run(run_dir)
+    follower = compute_summary(run)["agents"]["auv2"]
+    assert follower["steady_fraction"] == pytest.approx((71 - 16) / 81, abs=1e-15)
+    series = tracking_series(run)["auv2"]
+    excluded = series.t[series.settled & ~series.steady].tolist()
+    assert excluded == [20.5 + 0.5 * k for k in range(8)] + [30.5 + 0.5 * k for k in range(8)]
+    assert follower["steady_rms_tracking_error_m"] == pytest.approx(0.4, abs=1e-12)
+    assert compute_summary(run)["team"]["connectivity_fraction"] == 1.0
+
+
+def test_solver_and_mode_statistics(tiny_run: Path) -> None:
+    agent = compute_summary(load_run(tiny_run))["agents"]["auv1"]
+    # solve_ms = step = 0 … 80.
+    assert agent["solver"] == {
+        "solves": 81,
+        "failures": 9,
+        "median_ms": 40.0,
+        "p99_ms": pytest.approx(79.2, abs=1e-9),
+        "max_ms": 80.0,
+    }
+    assert agent["input_saturation_fraction"] == pytest.approx(8 / 81, abs=1e-15)
+    assert agent["filter_active_fraction"] == pytest.approx(41 / 81, abs=1e-15)
+    assert agent["hold_fraction"] == pytest.approx(3 / 81, abs=1e-15)
+    assert agent["min_obstacle_clearance_m"] == pytest.approx(0.3, abs=1e-12)
+
+
+def test_summary_json_is_plain_and_nan_free(tiny_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = load_run(tiny_run)
+    summary = compute_summary(run)
+    assert set(summary) == {"mission", "team", "agents"}
+    assert summary["mission"]["chain"] == ["auv1", "auv2"]
+
+    # A run with no timing at all: NaN statistics become null, not NaN.
+    run.agents["auv1"]["solve_ms"][:] = math.nan
+    summary = compute_summary(run)
+    assert summary["agents"]["auv1"]["solver"]["median_ms"] is None
+
+    summary["processes"] = {"auv1": {"exit_code": 0}}  # drivers merge in their own keys
+    path = write_summary(tiny_run, summary)
+    text = path.read_text()
+    assert "NaN" not in text
+    loaded = json.loads(text)
+    assert loaded == json.loads(json.dumps(summary))
+    assert list(loaded) == sorted(loaded)
+    assert loaded["processes"]["auv1"]["exit_code"] == 0
+
+    print_summary_table(loaded)
+    printed = capsys.readouterr().out
+    assert "auv2" in printed and "connectivity_fraction" in printed
+
+
+# ---- plots -----------------------------------------------------------------------------------
+
+
+def test_make_plots_writes_the_pngs(tiny_run: Path) -> None:
+    paths = make_plots(load_run(tiny_run), tiny_run / "plots")
+    assert [p.name for p in paths] == [
+        "trajectories_3d.png",
+        "poses.png",
+        "controls.png",
+        "leader_distances.png",
+        "tracking_errors.png",
+    ]
+    for path in paths:
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert path.stat().st_size > 10_000
