@@ -91,8 +91,10 @@ class AuvAgent:
         agent_id: str,
         model: VehicleModel | None = None,
         cbf_slack_nonnegative: bool = True,
+        realtime: bool = False,
     ) -> None:
-        """``cbf_slack_nonnegative=False`` drops s_h ≥ 0 from the OCP: only to show what it guards."""
+        """``cbf_slack_nonnegative=False`` drops s_h ≥ 0 from the OCP: only to show what it guards.
+        ``realtime``: solves are capped in wall time too (see ``NmpcController``)."""
         self.mission = mission
         self.id = agent_id
         self.spec = mission.controller
@@ -104,9 +106,11 @@ class AuvAgent:
         self.n_obstacle_slots = self.spec.max_obstacles
         self.n_vehicle_slots = self.spec.max_heard_vehicles if self.spec.avoid_vehicles else 0
         n_slots = self.n_obstacle_slots + self.n_vehicle_slots
-        self.controller = NmpcController(model, self.spec, self.dt, n_slots, cbf_slack_nonnegative)
+        self.controller = NmpcController(
+            model, self.spec, self.dt, n_slots, cbf_slack_nonnegative, wall_time_caps=realtime
+        )
         self.safety_filter = SafetyFilter(
-            model, self.dt, n_slots, self.spec.cbf_decay, self.spec.force_limit_n, self.spec.torque_limit_nm
+            model, self.dt, n_slots, self.spec.force_limit_n, self.spec.torque_limit_nm
         )
         self.estimator = CurrentEstimator(model, self.dt, enabled=mission.current.estimate)
         self.allocation = ThrusterAllocation()

@@ -52,8 +52,13 @@ class NmpcController:
         dt: float,
         n_slots: int,
         cbf_slack_nonnegative: bool = True,
+        wall_time_caps: bool = False,
     ) -> None:
+        """``wall_time_caps``: cap each solve's wall time (real time, on a vehicle). Off, only the
+        iteration cap applies, so a solve's result never depends on how loaded the machine is:
+        lockstep runs and ``swarm simulate`` stay deterministic."""
         self.spec = spec
+        self.wall_time_caps = wall_time_caps
         self.ocp: TranscribedOcp = transcribe(model, spec, dt, n_slots, cbf_slack_nonnegative)
         self.layout = self.ocp.layout
         self._solvers = {
@@ -76,7 +81,7 @@ class NmpcController:
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "ipopt.max_iter": self.spec.solver_options.max_iterations,
-            "ipopt.max_wall_time": float(time_cap_s),
+            "ipopt.max_wall_time": float(time_cap_s) if self.wall_time_caps else 1e6,
             "ipopt.tol": 1e-6,
             "ipopt.acceptable_tol": 1e-4,
             "ipopt.acceptable_iter": 5,

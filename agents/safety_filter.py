@@ -30,6 +30,12 @@ from agents.model import LINEAR_VELOCITY, N_INPUT, N_STATE, VehicleModel, rotati
 
 BRAKING_TIME_S = 0.5
 """T_b: with h ≥ 0 the vehicle may close a gap g no faster than g / T_b (≈ 1 m/s at 0.5 m)."""
+FILTER_MARGIN_M = 0.02
+"""Added to every sphere's radius: covers the filter's linearization in τ and the difference
+between its one RK4 step and the plant's finer integration (≈ 1e-4 m seen)."""
+FILTER_DECAY = 0.5
+"""γ_f: any value in (0, 1] keeps h ≥ 0 invariant; a loose one leaves the NMPC's own CBF (γ = 0.1)
+to shape the approach, so the filter acts only when the NMPC's input would really break safety."""
 
 
 @contextlib.contextmanager
@@ -61,10 +67,10 @@ class SafetyFilter:
         model: VehicleModel,
         dt: float,
         n_slots: int,
-        decay: float,
         force_limit_n: float,
         torque_limit_nm: float,
         braking_time_s: float = BRAKING_TIME_S,
+        decay: float = FILTER_DECAY,
     ) -> None:
         self.n_slots = n_slots
         self.decay = decay
@@ -80,9 +86,8 @@ class SafetyFilter:
         def barrier(state: ca.SX, obstacle_at: ca.SX) -> ca.SX:
             rel = state[:3] - obstacle_at
             velocity_ned = ca.mtimes(rotation_body_to_ned(state[3:6]), state[LINEAR_VELOCITY])
-            return (
-                ca.sumsqr(rel) - radius**2 + braking_time_s * 2 * ca.dot(rel, velocity_ned - centre_velocity)
-            )
+            closing = 2 * ca.dot(rel, velocity_ned - centre_velocity)
+            return ca.sumsqr(rel) - (radius + FILTER_MARGIN_M) ** 2 + braking_time_s * closing
 
         xi_next = step(xi, tau, current)
         h_now = barrier(xi, centre)

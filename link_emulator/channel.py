@@ -1,27 +1,75 @@
-"""The acoustic channel model, pure and seeded: who hears a transmission, and when.
+"""The acoustic channel, pure and seeded: who hears a transmission, and when.
 
-Acoustic is a broadcast medium: every transmission is offered to every other vehicle, and the
-channel decides per receiver. ``IdealChannel`` is the paper's proximity graph E(t) (eq. 3):
-instant, lossless delivery within d_c, nothing beyond. The same interface serves the
-single-process simulation and the link-emulator process.
+This module owns the channel's behaviour: the range gate, the loss draws, air time and the
+sender's transmit queue, the arrival schedule, and the per-link counters. The link's numbers come
+from ``link_emulator.settings.LinkSettings`` (resolved presets); the link-budget physics of the
+``acoustic`` preset from ``link_emulator.acoustics``. The same object serves the single-process
+simulation and the link-emulator process; it has no clock, network or threads of its own: the
+caller says what time it is.
+
+Acoustic is a broadcast medium: each transmission is offered to every other vehicle, and the
+channel decides per receiver. Per (sender, receiver) pair, in this order:
+
+1. ``sent`` is counted;
+2. a transmission the sender's full transmit queue cannot take is dropped (``dropped_queue``);
+3. beyond d_c it is dropped (``dropped_range``; the paper's proximity graph, eq. 3);
+4. it is lost with probability 1 − (1 − p(d))·(1 − PER(SNR))·(1 − p_GE) (``dropped_loss``): the
+   distance law, the SNR-derived packet error rate (``acoustic`` preset) and the Gilbert-Elliott
+   state of the link, as independent causes, each 0 when not enabled;
+5. otherwise it arrives at t_start + air time + d/c + fixed latency + jitter, where t_start =
+   max(t, the end of the sender's previous transmission) and air time = (8·bytes + header)/R.
+   The air time is per transmission (one broadcast, heard by all), not per receiver.
+
+Time: ``transmit(t, ...)`` offers what is sent at mission time t [s]; ``due(t)`` returns what has
+arrived by t. The caller's times should not go back; a transmission offered late (its t before
+that of an earlier ``due``, as can happen in real-time mode) is still scheduled from its own t,
+and whatever of it is already overdue comes with the next ``due``. In lockstep at step k (time
+t_k) the caller does ``transmit(t_k, ...)`` then ``due(t_k)`` (or ``deliver(..., t=t_k)``): with
+the ideal preset a transmission arrives at t_k and is returned in the same step; one arriving in
+(t_k, t_{k+1}] is returned at step k+1.
+
+Randomness: one ``numpy.random.Generator`` seeded from ``seed``. Every (transmission, receiver)
+pair consumes exactly three uniforms, whether or not it needs them (Gilbert-Elliott transition,
+loss, jitter), taken in sorted sender order, then payload order, then sorted receiver order. The
+outcome therefore depends on the inputs and the seed only, not on dict order, and the same seed
+gives the same draws to the same pair under different link settings (common random numbers).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+import heapq
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
+
+from link_emulator.acoustics import per_from_snr, snr_db
+from link_emulator.settings import LinkSettings, ResolvedLink
+
+TIME_TOLERANCE_S = 1e-9
+"""Arrivals up to this much after the asked time count as due [s]; a transmission waits in the
+sender's queue only if it starts more than this after its send time [s]."""
+
+Payloads = bytes | bytearray | memoryview | Sequence[bytes]
+"""What one sender transmits in one call: one payload, or several sent back to back in order."""
 
 
 @dataclass
 class LinkCounters:
+    """What happened on one directed link "sender->receiver". Every transmission offered on it is
+    counted in ``sent`` and, once decided, in exactly one of delivered / dropped_* (the rest are
+    still in flight)."""
+
     sent: int = 0
     delivered: int = 0
     dropped_range: int = 0
     dropped_loss: int = 0
+    dropped_queue: int = 0
     delay_sum_s: float = 0.0
+    """Sum over delivered packets of arrival − send time [s]."""
     delay_max_s: float = 0.0
+    """Largest arrival − send time of a delivered packet [s]."""
 
     def as_dict(self) -> dict[str, float | int]:
         mean = self.delay_sum_s / self.delivered if self.delivered else 0.0
@@ -30,33 +78,216 @@ class LinkCounters:
             "delivered": self.delivered,
             "dropped_range": self.dropped_range,
             "dropped_loss": self.dropped_loss,
+            "dropped_queue": self.dropped_queue,
             "mean_delay_s": mean,
             "max_delay_s": self.delay_max_s,
         }
 
 
-@dataclass
-class IdealChannel:
-    range_m: float
-    """d_c [m]."""
-    counters: dict[str, LinkCounters] = field(default_factory=dict)
+class AcousticChannel:
+    """The channel between vehicles: ``transmit`` offers, ``due`` delivers (module docstring)."""
 
-    def deliver(
-        self, transmissions: Mapping[str, bytes], positions: Mapping[str, np.ndarray]
-    ) -> dict[str, list[tuple[str, bytes]]]:
-        """Deliveries due now, per receiver, as (sender, payload). ``positions`` are the true
-        positions [m; NED] of every vehicle at the time of transmission."""
-        inbox: dict[str, list[tuple[str, bytes]]] = {receiver: [] for receiver in positions}
-        for sender, payload in transmissions.items():
-            for receiver in positions:
-                if receiver == sender:
-                    continue
-                link = self.counters.setdefault(f"{sender}->{receiver}", LinkCounters())
-                link.sent += 1
-                distance = float(np.linalg.norm(positions[sender] - positions[receiver]))
-                if distance > self.range_m:
-                    link.dropped_range += 1
-                    continue
+    def __init__(self, settings: LinkSettings | None = None, range_m: float = 20.0, seed: int = 0) -> None:
+        """``settings``: the link (None: the ideal preset); ``range_m``: d_c [m]; ``seed``: of the
+        channel's random generator (the mission seed, or one derived from it)."""
+        if not range_m > 0.0:
+            raise ValueError(f"range_m must be positive, got {range_m}")
+        self.settings = settings if settings is not None else LinkSettings()
+        self.link: ResolvedLink = self.settings.resolve()
+        self.range_m = float(range_m)
+        self.seed = seed
+        self.counters: dict[str, LinkCounters] = {}
+        """Per directed link, keyed "sender->receiver"."""
+        self._rng = np.random.default_rng(seed)
+        self._now = -np.inf
+        self._receivers: set[str] = set()
+        self._scheduled: dict[str, list[tuple[float, str, int, float, bytes]]] = {}
+        """Per receiver, a heap of (arrival [s], sender, schedule number, send time [s], payload)."""
+        self._sequence = 0
+        self._busy_until: dict[str, float] = {}
+        """Per sender, when its last accepted transmission leaves the air [s]."""
+        self._waiting: dict[str, deque[float]] = {}
+        """Per sender, start times [s] of accepted transmissions not yet on the air, ascending."""
+        self._bad_state: dict[str, bool] = {}
+        """Per directed link, whether its Gilbert-Elliott chain is in the bad state."""
+
+    # ---- the interface ------------------------------------------------------------------------
+    def transmit(
+        self, t: float, transmissions: Mapping[str, Payloads], positions: Mapping[str, np.ndarray]
+    ) -> None:
+        """Offer what each sender transmits at mission time ``t`` [s] to every other vehicle in
+        ``positions`` (true positions at t [m; NED]). A value of ``transmissions`` is one payload
+        or a sequence of payloads sent back to back."""
+        self._advance(t)
+        points = {vid: np.asarray(p, dtype=float) for vid, p in positions.items()}
+        self._receivers.update(points)
+        receivers = sorted(points)
+        plan: list[tuple[str, list[bytes]]] = []
+        for sender in sorted(transmissions):
+            if sender not in points:
+                raise ValueError(f"sender {sender!r} has no position (positions of: {receivers})")
+            plan.append((sender, _as_payloads(transmissions[sender])))
+        n_pairs = sum(len(payloads) for _, payloads in plan) * (len(receivers) - 1)
+        draws = self._rng.random((n_pairs, 3))
+        row = 0
+        for sender, payloads in plan:
+            for payload in payloads:
+                start, air, accepted = self._enqueue(sender, t, len(payload))
+                for receiver in receivers:
+                    if receiver == sender:
+                        continue
+                    u_state, u_loss, u_jitter = draws[row]
+                    row += 1
+                    key = f"{sender}->{receiver}"
+                    link = self.counters.setdefault(key, LinkCounters())
+                    link.sent += 1
+                    if not accepted:
+                        link.dropped_queue += 1
+                        continue
+                    distance = float(np.linalg.norm(points[sender] - points[receiver]))
+                    if distance > self.range_m:
+                        link.dropped_range += 1
+                        continue
+                    if u_loss < self._loss_probability(key, distance, len(payload), float(u_state)):
+                        link.dropped_loss += 1
+                        continue
+                    arrival = (
+                        start
+                        + air
+                        + self.link.propagation_s(distance)
+                        + self.link.fixed_latency_s
+                        + float(u_jitter) * self.link.jitter_s
+                    )
+                    heap = self._scheduled.setdefault(receiver, [])
+                    heapq.heappush(heap, (arrival, sender, self._sequence, t, payload))
+                    self._sequence += 1
+
+    def due(self, t: float) -> dict[str, list[tuple[str, bytes]]]:
+        """Everything arrived by mission time ``t`` [s] (within ``TIME_TOLERANCE_S``), per receiver
+        as (sender, payload) in order of arrival (ties: sender id, then schedule order). Every
+        receiver ever seen in ``positions`` has an entry, empty if nothing is due."""
+        self._advance(t)
+        inbox: dict[str, list[tuple[str, bytes]]] = {receiver: [] for receiver in sorted(self._receivers)}
+        for receiver, heap in self._scheduled.items():
+            while heap and heap[0][0] <= t + TIME_TOLERANCE_S:
+                arrival, sender, _, sent_at, payload = heapq.heappop(heap)
+                link = self.counters[f"{sender}->{receiver}"]
+                delay = arrival - sent_at
                 link.delivered += 1
+                link.delay_sum_s += delay
+                link.delay_max_s = max(link.delay_max_s, delay)
                 inbox[receiver].append((sender, payload))
         return inbox
+
+    def deliver(
+        self,
+        transmissions: Mapping[str, Payloads],
+        positions: Mapping[str, np.ndarray],
+        t: float | None = None,
+    ) -> dict[str, list[tuple[str, bytes]]]:
+        """``transmit(t, ...)`` then ``due(t)``: one lockstep step. ``t`` [s] may be left out only
+        on a link without delays (the ideal preset), where time does not matter."""
+        if t is None:
+            if self.link.has_delay:
+                raise ValueError(
+                    f"the {self.link.preset!r} link has delays: pass the mission time t [s] to deliver()"
+                )
+            t = max(self._now, 0.0)
+        self.transmit(t, transmissions, positions)
+        return self.due(t)
+
+    # ---- inspection ---------------------------------------------------------------------------
+    def static_loss_probability(self, distance_m: float, payload_bytes: int) -> float:
+        """Loss probability [-] of a packet of ``payload_bytes`` [B] at ``distance_m`` [m] ≤ d_c from
+        the distance law and the SNR (not the Gilbert-Elliott state, which has memory)."""
+        keep = 1.0 - self.link.distance_loss(distance_m, self.range_m)
+        snr = self.link.snr
+        if snr is not None:
+            level = snr_db(
+                distance_m,
+                source_level_db=snr.source_level_db,
+                f_khz=snr.frequency_khz,
+                bandwidth_hz=snr.bandwidth_hz,
+                spreading_factor=snr.spreading_factor,
+                shipping=snr.shipping,
+                wind_m_s=snr.wind_m_s,
+            )
+            bits = self.link.packet_bits(payload_bytes)
+            keep *= 1.0 - per_from_snr(level, bits, snr.bandwidth_hz, self.link.bit_rate_bps)
+        return 1.0 - keep
+
+    def link_summary(self) -> dict[str, dict[str, float | int]]:
+        """Counters of every directed link, by "sender->receiver", in sorted order."""
+        return {key: self.counters[key].as_dict() for key in sorted(self.counters)}
+
+    def totals(self) -> LinkCounters:
+        """The counters of all links added up (``delay_max_s``: the largest)."""
+        total = LinkCounters()
+        for c in self.counters.values():
+            total.sent += c.sent
+            total.delivered += c.delivered
+            total.dropped_range += c.dropped_range
+            total.dropped_loss += c.dropped_loss
+            total.dropped_queue += c.dropped_queue
+            total.delay_sum_s += c.delay_sum_s
+            total.delay_max_s = max(total.delay_max_s, c.delay_max_s)
+        return total
+
+    @property
+    def in_flight(self) -> int:
+        """Deliveries scheduled and not yet returned by ``due``."""
+        return sum(len(heap) for heap in self._scheduled.values())
+
+    # ---- internals ----------------------------------------------------------------------------
+    def _loss_probability(
+        self, link_key: str, distance_m: float, payload_bytes: int, u_state: float
+    ) -> float:
+        """Loss probability [-] of one packet on ``link_key``, after stepping the link's
+        Gilbert-Elliott chain (if enabled) with the uniform ``u_state``: a good link turns bad if
+        u < p_good_to_bad, a bad one good if u < p_bad_to_good."""
+        loss = self.static_loss_probability(distance_m, payload_bytes)
+        ge = self.link.gilbert_elliott
+        if ge is None:
+            return loss
+        bad = self._bad_state.get(link_key, False)
+        bad = (u_state >= ge.p_bad_to_good) if bad else (u_state < ge.p_good_to_bad)
+        self._bad_state[link_key] = bad
+        return 1.0 - (1.0 - loss) * (1.0 - (ge.loss_in_bad if bad else ge.loss_in_good))
+
+    def _advance(self, t: float) -> None:
+        if not np.isfinite(t):
+            raise ValueError(f"time must be finite, got {t}")
+        if t < self._now - TIME_TOLERANCE_S:
+            raise ValueError(
+                f"the channel's clock cannot go back: asked for t = {t} s after t = {self._now} s"
+            )
+        self._now = max(self._now, t)
+
+    def _enqueue(self, sender: str, t: float, n_bytes: int) -> tuple[float, float, bool]:
+        """Place one transmission of ``n_bytes`` [B] in the sender's queue: its start on the air [s],
+        its air time [s], and whether the queue accepted it."""
+        waiting = self._waiting.setdefault(sender, deque())
+        while waiting and waiting[0] <= t + TIME_TOLERANCE_S:
+            waiting.popleft()
+        start = max(t, self._busy_until.get(sender, t))
+        air = self.link.air_time_s(n_bytes)
+        if start > t + TIME_TOLERANCE_S:
+            limit = self.link.tx_queue_limit
+            if limit is not None and len(waiting) >= limit:
+                return start, air, False
+            waiting.append(start)
+        self._busy_until[sender] = start + air
+        return start, air, True
+
+
+def IdealChannel(range_m: float, seed: int = 0) -> AcousticChannel:  # noqa: N802 (the old class's name)
+    """The paper's proximity graph (eq. 3): an ``AcousticChannel`` with the ideal preset."""
+    return AcousticChannel(LinkSettings(preset="ideal"), range_m, seed)
+
+
+def _as_payloads(value: Payloads) -> list[bytes]:
+    if isinstance(value, bytes | bytearray | memoryview):
+        return [bytes(value)]
+    if isinstance(value, str) or not all(isinstance(p, bytes | bytearray | memoryview) for p in value):
+        raise TypeError("a transmission is bytes or a sequence of bytes")
+    return [bytes(p) for p in value]

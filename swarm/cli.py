@@ -105,6 +105,130 @@ def validate(mission_file: Path = typer.Argument(..., help="Mission file (YAML).
     )
 
 
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+MissionOption = typer.Option(..., "--mission", "-m", help="Mission file (YAML).")
+RunIdOption = typer.Option("local", "--run-id", help="Run id: the key-expression prefix swarm/<run-id>/.")
+ConnectOption = typer.Option(
+    DEFAULT_ENDPOINT, "--connect", help="Zenoh router endpoint to connect to (client mode)."
+)
+RealtimeOption = typer.Option(False, "--realtime", help="Wall-clock control loops instead of lockstep.")
+
+
+def _process_context(mission_file: Path, run_id: str, connect: str) -> tuple[Mission, object, object]:
+    from swarm.bus import client_config
+    from swarm.keys import Keys
+
+    mission = _load(mission_file)
+    try:
+        keys = Keys(run_id)
+    except ValueError as exc:
+        console.print(f"[bold red]error:[/] {exc}")
+        raise typer.Exit(code=2) from None
+    return mission, keys, client_config(connect)
+
+
+@app.command()
+def agent(
+    mission_file: Path = MissionOption,
+    agent_id: str = typer.Option(..., "--id", help="Which AUV of the mission this process is."),
+    run_id: str = RunIdOption,
+    connect: str = ConnectOption,
+    realtime: bool = RealtimeOption,
+) -> None:
+    """One AUV: its plant and its NMPC, on the Zenoh network."""
+    from agents.process import run_agent
+
+    mission, keys, bus = _process_context(mission_file, run_id, connect)
+    raise typer.Exit(code=run_agent(mission, agent_id, keys, bus, realtime))
+
+
+@app.command("link-emulator")
+def link_emulator(
+    mission_file: Path = MissionOption,
+    run_id: str = RunIdOption,
+    connect: str = ConnectOption,
+    realtime: bool = RealtimeOption,
+) -> None:
+    """The acoustic channel between agents: range, delay, air time, loss."""
+    from link_emulator.process import run_link_emulator
+
+    mission, keys, bus = _process_context(mission_file, run_id, connect)
+    raise typer.Exit(code=run_link_emulator(mission, keys, bus, realtime))
+
+
+@app.command()
+def coordinator(
+    mission_file: Path = MissionOption,
+    run_id: str = RunIdOption,
+    connect: str = ConnectOption,
+    realtime: bool = RealtimeOption,
+) -> None:
+    """The base computer: mission clock, and AUV1's reference and formation schedule."""
+    from swarm.coordinator import run_coordinator
+
+    mission, keys, bus = _process_context(mission_file, run_id, connect)
+    raise typer.Exit(code=run_coordinator(mission, keys, bus, realtime))
+
+
+@app.command()
+def run(
+    mission_file: Path = typer.Argument(..., help="Mission file (YAML)."),
+    out: Path = typer.Option(Path("runs/run"), "--out", "-o", help="Output directory."),
+    realtime: bool = RealtimeOption,
+    router: str | None = typer.Option(
+        None,
+        "--router",
+        help="Join an existing Zenoh router (tcp/HOST:PORT) instead of hosting one on 127.0.0.1.",
+    ),
+    plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
+) -> None:
+    """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV."""
+    from swarm.run import run_swarm
+
+    mission = _load(mission_file)
+    router = router or mission.network.router
+    dt = mission.timing.control_dt_s
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("t = {task.fields[sim_t]:.1f} / {task.fields[duration]:.1f} s"),
+        TextColumn("real-time factor {task.fields[rtf]:.2f}"),
+        TimeElapsedColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task(
+            f"{mission.name} (processes)",
+            total=mission.n_steps,
+            sim_t=0.0,
+            duration=mission.duration_s,
+            rtf=0.0,
+        )
+
+        def progress(done: int, _total: int, wall_s: float) -> None:
+            bar.update(task, completed=done, sim_t=done * dt, rtf=(done * dt) / max(wall_s, 1e-9))
+
+        outcome = run_swarm(mission, mission_file, out, realtime=realtime, router=router, progress=progress)
+    console.print(
+        f"ran {min(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
+    )
+    failed = {name: code for name, code in outcome.exit_codes.items() if code not in (0, None)}
+    emulator_stats = outcome.stats.get("emulator/emulator", {})
+    extra = {
+        "wall_s": outcome.wall_s,
+        "mode": "realtime" if realtime else "lockstep",
+        "processes": outcome.processes,
+        "exit_codes": outcome.exit_codes,
+        "links": emulator_stats.get("links", {}),
+        "process_stats": outcome.stats,
+    }
+    _finish_run(out, extra, plots=plots)
+    if failed or min(outcome.steps_recorded.values()) < mission.n_steps:
+        console.print(
+            f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {failed}"
+        )
+        raise typer.Exit(code=1)
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()
 

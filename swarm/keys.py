@@ -9,6 +9,7 @@ Every key starts with ``swarm/<run_id>/`` so that two runs on one machine never 
     swarm/<run>/acoustic/rx/<id>        emulator → agent       Delivery: what reached agent <id>
     swarm/<run>/truth/<id>              agent → emulator       Truth: true state (simulation only)
     swarm/<run>/telemetry/<id>          agent → launcher       Telemetry: one time-series row
+    swarm/<run>/stats/<role>/<id>       Stats: a process's counters when it ends
     swarm/<run>/alive/<role>/<id>       liveliness token of every process
 
 An agent subscribes only to its own ``acoustic/rx``, its ``cmd`` and the clock: the emulator is
@@ -61,6 +62,9 @@ class Keys:
 
     def telemetry(self, agent_id: str = "*") -> str:
         return f"{self.prefix}/telemetry/{agent_id}"
+
+    def stats(self, role: str = "*", process_id: str = "*") -> str:
+        return f"{self.prefix}/stats/{role}/{process_id}"
 
     def alive(self, role: str = "*", process_id: str = "*") -> str:
         return f"{self.prefix}/alive/{role}/{process_id}"

@@ -17,6 +17,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from link_emulator.settings import LinkSettings
+
 SCHEMA_VERSION = 1
 RESERVED_IDS = frozenset(
     {"obstacles", "coordinator", "emulator", "link_emulator", "recorder", "world", "router"}
@@ -142,9 +144,11 @@ class Weights(Strict):
 
 class SolverOptions(Strict):
     max_solve_time_s: PositiveFloat = 1.0
-    """Wall-time cap of one solve; past it the step falls back to the shifted previous plan."""
+    """Wall-time cap of one solve in real-time runs; past it the step falls back to the shifted
+    previous plan. Lockstep runs and ``swarm simulate`` cap iterations only, so that their results
+    do not depend on the machine's load."""
     max_iterations: Annotated[int, Field(ge=1)] = 150
-    """IPOPT iteration cap."""
+    """IPOPT iteration cap (every mode)."""
     initial_solve_time_s: PositiveFloat = 30.0
     """Cap of the solve at t = 0, before the mission clock starts (cold start)."""
 
@@ -220,6 +224,13 @@ class MetricsSpec(Strict):
     """Steady windows exclude times when the reference lies within r_ob + r_rb + this of an obstacle."""
 
 
+class NetworkSpec(Strict):
+    """Where the run's Zenoh network is. By default ``swarm run`` hosts a router on 127.0.0.1."""
+
+    router: str | None = None
+    """Join this existing Zenoh router (``tcp/HOST:PORT``) instead of hosting one on loopback."""
+
+
 class Mission(Strict):
     version: Literal[1]
     """Schema version of this file."""
@@ -239,6 +250,9 @@ class Mission(Strict):
     sensing_range_m: PositiveFloat = 15.0
     """Obstacles farther than this from a vehicle are not sensed by it [m]."""
     metrics: MetricsSpec = MetricsSpec()
+    link: LinkSettings = LinkSettings()
+    """The acoustic channel between vehicles (``link_emulator.settings``)."""
+    network: NetworkSpec = NetworkSpec()
 
     @field_validator("version", "seed", mode="before")
     @classmethod

@@ -19,7 +19,7 @@ import numpy as np
 from agents.agent import AuvAgent, Decision, sense_obstacles
 from agents.model import INPUT_NAMES, STATE_NAMES, VehicleModel
 from agents.plant import Plant
-from link_emulator.channel import IdealChannel
+from link_emulator.channel import AcousticChannel
 from swarm import wire
 from swarm.mission import Mission
 from swarm.results import TimeSeriesWriter
@@ -101,7 +101,7 @@ def simulate(
         )
         for index, agent_id in enumerate(order)
     }
-    channel = IdealChannel(mission.communication_range_m)
+    channel = AcousticChannel(mission.link, mission.communication_range_m, mission.seed)
     n_steps = mission.n_steps if steps is None else min(steps, mission.n_steps)
     started = time.perf_counter()
     with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
@@ -111,7 +111,8 @@ def simulate(
             transmissions = {
                 agent_id: wire.encode(agents[agent_id].transmit(k, t, states[agent_id])) for agent_id in order
             }
-            inbox = channel.deliver(transmissions, {agent_id: states[agent_id][:3] for agent_id in order})
+            channel.transmit(t, transmissions, {agent_id: states[agent_id][:3] for agent_id in order})
+            inbox = channel.due(t)
             if k == 0:
                 inbox[mission.head].append((COORDINATOR_ID, wire.encode(command_for(mission, k, t))))
             world = obstacles_at(mission, t)

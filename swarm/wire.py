@@ -13,6 +13,17 @@ Kinds:
   [m; NED, rad; m/s, rad/s].
 - ``command`` (coordinator → chain head): AUV1's reference and the formation schedule, as the
   mission's own segment types (validated by the same pydantic models as the mission file).
+
+Runtime kinds (the multi-process runtime's clock and bookkeeping):
+- ``tick`` (coordinator → all): step k may start at mission time t; ``commands`` counts the
+  commands sent to the head so far (the head waits until it holds that many); ``stop`` ends the run.
+- ``truth`` (agent → emulator): the sender's true state ξ at t (simulation only: the channel
+  needs true positions; no agent ever subscribes to it).
+- ``delivery`` (emulator → one agent): the acoustic messages that reached ``receiver`` by t, as
+  ``[sender, payload]`` pairs, in arrival order. One per agent per step, possibly empty.
+- ``done`` (agent → coordinator): the sender finished step k.
+- ``telemetry`` (agent → launcher): one time-series row (``swarm.results.AGENT_COLUMNS``).
+- ``stats`` (any process → launcher, at its end): its counters (link counters, drops, misses).
 """
 
 from __future__ import annotations
@@ -74,7 +85,66 @@ class Command:
     kind: str = "command"
 
 
+@dataclass(frozen=True)
+class Tick:
+    sender: str
+    step: int
+    t: float
+    commands: int = 0
+    stop: bool = False
+    kind: str = "tick"
+
+
+@dataclass(frozen=True)
+class Truth:
+    sender: str
+    step: int
+    t: float
+    state: tuple[float, ...]
+    kind: str = "truth"
+
+
+@dataclass(frozen=True)
+class Delivery:
+    sender: str
+    step: int
+    t: float
+    receiver: str
+    items: tuple[tuple[str, bytes], ...]
+    kind: str = "delivery"
+
+
+@dataclass(frozen=True)
+class Done:
+    sender: str
+    step: int
+    t: float
+    kind: str = "done"
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    sender: str
+    step: int
+    t: float
+    row: dict[str, float | str]
+    kind: str = "telemetry"
+
+
+@dataclass(frozen=True)
+class Stats:
+    sender: str
+    step: int
+    t: float
+    stats: dict[str, Any]
+    """Counters a process reports when it ends: numbers, short strings, nested maps (depth ≤ 3)."""
+    kind: str = "stats"
+
+
 Message = Broadcast | Command
+RuntimeMessage = Broadcast | Command | Tick | Truth | Delivery | Done | Telemetry | Stats
+MAX_DELIVERY_ITEMS = 256
+MAX_TELEMETRY_FIELDS = 128
 
 
 class _Segments(BaseModel):
@@ -83,7 +153,7 @@ class _Segments(BaseModel):
     formation: list[FormationSegment]
 
 
-def encode(message: Message) -> bytes:
+def encode(message: RuntimeMessage) -> bytes:
     header = {
         "v": SCHEMA_VERSION,
         "kind": message.kind,
@@ -96,11 +166,26 @@ def encode(message: Message) -> bytes:
             "state": list(message.state),
             "formation": {k: [list(e.a), list(e.rate), e.t_eval] for k, e in message.formation.items()},
         }
-    else:
+    elif isinstance(message, Command):
         body = {
             "reference": [s.model_dump() for s in message.reference],
             "formation": [s.model_dump() for s in message.formation],
         }
+    elif isinstance(message, Tick):
+        body = {"commands": message.commands, "stop": message.stop}
+    elif isinstance(message, Truth):
+        body = {"state": list(message.state)}
+    elif isinstance(message, Delivery):
+        body = {
+            "receiver": message.receiver,
+            "items": [[sender, payload] for sender, payload in message.items],
+        }
+    elif isinstance(message, Done):
+        body = {}
+    elif isinstance(message, Stats):
+        body = {"stats": message.stats}
+    else:
+        body = {"row": dict(message.row)}
     return msgpack.packb({**header, **body}, use_bin_type=True)
 
 
@@ -125,7 +210,19 @@ def _identifier(value: Any, name: str) -> str:
     return value
 
 
-def decode(payload: bytes) -> Message:
+def _fields(data: dict, kind: str, body: set[str]) -> None:
+    expected = {"v", "kind", "sender", "step", "t"} | body
+    if set(data) != expected:
+        raise WireError(f"{kind} fields {sorted(data)}, expected {sorted(expected)}")
+
+
+def _count(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise WireError(f"{name}: expected a non-negative integer")
+    return value
+
+
+def decode(payload: bytes) -> RuntimeMessage:
     """Parse and validate one message; raise WireError if it is not a valid one."""
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise WireError("payload is not bytes")
@@ -142,9 +239,7 @@ def decode(payload: bytes) -> Message:
         raise WireError(f"schema version {data.get('v')!r}, expected {SCHEMA_VERSION}")
     kind = data.get("kind")
     sender = _identifier(data.get("sender"), "sender")
-    step = data.get("step")
-    if isinstance(step, bool) or not isinstance(step, int) or step < 0:
-        raise WireError("step: expected a non-negative integer")
+    step = _count(data.get("step"), "step")
     t = _float(data.get("t"), "t")
     if kind == "broadcast":
         expected = {"v", "kind", "sender", "step", "t", "state", "formation"}
@@ -178,4 +273,62 @@ def decode(payload: bytes) -> Message:
         if not segments.reference:
             raise WireError("command: empty reference")
         return Command(sender, step, t, tuple(segments.reference), tuple(segments.formation))
+    if kind == "tick":
+        _fields(data, kind, {"commands", "stop"})
+        if not isinstance(data["stop"], bool):
+            raise WireError("stop: expected a boolean")
+        return Tick(sender, step, t, _count(data["commands"], "commands"), data["stop"])
+    if kind == "truth":
+        _fields(data, kind, {"state"})
+        return Truth(sender, step, t, _floats(data["state"], 12, "state"))
+    if kind == "delivery":
+        _fields(data, kind, {"receiver", "items"})
+        receiver = _identifier(data["receiver"], "receiver")
+        items_raw = data["items"]
+        if not isinstance(items_raw, list) or len(items_raw) > MAX_DELIVERY_ITEMS:
+            raise WireError(f"items: expected a list of at most {MAX_DELIVERY_ITEMS}")
+        items = []
+        for i, item in enumerate(items_raw):
+            if not isinstance(item, list) or len(item) != 2 or not isinstance(item[1], bytes):
+                raise WireError(f"items[{i}]: expected [sender, payload bytes]")
+            items.append((_identifier(item[0], f"items[{i}].sender"), item[1]))
+        return Delivery(sender, step, t, receiver, tuple(items))
+    if kind == "done":
+        _fields(data, kind, set())
+        return Done(sender, step, t)
+    if kind == "telemetry":
+        _fields(data, kind, {"row"})
+        row_raw = data["row"]
+        if not isinstance(row_raw, dict) or len(row_raw) > MAX_TELEMETRY_FIELDS:
+            raise WireError("row: expected a map of at most 128 fields")
+        row: dict[str, float | str] = {}
+        for key, value in row_raw.items():
+            if not isinstance(key, str) or len(key) > 64:
+                raise WireError("row: keys must be short strings")
+            if isinstance(value, str) and len(value) <= 128:
+                row[key] = value
+            elif isinstance(value, int | float) and not isinstance(value, bool):
+                row[key] = float(value)  # NaN allowed: e.g. no leader message age for the head
+            else:
+                raise WireError(f"row[{key}]: expected a number or a short string")
+        return Telemetry(sender, step, t, row)
+    if kind == "stats":
+        _fields(data, kind, {"stats"})
+        return Stats(sender, step, t, _stats_tree(data["stats"], depth=3))
     raise WireError(f"unknown kind {kind!r}")
+
+
+def _stats_tree(value: Any, depth: int) -> dict[str, Any]:
+    if not isinstance(value, dict) or len(value) > 1024 or depth <= 0:
+        raise WireError("stats: expected a map (at most 1024 entries, depth 3)")
+    tree: dict[str, Any] = {}
+    for key, item in value.items():
+        if not isinstance(key, str) or len(key) > 128:
+            raise WireError("stats: keys must be short strings")
+        if isinstance(item, dict):
+            tree[key] = _stats_tree(item, depth - 1)
+        elif isinstance(item, bool | int | float | str | type(None)):
+            tree[key] = item
+        else:
+            raise WireError(f"stats[{key}]: unsupported value")
+    return tree

@@ -166,7 +166,7 @@ BAD_PAYLOADS: list[tuple[str, bytes, str]] = [
     ("version_0", edited("broadcast", v=0), "schema version 0"),
     ("version_string", edited("broadcast", v="1"), "schema version '1'"),
     ("version_missing", edited("broadcast", v=...), "schema version None"),
-    ("unknown_kind", edited("broadcast", kind="telemetry"), "unknown kind 'telemetry'"),
+    ("unknown_kind", edited("broadcast", kind="gossip"), "unknown kind 'gossip'"),
     ("kind_missing", edited("broadcast", kind=...), "unknown kind None"),
     ("missing_state", edited("broadcast", state=...), "broadcast fields"),
     ("missing_formation", edited("broadcast", formation=...), "broadcast fields"),
@@ -364,3 +364,44 @@ def test_any_valid_broadcast_round_trips(
     decoded = decode(encode(message))
     assert decoded == message
     assert [v.hex() for v in decoded.state] == [v.hex() for v in state]
+
+
+def test_runtime_messages_round_trip() -> None:
+    from swarm.wire import Delivery, Done, Telemetry, Tick, Truth
+
+    inner = encode(make_broadcast())
+    messages = [
+        Tick("coordinator", 7, 0.7, commands=1, stop=False),
+        Truth("auv2", 7, 0.7, tuple(float(i) for i in range(12))),
+        Delivery("emulator", 7, 0.7, "auv3", (("auv2", inner), ("auv1", inner))),
+        Done("auv2", 7, 0.7),
+        Telemetry("auv2", 7, 0.7, {"x": 1.5, "status": "Solve_Succeeded", "leader_msg_age_s": float("nan")}),
+    ]
+    for message in messages:
+        decoded = decode(encode(message))
+        assert type(decoded) is type(message)
+        assert decoded.step == 7 and decoded.sender == message.sender
+    delivery = decode(encode(messages[2]))
+    assert delivery.items[0] == ("auv2", inner) and decode(delivery.items[1][1]) == make_broadcast()
+    telemetry = decode(encode(messages[4]))
+    assert telemetry.row["status"] == "Solve_Succeeded" and math.isnan(telemetry.row["leader_msg_age_s"])
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        {"kind": "tick", "commands": -1, "stop": False},
+        {"kind": "tick", "commands": 0, "stop": "no"},
+        {"kind": "truth", "state": [0.0] * 11},
+        {"kind": "delivery", "receiver": "auv2", "items": [["auv1", "not-bytes"]]},
+        {"kind": "delivery", "receiver": "Bad Id", "items": []},
+        {"kind": "telemetry", "row": {"x": [1, 2]}},
+        {"kind": "done", "extra": 1},
+    ],
+)
+def test_runtime_messages_rejected(payload: dict) -> None:
+    import msgpack
+
+    data = {"v": 1, "sender": "auv2", "step": 1, "t": 0.1, **payload}
+    with pytest.raises(WireError):
+        decode(msgpack.packb(data, use_bin_type=True))

@@ -1,0 +1,145 @@
+"""One AUV as an OS process on the Zenoh network (``swarm agent``).
+
+Owns the vehicle's plant (the truth simulation) and its ``AuvAgent``. Each control step, on the
+coordinator's tick: publish the true state (simulation only) and the acoustic broadcast, read
+what the link emulator delivered, decide, integrate the plant, publish telemetry and ``done``.
+
+Lockstep: the step waits for its delivery, so a run is deterministic. Real time: the step runs
+on every tick with whatever has arrived; a tick that comes while the vehicle is still computing
+is a deadline miss, and the plant keeps the last input meanwhile (a busy computer does not stop
+the thrusters), so the plant stays on the mission clock.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from agents.agent import AuvAgent, sense_obstacles
+from agents.model import VehicleModel
+from agents.plant import Plant
+from swarm import wire
+from swarm.bus import BusConfig
+from swarm.keys import Keys
+from swarm.mission import Mission
+from swarm.node import Node, Stopped
+from swarm.simulate import telemetry_row
+from swarm.world import obstacles_at, ocean_current_for
+
+STEP_TIMEOUT_S = 120.0
+"""Lockstep: how long an agent waits for a tick or a delivery before it gives up."""
+
+
+def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realtime: bool = False) -> int:
+    order = mission.chain_order()
+    if agent_id not in order:
+        print(f"agent: no agent {agent_id!r} in mission {mission.name!r} ({order})", file=sys.stderr)
+        return 2
+    model = VehicleModel()
+    agent = AuvAgent(mission, agent_id, model, realtime=realtime)
+    spec = mission.vehicle(agent_id)
+    dt = mission.timing.control_dt_s
+    plant = Plant(
+        model,
+        np.concatenate([spec.initial_pose, spec.initial_velocity]),
+        dt,
+        mission.timing.plant_dt_s,
+        ocean_current_for(mission, order.index(agent_id)),
+    )
+    deadline_misses = 0
+    with Node("agent", agent_id, keys, bus) as node:
+        node.subscribe(keys.tick)
+        node.subscribe(keys.rx(agent_id))
+        node.subscribe(keys.command(agent_id))
+        node.announce()
+        ticks: list[wire.Tick] = []
+        deliveries: dict[int, wire.Delivery] = {}
+        commands: list[wire.Command] = []
+        commands_received = 0
+        last_tau = np.zeros(6)
+        next_step = 0
+
+        def pump(timeout_s: float) -> bool:
+            got = node.next_message(timeout_s)
+            if got is None:
+                return False
+            key, message = got
+            if isinstance(message, wire.Tick) and key == keys.tick:
+                ticks.append(message)
+            elif isinstance(message, wire.Delivery) and message.receiver == agent_id:
+                deliveries[message.step] = message
+            elif isinstance(message, wire.Command):
+                nonlocal commands_received
+                commands.append(message)
+                commands_received += 1
+            else:
+                node.count_dropped("unexpected kind on key")
+            return True
+
+        try:
+            while True:
+                while not ticks:
+                    if not pump(STEP_TIMEOUT_S) and not realtime:
+                        raise Stopped(f"agent {agent_id}: no tick for {STEP_TIMEOUT_S} s")
+                if realtime and len(ticks) > 1:
+                    deadline_misses += len(ticks) - 1
+                    ticks = ticks[-1:]
+                tick = ticks.pop(0)
+                if tick.stop:
+                    break
+                if tick.step < next_step:
+                    continue  # a repeated or stale tick
+                while next_step < tick.step:  # real time: steps missed while computing
+                    plant.make_step(last_tau)
+                    next_step += 1
+                k, t = tick.step, tick.t
+                state = plant.state.copy()
+                node.put(keys.truth(agent_id), wire.Truth(agent_id, k, t, tuple(state.tolist())))
+                node.put(keys.tx(agent_id), agent.transmit(k, t, state))
+                if not realtime:
+                    while k not in deliveries or commands_received < (tick.commands if agent.is_head else 0):
+                        if not pump(STEP_TIMEOUT_S):
+                            raise Stopped(f"agent {agent_id}: no delivery for step {k}")
+                else:
+                    while pump(0.0):
+                        pass
+                messages: list[wire.Message] = []
+                for step in sorted(s for s in deliveries if s <= k):
+                    for _sender, payload in deliveries.pop(step).items:
+                        try:
+                            decoded = wire.decode(payload)
+                        except wire.WireError:
+                            node.count_dropped("invalid acoustic payload")
+                            continue
+                        if isinstance(decoded, wire.Broadcast):
+                            messages.append(decoded)
+                        else:
+                            node.count_dropped("not a broadcast")
+                messages.extend(commands)
+                commands.clear()
+                agent.receive(messages)
+                started = time.monotonic()
+                sensed = sense_obstacles(obstacles_at(mission, t), state[:3], mission.sensing_range_m)
+                decision = agent.act(k, t, state, sensed)
+                plant.make_step(decision.tau)
+                last_tau = decision.tau
+                if realtime and time.monotonic() - started > dt:
+                    deadline_misses += 1
+                row = telemetry_row(k, t, state, decision, plant, decision.leader_message_age_s)
+                node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
+                node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
+                next_step = k + 1
+        except Stopped as reason:
+            print(f"agent {agent_id}: stopping: {reason}", file=sys.stderr)
+        stats = {
+            "deadline_misses": deadline_misses,
+            "messages_ignored": agent.messages_ignored,
+            "dropped": dict(node.dropped),
+            "solver_failures": agent.controller.failures,
+            "steps": next_step,
+        }
+        node.put(keys.stats("agent", agent_id), wire.Stats(agent_id, next_step, next_step * dt, stats))
+        time.sleep(0.2)  # let the last puts leave before the session closes
+    return 0

@@ -1,0 +1,102 @@
+"""The link emulator as an OS process (``swarm link-emulator``): the only path between agents.
+
+It takes every acoustic transmission (``acoustic/tx/<id>``) and the senders' true positions
+(``truth/<id>``), lets ``link_emulator.channel`` decide for every other agent whether and when it
+arrives, and publishes each agent's deliveries on ``acoustic/rx/<id>`` once per step. In lockstep
+it waits, at step k, for every agent's transmission and true state of step k; in real time it
+works on every tick with what has arrived. A transmission whose payload is not a valid broadcast
+from the agent its key names is dropped and counted.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from link_emulator.channel import AcousticChannel
+from swarm import wire
+from swarm.bus import BusConfig
+from swarm.keys import Keys
+from swarm.mission import Mission
+from swarm.node import Node, Stopped
+
+EMULATOR_ID = "emulator"
+STEP_TIMEOUT_S = 120.0
+
+
+def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bool = False) -> int:
+    agents = mission.chain_order()
+    channel = AcousticChannel(mission.link, mission.communication_range_m, mission.seed)
+    transmissions: dict[int, dict[str, bytes]] = {}
+    truths: dict[int, dict[str, np.ndarray]] = {}
+    latest_positions: dict[str, np.ndarray] = {}
+    tx_times: dict[int, float] = {}
+    with Node("emulator", EMULATOR_ID, keys, bus) as node:
+        node.subscribe(keys.tick)
+        node.subscribe(keys.tx())
+        node.subscribe(keys.truth())
+        node.announce()
+        ticks: list[wire.Tick] = []
+
+        def pump(timeout_s: float) -> bool:
+            got = node.next_message(timeout_s)
+            if got is None:
+                return False
+            key, message = got
+            source = Keys.last_chunk(key)
+            if isinstance(message, wire.Tick) and key == keys.tick:
+                ticks.append(message)
+            elif isinstance(message, wire.Broadcast) and key == keys.tx(source):
+                if source not in agents or message.sender != source:
+                    node.count_dropped("broadcast from an unknown or forged sender")
+                else:
+                    transmissions.setdefault(message.step, {})[source] = wire.encode(message)
+                    tx_times[message.step] = message.t
+            elif isinstance(message, wire.Truth) and key == keys.truth(source) and source in agents:
+                truths.setdefault(message.step, {})[source] = np.asarray(message.state)
+                latest_positions[source] = np.asarray(message.state[:3])
+            else:
+                node.count_dropped("unexpected message")
+            return True
+
+        def complete(step: int) -> bool:
+            return len(transmissions.get(step, {})) == len(agents) and len(truths.get(step, {})) == len(
+                agents
+            )
+
+        try:
+            while True:
+                while not ticks:
+                    if not pump(STEP_TIMEOUT_S) and not realtime:
+                        raise Stopped(f"emulator: no tick for {STEP_TIMEOUT_S} s")
+                tick = ticks.pop(0)
+                if tick.stop:
+                    break
+                if not realtime:
+                    while not complete(tick.step):
+                        if not pump(STEP_TIMEOUT_S):
+                            raise Stopped(f"emulator: step {tick.step} never completed")
+                else:
+                    while pump(0.0):
+                        pass
+                for step in sorted(s for s in transmissions if s <= tick.step):
+                    positions = {**latest_positions, **{a: s[:3] for a, s in truths.get(step, {}).items()}}
+                    sent = transmissions.pop(step)
+                    channel.transmit(
+                        tx_times.pop(step, tick.t), {a: sent[a] for a in agents if a in sent}, positions
+                    )
+                    truths.pop(step, None)
+                due = channel.due(tick.t)
+                for receiver in agents:
+                    items = tuple(due.get(receiver, []))
+                    node.put(
+                        keys.rx(receiver), wire.Delivery(EMULATOR_ID, tick.step, tick.t, receiver, items)
+                    )
+        except Stopped as reason:
+            print(f"emulator: stopping: {reason}", file=sys.stderr)
+        stats = {"links": channel.link_summary(), "dropped": dict(node.dropped)}
+        node.put(keys.stats("emulator", EMULATOR_ID), wire.Stats(EMULATOR_ID, 0, 0.0, stats))
+        time.sleep(0.2)
+    return 0

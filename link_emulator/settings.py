@@ -1,0 +1,299 @@
+"""The link settings: which acoustic link the channel emulates, as a mission-file section.
+
+This module owns the schema of the ``link`` section of a mission (``LinkSettings``, with its
+nested ``GilbertElliott``), the three presets, and their resolution into the effective numbers the
+channel uses (``LinkSettings.resolve() -> ResolvedLink``).
+
+How a preset and explicit fields combine: every preset-dependent field defaults to ``None``,
+which means "the preset's value" (the table ``PRESETS``); a field given explicitly overrides the
+preset. So ``{preset: modem, jitter_s: 0}`` is the modem with its jitter switched off, and
+``{preset: ideal, fixed_latency_s: 0.5}`` is an instant, lossless link with half a second of
+latency. A field left at ``None`` stays ``None`` in a model dump, so a dumped mission reloads to
+the same link. The SNR fields (``frequency_khz`` … ``bandwidth_hz``) are used only by the
+``acoustic`` preset; setting one under another preset is rejected rather than silently ignored.
+
+All times [s], distances [m], rates [bit/s], levels [dB] as documented per field.
+
+Deliberately not modelled (equivalently: a perfect MAC and a single-path channel): collisions
+between simultaneous transmissions, half-duplex blanking of a transmitting receiver, multipath
+and Doppler. Loss models stand in for their effect on delivery.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegativeFloat = Annotated[float, Field(ge=0)]
+
+Preset = Literal["ideal", "modem", "acoustic"]
+
+_CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+# Not swarm.mission.Strict: swarm.mission imports this module, so importing it back would be a cycle.
+
+
+class GilbertElliott(BaseModel):
+    """Two-state (good/bad) Markov loss per directed link, stepped once per packet offered on it
+    within range (Gilbert 1960; Elliott 1963). It models bursts of loss (a vehicle's hull or a
+    thruster wake shadowing the link for a while) that independent losses cannot.
+
+    The defaults are illustrative, not measured: bursts of 1/p_bad_to_good = 4 packets on average
+    (0.4 s at the 10 Hz broadcast rate), the link bad p_gb/(p_gb + p_bg) ≈ 3.8 % of packets.
+    """
+
+    model_config = _CONFIG
+
+    p_good_to_bad: Probability = 0.01
+    """Probability per packet of going from the good to the bad state [-]."""
+    p_bad_to_good: Probability = 0.25
+    """Probability per packet of going from the bad to the good state [-]; mean burst 1/this packets."""
+    loss_in_bad: Probability = 1.0
+    """Loss probability of a packet sent in the bad state [-] (1: the classic Gilbert model)."""
+    loss_in_good: Probability = 0.0
+    """Loss probability of a packet sent in the good state [-]."""
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's proximity graph E(t) (eq. 3): instant, lossless within d_c, nothing beyond.
+    "ideal": {
+        "sound_speed_m_s": None,
+        "bit_rate_bps": None,
+        "header_bits": 0,
+        "fixed_latency_s": 0.0,
+        "jitter_s": 0.0,
+        "loss_at_range": 0.0,
+        "loss_exponent": 2.0,
+        "tx_queue_limit": None,
+    },
+    # A medium-range acoustic modem of the 9-34 kHz class (e.g. Teledyne Benthos ATM-900 series,
+    # up to 15 360 bit/s; EvoLogics S2C 18/34, up to 13.9 kbit/s, by their makers' figures): a
+    # mid-setting 9600 bit/s, reached in benign channels only. Loss rises to 20 % at d_c: a
+    # modelling choice in the range reported for short shallow-water links, not a measurement.
+    "modem": {
+        "sound_speed_m_s": 1500.0,
+        "bit_rate_bps": 9600.0,
+        "header_bits": 512,
+        "fixed_latency_s": 0.1,
+        "jitter_s": 0.05,
+        "loss_at_range": 0.2,
+        "loss_exponent": 2.0,
+        "tx_queue_limit": 1,
+    },
+    # The same modem, its loss from a link budget (SNR) instead of the distance law.
+    "acoustic": {
+        "sound_speed_m_s": 1500.0,
+        "bit_rate_bps": 9600.0,
+        "header_bits": 512,
+        "fixed_latency_s": 0.1,
+        "jitter_s": 0.05,
+        "loss_at_range": 0.0,
+        "loss_exponent": 2.0,
+        "tx_queue_limit": 1,
+        "frequency_khz": 26.0,
+        "source_level_db": 170.0,
+        "spreading_factor": 1.5,
+        "wind_m_s": 5.0,
+        "shipping": 0.5,
+        "bandwidth_hz": 16000.0,
+        "per_curve": "bpsk_uncoded",
+    },
+}
+"""Preset → effective value of every preset-dependent field (reasons in ``LinkSettings``)."""
+
+_SNR_FIELDS = (
+    "frequency_khz",
+    "source_level_db",
+    "spreading_factor",
+    "wind_m_s",
+    "shipping",
+    "bandwidth_hz",
+    "per_curve",
+)
+
+
+@dataclass(frozen=True)
+class SnrModel:
+    """Effective link-budget numbers of the ``acoustic`` preset (see ``link_emulator.acoustics``)."""
+
+    frequency_khz: float
+    source_level_db: float
+    spreading_factor: float
+    wind_m_s: float
+    shipping: float
+    bandwidth_hz: float
+    per_curve: Literal["bpsk_uncoded"]
+
+
+@dataclass(frozen=True)
+class ResolvedLink:
+    """The effective numbers of a link: a preset with the explicit fields applied. ``None`` for
+    ``sound_speed_m_s`` means instant propagation, for ``bit_rate_bps`` no air time, for
+    ``tx_queue_limit`` an unbounded transmit queue, for ``snr`` no SNR-derived loss."""
+
+    preset: Preset
+    sound_speed_m_s: float | None
+    bit_rate_bps: float | None
+    header_bits: int
+    fixed_latency_s: float
+    jitter_s: float
+    loss_at_range: float
+    loss_exponent: float
+    tx_queue_limit: int | None
+    gilbert_elliott: GilbertElliott | None
+    snr: SnrModel | None
+
+    @property
+    def has_delay(self) -> bool:
+        """Whether any packet can arrive later than it was sent."""
+        return (
+            self.sound_speed_m_s is not None
+            or self.bit_rate_bps is not None
+            or self.fixed_latency_s > 0.0
+            or self.jitter_s > 0.0
+        )
+
+    def packet_bits(self, payload_bytes: int) -> int:
+        """Bits on the air for a payload of ``payload_bytes`` [B]: payload plus framing [bit]."""
+        return 8 * payload_bytes + self.header_bits
+
+    def air_time_s(self, payload_bytes: int) -> float:
+        """Time the transmitter is busy sending one packet [s]; 0 without a bit rate."""
+        if self.bit_rate_bps is None:
+            return 0.0
+        return self.packet_bits(payload_bytes) / self.bit_rate_bps
+
+    def propagation_s(self, distance_m: float) -> float:
+        """Acoustic travel time over ``distance_m`` [s]; 0 with instant propagation."""
+        if self.sound_speed_m_s is None:
+            return 0.0
+        return distance_m / self.sound_speed_m_s
+
+    def distance_loss(self, distance_m: float, range_m: float) -> float:
+        """p(d) = loss_at_range·(d/d_c)^loss_exponent, for 0 ≤ d ≤ d_c [-]."""
+        if self.loss_at_range == 0.0:
+            return 0.0
+        return min(1.0, self.loss_at_range * (distance_m / range_m) ** self.loss_exponent)
+
+
+class LinkSettings(BaseModel):
+    """The acoustic link between vehicles (mission section ``link``). ``None`` on a field means
+    "the preset's value" (``PRESETS``); an explicit value overrides the preset."""
+
+    model_config = _CONFIG
+
+    preset: Preset = "ideal"
+    """``ideal``: the paper's proximity graph (eq. 3), instant and lossless within d_c, nothing
+    beyond; the default, so a mission without a ``link`` section runs the paper's assumption.
+    ``modem``: a 9600 bit/s acoustic modem with framing, latency, jitter, a bounded transmit queue
+    and a loss rising with distance. ``acoustic``: the same modem, its packet error rate from the
+    SNR of a link budget (Thorp absorption, practical spreading, Wenz/Stojanovic noise)."""
+
+    # ---- timing ---------------------------------------------------------------------------
+    sound_speed_m_s: PositiveFloat | None = None
+    """Speed of sound c [m/s]; the propagation delay is d/c. None → preset's: ideal instant;
+    modem/acoustic 1500, a nominal sea-water value (1450-1540 over usual temperature, salinity
+    and depth; the spread changes a 20 m delay by under 1 ms)."""
+    bit_rate_bps: PositiveFloat | None = None
+    """Gross bit rate R [bit/s]; air time = (8·payload + header_bits)/R. None → preset's: ideal no
+    air time; modem/acoustic 9600 (see ``PRESETS``). A 174-B state broadcast then takes ~0.2 s on the
+    air and a 424-B one with two formation entries ~0.4 s: more than the 0.1 s control step."""
+    header_bits: Annotated[int, Field(ge=0)] | None = None
+    """Framing overhead per packet [bit]: acquisition preamble, header, CRC. None → preset's:
+    ideal 0; modem/acoustic 512 (≈ 53 ms at 9600 bit/s, the order of a modem's preamble)."""
+    fixed_latency_s: NonNegativeFloat | None = None
+    """Constant per-packet delay on top of air and travel time [s]: modem processing, serial
+    interface, decoding. None → preset's: ideal 0; modem/acoustic 0.1 (commercial modems add tens
+    to a few hundred milliseconds)."""
+    jitter_s: NonNegativeFloat | None = None
+    """Extra delay drawn uniformly in [0, jitter_s] per packet and receiver [s]. None → preset's:
+    ideal 0; modem/acoustic 0.05 (half the fixed latency: processing times vary). Jitter larger
+    than the spacing of a sender's packets can reorder them; agents drop out-of-order messages."""
+    tx_queue_limit: Annotated[int, Field(ge=0)] | None = None
+    """How many packets may wait behind the one on the air [packets]; a newer one offered to a full
+    queue is dropped at the sender (``dropped_queue``). 0: send only when idle. None → preset's:
+    ideal unbounded (no air time, never waits); modem/acoustic 1, a one-packet transmit buffer.
+    Bounded because the broadcasts exceed 9600 bit/s at the 10 Hz control rate: an unbounded
+    queue would grow the delay by every step's excess, without limit."""
+
+    # ---- loss -----------------------------------------------------------------------------
+    loss_at_range: Probability | None = None
+    """Loss probability at d = d_c [-]; p(d) = loss_at_range·(d/d_c)^loss_exponent for d ≤ d_c.
+    None → preset's: ideal 0; modem 0.2 (a link at the edge of its range loses one packet in
+    five: a modelling choice, not a measurement); acoustic 0 (its loss comes from the SNR; an
+    explicit value adds this law as an independent loss)."""
+    loss_exponent: PositiveFloat | None = None
+    """Exponent of the distance law p(d) [-]. None → preset's: 2 (the loss grows with the square
+    of distance, as the received power falls; p(d_c/2) = p(d_c)/4)."""
+    gilbert_elliott: GilbertElliott | None = None
+    """Bursty loss per directed link, independent of (and combined with) the other loss laws;
+    None: off under every preset (burst statistics are site-specific: opt in with numbers)."""
+
+    # ---- link budget (acoustic preset only) -------------------------------------------------
+    frequency_khz: PositiveFloat | None = None
+    """Carrier (band-centre) frequency f [kHz]. None → 26, the centre of an 18-34 kHz band."""
+    source_level_db: float | None = None
+    """Source level SL [dB re 1 µPa @ 1 m]. None → 170, at the low end of what medium-range
+    modems can be set to (roughly 160-185). With the other defaults the SNR is ≈ 70 dB at 20 m
+    and a 174-B packet's PER passes 50 % near 4.5 km (≈ 3e-5 at 4 km): at the paper's d_c = 20 m
+    the budget leaves PER ≈ 0 and the range gate decides."""
+    spreading_factor: Annotated[float, Field(ge=1.0, le=2.0)] | None = None
+    """k in TL = 10·k·log10(d) [-]: 1 cylindrical, 2 spherical. None → 1.5, "practical spreading"
+    (Stojanovic 2007)."""
+    wind_m_s: NonNegativeFloat | None = None
+    """Wind speed w at the surface, for the wind-driven noise [m/s]. None → 5, a moderate breeze."""
+    shipping: Probability | None = None
+    """Shipping activity s, 0 (none) to 1 (heavy) [-]. None → 0.5, moderate (Stojanovic's example)."""
+    bandwidth_hz: PositiveFloat | None = None
+    """Receiver bandwidth B [Hz]; noise power = N(f)·B. None → 16 000, the 18-34 kHz band."""
+    per_curve: Literal["bpsk_uncoded"] | None = None
+    """Packet error rate from SNR. ``bpsk_uncoded``: BER = ½·erfc(√(Eb/N0)) with
+    Eb/N0 = SNR·B/R, PER = 1 − (1 − BER)^bits over payload and header bits. None → bpsk_uncoded."""
+
+    @model_validator(mode="after")
+    def _snr_fields_need_acoustic(self) -> LinkSettings:
+        if self.preset != "acoustic":
+            given = [name for name in _SNR_FIELDS if getattr(self, name) is not None]
+            if given:
+                raise ValueError(
+                    f"{given} are used only by the 'acoustic' preset (this link's preset is "
+                    f"{self.preset!r}): set preset: acoustic, or remove them"
+                )
+        return self
+
+    def _value(self, name: str) -> Any:
+        explicit = getattr(self, name)
+        return PRESETS[self.preset][name] if explicit is None else explicit
+
+    def resolve(self) -> ResolvedLink:
+        """The effective numbers: the preset's, each replaced by the explicit field if given."""
+        snr = None
+        if self.preset == "acoustic":
+            snr = SnrModel(
+                frequency_khz=float(self._value("frequency_khz")),
+                source_level_db=float(self._value("source_level_db")),
+                spreading_factor=float(self._value("spreading_factor")),
+                wind_m_s=float(self._value("wind_m_s")),
+                shipping=float(self._value("shipping")),
+                bandwidth_hz=float(self._value("bandwidth_hz")),
+                per_curve=self._value("per_curve"),
+            )
+        sound_speed = self._value("sound_speed_m_s")
+        bit_rate = self._value("bit_rate_bps")
+        queue = self._value("tx_queue_limit")
+        return ResolvedLink(
+            preset=self.preset,
+            sound_speed_m_s=None if sound_speed is None else float(sound_speed),
+            bit_rate_bps=None if bit_rate is None else float(bit_rate),
+            header_bits=int(self._value("header_bits")),
+            fixed_latency_s=float(self._value("fixed_latency_s")),
+            jitter_s=float(self._value("jitter_s")),
+            loss_at_range=float(self._value("loss_at_range")),
+            loss_exponent=float(self._value("loss_exponent")),
+            tx_queue_limit=None if queue is None else int(queue),
+            gilbert_elliott=self.gilbert_elliott,
+            snr=snr,
+        )

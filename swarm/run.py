@@ -1,0 +1,198 @@
+"""The launcher (``swarm run``): start every process of a run, watch it, stop it, keep its results.
+
+It hosts the run's Zenoh router (a router-mode session on 127.0.0.1, unless ``--router`` names an
+existing network to join), starts the coordinator, the link emulator and one process per AUV as
+fresh OS processes (never forked with a session open), writes the agents' telemetry to the time
+series as it arrives, and when the coordinator is done collects every process's counters, stops
+whatever is still running (SIGTERM, then SIGKILL, by pid) and writes the summary.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from swarm import wire
+from swarm.bus import BusConfig, client_config, free_loopback_port, open_session, router_config
+from swarm.keys import Keys
+from swarm.mission import Mission
+from swarm.results import TimeSeriesWriter
+from swarm.world import obstacles_at
+
+STOP_GRACE_S = 10.0
+DRAIN_TIMEOUT_S = 30.0
+
+Progress = Callable[[int, int, float], None]
+
+
+@dataclass
+class RunOutcome:
+    out_dir: Path
+    steps_recorded: dict[str, int]
+    processes: dict[str, int]
+    """role → OS pid."""
+    exit_codes: dict[str, int | None]
+    stats: dict[str, dict] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def new_run_id() -> str:
+    return uuid.uuid4().hex[:12]
+
+
+def _spawn(argv: list[str], log_path: Path) -> subprocess.Popen:
+    log = open(log_path, "wb")  # noqa: SIM115 - handed to the child, closed when it ends
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def process_commands(
+    mission_path: Path, mission: Mission, run_id: str, endpoint: str, realtime: bool
+) -> dict[str, list[str]]:
+    """The command line of every process of the run, by role name (same flags as typed by hand)."""
+    base = [sys.executable, "-m", "swarm.cli"]
+    common = ["--mission", str(mission_path), "--run-id", run_id, "--connect", endpoint]
+    if realtime:
+        common.append("--realtime")
+    commands = {
+        "coordinator": [*base, "coordinator", *common],
+        "link_emulator": [*base, "link-emulator", *common],
+    }
+    for agent_id in mission.chain_order():
+        commands[agent_id] = [*base, "agent", "--id", agent_id, *common]
+    return commands
+
+
+def run_swarm(
+    mission: Mission,
+    mission_path: Path,
+    out_dir: Path,
+    realtime: bool = False,
+    router: str | None = None,
+    progress: Progress | None = None,
+) -> RunOutcome:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "logs").mkdir(exist_ok=True)
+    (out_dir / "mission.yaml").write_bytes(mission_path.read_bytes())
+    run_id = new_run_id()
+    keys = Keys(run_id)
+    if router is None:
+        port = free_loopback_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        bus: BusConfig = router_config(port)
+    else:
+        endpoint = router
+        bus = client_config(router)
+    order = mission.chain_order()
+    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    session: zenoh.Session = open_session(bus)
+    subscribers = [
+        session.declare_subscriber(
+            keys.telemetry(), lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
+        ),
+        session.declare_subscriber(
+            f"{keys.prefix}/stats/**", lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
+        ),
+    ]
+    children: dict[str, subprocess.Popen] = {}
+    recorded = {agent_id: 0 for agent_id in order}
+    stats: dict[str, dict] = {}
+    dropped = 0
+    started = time.perf_counter()
+
+    def drain(writer: TimeSeriesWriter, timeout_s: float) -> None:
+        nonlocal dropped
+        try:
+            key, payload = inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return
+        try:
+            message = wire.decode(payload)
+        except wire.WireError:
+            dropped += 1
+            return
+        if (
+            isinstance(message, wire.Telemetry)
+            and message.sender in recorded
+            and key == keys.telemetry(message.sender)
+        ):
+            if message.step != recorded[message.sender]:
+                dropped += 1  # out of order or repeated: the time series stays one row per step
+                return
+            writer.add_agent_row(message.sender, message.row)
+            if message.sender == order[0]:
+                world = obstacles_at(mission, message.t)
+                writer.add_obstacle_row(message.step, message.t, [(ob.position, ob.radius) for ob in world])
+            recorded[message.sender] += 1
+            if progress is not None:
+                progress(min(recorded.values()), mission.n_steps, time.perf_counter() - started)
+        elif isinstance(message, wire.Stats):
+            role = key.split("/")[-2]
+            stats[f"{role}/{message.sender}"] = message.stats
+        else:
+            dropped += 1
+
+    try:
+        with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
+            for name, argv in process_commands(mission_path, mission, run_id, endpoint, realtime).items():
+                children[name] = _spawn(argv, out_dir / "logs" / f"{name}.log")
+            coordinator = children["coordinator"]
+            while coordinator.poll() is None:
+                drain(writer, 0.1)
+                crashed = [n for n, p in children.items() if p.poll() not in (None, 0)]
+                if crashed:
+                    print(
+                        f"run: process(es) {crashed} exited with an error; see {out_dir}/logs/",
+                        file=sys.stderr,
+                    )
+                    break
+            deadline = time.monotonic() + DRAIN_TIMEOUT_S
+            expected_stats = len(children)
+            while time.monotonic() < deadline and (
+                min(recorded.values()) < mission.n_steps or len(stats) < expected_stats
+            ):
+                if all(p.poll() is not None for p in children.values()) and inbox.empty():
+                    break
+                drain(writer, 0.1)
+            while not inbox.empty():
+                drain(writer, 0.0)
+    finally:
+        exit_codes = _stop_all(children)
+        for sub in subscribers:
+            sub.undeclare()
+        session.close()
+    if dropped:
+        stats["launcher"] = {"dropped": dropped}
+    return RunOutcome(
+        out_dir=out_dir,
+        steps_recorded=recorded,
+        processes={name: proc.pid for name, proc in children.items()},
+        exit_codes=exit_codes,
+        stats=stats,
+        wall_s=time.perf_counter() - started,
+    )
+
+
+def _stop_all(children: dict[str, subprocess.Popen]) -> dict[str, int | None]:
+    """SIGTERM every child still running, then SIGKILL what has not ended after a grace period."""
+    for proc in children.values():
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_S
+    for proc in children.values():
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return {name: proc.returncode for name, proc in children.items()}
