@@ -106,17 +106,43 @@ class AuvAgent:
         self.n_obstacle_slots = self.spec.max_obstacles
         self.n_vehicle_slots = self.spec.max_heard_vehicles if self.spec.avoid_vehicles else 0
         n_slots = self.n_obstacle_slots + self.n_vehicle_slots
-        self.controller = NmpcController(
-            model, self.spec, self.dt, n_slots, cbf_slack_nonnegative, wall_time_caps=realtime
-        )
-        self.safety_filter = SafetyFilter(
-            model, self.dt, n_slots, self.spec.force_limit_n, self.spec.torque_limit_nm
-        )
-        self.estimator = CurrentEstimator(model, self.dt, enabled=mission.current.estimate)
+        self._build = (model, n_slots, cbf_slack_nonnegative, realtime)
+        self._controller: NmpcController | None = None
+        self._safety_filter: SafetyFilter | None = None
+        self._estimator: CurrentEstimator | None = None
         self.allocation = ThrusterAllocation()
         self.knowledge = Knowledge()
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         self.messages_ignored = 0
+
+    def prepare(self) -> None:
+        """Build the solver, the filter and the estimator (seconds of CasADi work). Done on first
+        use otherwise; a process calls it before it announces itself ready."""
+        if self._controller is not None:
+            return
+        model, n_slots, cbf_slack_nonnegative, realtime = self._build
+        self._controller = NmpcController(
+            model, self.spec, self.dt, n_slots, cbf_slack_nonnegative, wall_time_caps=realtime
+        )
+        self._safety_filter = SafetyFilter(
+            model, self.dt, n_slots, self.spec.force_limit_n, self.spec.torque_limit_nm
+        )
+        self._estimator = CurrentEstimator(model, self.dt, enabled=self.mission.current.estimate)
+
+    @property
+    def controller(self) -> NmpcController:
+        self.prepare()
+        return self._controller
+
+    @property
+    def safety_filter(self) -> SafetyFilter:
+        self.prepare()
+        return self._safety_filter
+
+    @property
+    def estimator(self) -> CurrentEstimator:
+        self.prepare()
+        return self._estimator
 
     @property
     def is_head(self) -> bool:

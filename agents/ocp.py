@@ -14,7 +14,7 @@ and d_c, and one sphere per CBF slot (predicted centres along the horizon, r_rb 
     s.t. ξ_0 = ξ_fb,  ξ_{m+1} = F(ξ_m, τ_m, v_c),  ξ ∈ X,  τ ∈ U
          (1 − α)·V(ξ_m) + s_v,m − V(ξ_{m+1}) ≥ 0,               s_v ≥ 0      (CLF)
          B_j(ξ_{m+1}) − s_h,j,m·(1 − γ)·B_j(ξ_m) ≥ 0,          s_h ≥ 0      (CBF, relaxed decay)
-         ‖p_{m+1} − p_L,m+1‖² ≤ d_c² + s_c,m,                   s_c ≥ 0      (range, followers)
+         ‖p_{m+1} − p_L,m+1‖² ≤ (d_c − margin)² + s_c,m,        s_c ≥ 0      (range, followers)
 
 The range constraint is written with an exact (linear) penalty on its slack, so that it holds
 whenever it can be met and the problem stays solvable when a leader is momentarily out of range.
@@ -249,7 +249,8 @@ def transcribe(
             b_next = stage.cbf(x_next[:3], c_next, radii[j])
             g_cbf.append(active[j] * (b_next - s_h[m, j] * (1 - gamma) * b_m))
             objective += wts.cbf_slack * (s_h[m, j] - 1) ** 2
-        g_range.append(range_active * (ca.sumsqr(x_next[:3] - leader_pos[:, m + 1]) - range_m**2 - s_c[m]))
+        kept_range = range_m - spec.range_margin_m
+        g_range.append(range_active * (ca.sumsqr(x_next[:3] - leader_pos[:, m + 1]) - kept_range**2 - s_c[m]))
         objective += wts.range_slack * s_c[m]
 
     constraints = ca.vertcat(*g_eq, *g_clf, *g_cbf, *g_range)

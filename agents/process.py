@@ -39,6 +39,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         return 2
     model = VehicleModel()
     agent = AuvAgent(mission, agent_id, model, realtime=realtime)
+    agent.prepare()
     spec = mission.vehicle(agent_id)
     dt = mission.timing.control_dt_s
     plant = Plant(

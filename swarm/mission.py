@@ -195,6 +195,9 @@ class ControllerSpec(Strict):
     solver_options: SolverOptions = SolverOptions()
     safety_filter: bool = True
     """Guard every applied input with a one-step CBF filter (a small QP)."""
+    range_margin_m: NonNegativeFloat = 0.5
+    """The OCP keeps followers within d_c − this of their predicted leader: the leader's motion
+    that a prediction misses within a step must not break the link."""
     leader_timeout_s: PositiveFloat = 10.0
     """A follower predicts its leader from the last message for this long, then holds position."""
     vehicle_prediction_limit_s: PositiveFloat = 5.0

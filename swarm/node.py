@@ -43,9 +43,13 @@ class Node:
 
     # ---- lifecycle -----------------------------------------------------------------------------
     def __enter__(self) -> Node:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, self._on_signal)
+        if threading.current_thread() is threading.main_thread():  # tests run nodes in threads
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, self._on_signal)
         return self
+
+    def request_stop(self) -> None:
+        self._stop.set()
 
     def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         self.close()

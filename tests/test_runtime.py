@@ -1,0 +1,253 @@
+"""The networked runtime over real Zenoh sessions on loopback (multicast scouting off).
+
+- the link emulator's rules (range, delay, per-receiver broadcast), run in a thread and driven
+  by a test session through an in-process router;
+- the relay of formation vectors down a chain of four, through the emulator;
+- whole runs as separate OS processes: the ideal link in lockstep reproduces ``swarm simulate``
+  to 1e-6 m, and two lockstep runs are identical.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from agents.agent import AuvAgent
+from link_emulator.process import EMULATOR_ID, run_link_emulator
+from swarm import wire
+from swarm.bus import client_config, free_loopback_port, open_session, router_config
+from swarm.keys import Keys
+from swarm.mission import Mission, load_mission, mission_from_dict
+from swarm.results import load_run
+from swarm.run import run_swarm
+from swarm.simulate import command_for, simulate
+
+PAPER = Path("mission_files/paper.yaml")
+
+
+def chain_mission(positions: list[list[float]], link: dict | None = None, duration_s: float = 5.0) -> Mission:
+    ids = [f"auv{i + 1}" for i in range(len(positions))]
+    team = [
+        {"id": agent_id, "initial_pose": [*p, 0, 0, 0], **({"leader": ids[i - 1]} if i else {})}
+        for i, (agent_id, p) in enumerate(zip(ids, positions, strict=True))
+    ]
+    return mission_from_dict(
+        {
+            "version": 1,
+            "name": "chain",
+            "duration_s": duration_s,
+            "team": team,
+            "reference": [
+                {
+                    "start_s": 0,
+                    "end_s": duration_s,
+                    "pose": {"a": [0, 0, 2, 0, 0, 0], "b": [0.5, 0, 0, 0, 0, 0]},
+                }
+            ],
+            "formation": [
+                {
+                    "start_s": 0,
+                    "end_s": duration_s,
+                    "vectors": {
+                        agent_id: {"a": [-3, float(i), 0, 0, 0, 0], "b": [0, 0.1, 0, 0, 0, 0]}
+                        for i, agent_id in enumerate(ids[1:])
+                    },
+                }
+            ],
+            **({"link": link} if link else {}),
+        }
+    )
+
+
+class Harness:
+    """A router, the link emulator in a thread, and a test session that plays the agents."""
+
+    def __init__(self, mission: Mission, run_id: str) -> None:
+        self.mission = mission
+        self.keys = Keys(run_id)
+        port = free_loopback_port()
+        self.router = open_session(router_config(port))
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.deliveries: dict[tuple[str, int], wire.Delivery] = {}
+        self.stats: dict = {}
+        self.session = open_session(client_config(self.endpoint))
+        self.subs = [
+            self.session.declare_subscriber(self.keys.rx(), self._on_delivery),
+            self.session.declare_subscriber(self.keys.stats(), self._on_stats),
+        ]
+        self.thread = threading.Thread(
+            target=run_link_emulator, args=(mission, self.keys, client_config(self.endpoint)), daemon=True
+        )
+        self.thread.start()
+        self._wait_for_emulator()
+
+    def _on_delivery(self, sample) -> None:  # noqa: ANN001 - zenoh.Sample
+        message = wire.decode(sample.payload.to_bytes())
+        self.deliveries[(message.receiver, message.step)] = message
+
+    def _on_stats(self, sample) -> None:  # noqa: ANN001
+        self.stats = wire.decode(sample.payload.to_bytes()).stats
+
+    def _wait_for_emulator(self) -> None:
+        deadline = time.monotonic() + 10
+        key = self.keys.alive("emulator", EMULATOR_ID)
+        while time.monotonic() < deadline:
+            if any(r.ok for r in self.session.liveliness().get(key)):
+                return
+            time.sleep(0.02)
+        raise AssertionError("the emulator never announced itself")
+
+    def step(
+        self, k: int, broadcasts: dict[str, wire.Broadcast], positions: dict[str, np.ndarray]
+    ) -> dict[str, wire.Delivery]:
+        t = k * self.mission.timing.control_dt_s
+        for agent_id, message in broadcasts.items():
+            state = np.zeros(12)
+            state[:3] = positions[agent_id]
+            self.session.put(self.keys.truth(agent_id), wire.encode(wire.Truth(agent_id, k, t, tuple(state))))
+            self.session.put(self.keys.tx(agent_id), wire.encode(message))
+        self.session.put(self.keys.tick, wire.encode(wire.Tick("coordinator", k, t, 1)))
+        deadline = time.monotonic() + 10
+        agents = self.mission.chain_order()
+        while time.monotonic() < deadline:
+            if all((a, k) in self.deliveries for a in agents):
+                return {a: self.deliveries[(a, k)] for a in agents}
+            time.sleep(0.005)
+        raise AssertionError(f"no deliveries for step {k}")
+
+    def close(self) -> None:
+        self.session.put(self.keys.tick, wire.encode(wire.Tick("coordinator", 10**6, 1e5, stop=True)))
+        self.thread.join(timeout=10)
+        assert not self.thread.is_alive(), "the emulator did not stop on the stop tick"
+        for sub in self.subs:
+            sub.undeclare()
+        self.session.close()
+        self.router.close()
+
+
+@contextmanager
+def harness(mission: Mission, run_id: str) -> Iterator[Harness]:
+    h = Harness(mission, run_id)
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+def plain_broadcast(agent_id: str, k: int, t: float, position: np.ndarray) -> wire.Broadcast:
+    state = np.zeros(12)
+    state[:3] = position
+    return wire.Broadcast(agent_id, k, t, tuple(state))
+
+
+def test_emulator_delivers_to_every_vehicle_in_range_and_none_beyond() -> None:
+    positions = {"auv1": np.zeros(3), "auv2": np.array([12.0, 0, 0]), "auv3": np.array([34.0, 0, 0])}
+    mission = chain_mission([list(p) for p in positions.values()])
+    with harness(mission, "range") as h:
+        got = h.step(0, {a: plain_broadcast(a, 0, 0.0, p) for a, p in positions.items()}, positions)
+    senders = {a: sorted(s for s, _ in d.items) for a, d in got.items()}
+    # d(1,2) = 12 m and d(2,3) = 22 m, d(1,3) = 34 m, with d_c = 20 m.
+    assert senders == {"auv1": ["auv2"], "auv2": ["auv1"], "auv3": []}
+    links = h.stats["links"]
+    assert links["auv1->auv2"]["delivered"] == 1 and links["auv2->auv3"]["dropped_range"] == 1
+    assert links["auv1->auv3"]["dropped_range"] == 1 and links["auv3->auv1"]["delivered"] == 0
+
+
+def test_emulator_delays_by_propagation_and_air_time() -> None:
+    positions = {"auv1": np.zeros(3), "auv2": np.array([15.0, 0, 0])}
+    link = {"preset": "modem", "jitter_s": 0.0, "loss_at_range": 0.0}
+    mission = chain_mission([list(p) for p in positions.values()], link=link)
+    resolved = mission.link.resolve()
+    first_payload = wire.encode(plain_broadcast("auv1", 0, 0.0, positions["auv1"]))
+    expected_delay = (
+        resolved.air_time_s(len(first_payload)) + 15.0 / resolved.sound_speed_m_s + resolved.fixed_latency_s
+    )
+    assert expected_delay > 0.1  # longer than a control step: the test sees the delay in steps
+    arrival_step = None
+    with harness(mission, "delay") as h:
+        for k in range(12):
+            t = k * 0.1
+            got = h.step(k, {a: plain_broadcast(a, k, t, p) for a, p in positions.items()}, positions)
+            steps_heard = [
+                wire.decode(payload).step for sender, payload in got["auv2"].items if sender == "auv1"
+            ]
+            if 0 in steps_heard and arrival_step is None:
+                arrival_step = k
+    # Delivered at the first step whose time is at or after its arrival, not before.
+    assert arrival_step == int(np.ceil(expected_delay / 0.1 - 1e-9))
+    link_stats = h.stats["links"]["auv1->auv2"]
+    assert link_stats["delivered"] >= 1
+    assert link_stats["mean_delay_s"] >= 15.0 / 1500.0 + resolved.fixed_latency_s
+    assert link_stats["max_delay_s"] >= expected_delay - 1e-9
+
+
+def test_formation_vectors_relay_down_a_chain_of_four() -> None:
+    positions = [[0.0, 0, 2], [-3.0, 0, 2], [-6.0, 1, 2], [-9.0, 3, 2]]
+    mission = chain_mission(positions)
+    agents = {a: AuvAgent(mission, a) for a in mission.chain_order()}
+    agents["auv1"].receive([command_for(mission, 0, 0.0)])
+    pos = {a: np.array(p) for a, p in zip(mission.chain_order(), positions, strict=True)}
+    first_known: dict[str, int] = {}
+    with harness(mission, "relay") as h:
+        for k in range(5):
+            t = k * 0.1
+            broadcasts = {a: agents[a].transmit(k, t, np.concatenate([pos[a], np.zeros(9)])) for a in agents}
+            got = h.step(k, broadcasts, pos)
+            for a, delivery in got.items():
+                agents[a].receive(wire.decode(payload) for _, payload in delivery.items)
+                leader = agents[a].knowledge.leader
+                if leader is not None and a in leader.formation and a not in first_known:
+                    first_known[a] = k
+                    expected, _, _ = mission.formation_at(a, t)
+                    np.testing.assert_allclose(leader.formation[a].value(t), expected, atol=1e-12)
+    # One hop per step: AUV2 hears its vector at step 0, AUV3 at step 1, AUV4 at step 2.
+    assert first_known == {"auv2": 0, "auv3": 1, "auv4": 2}
+    # Formation information comes from the leader only: AUV4 hears AUV3 and AUV2 but takes only AUV3's.
+    assert agents["auv4"].knowledge.leader.sender == "auv3"
+    assert set(agents["auv4"].knowledge.heard) == {"auv1", "auv2", "auv3"}
+
+
+STATE_COLUMNS = ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
+
+
+@pytest.fixture(scope="module")
+def short_paper(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    data = yaml.safe_load(PAPER.read_text())
+    data["duration_s"] = 1.5
+    data["name"] = "paper_short"
+    path = tmp_path_factory.mktemp("missions") / "paper_short.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def test_ideal_lockstep_run_reproduces_simulate_and_is_deterministic(
+    short_paper: Path, tmp_path: Path
+) -> None:
+    mission = load_mission(short_paper)
+    simulate(mission, tmp_path / "simulate", mission_path=short_paper)
+    first = run_swarm(mission, short_paper, tmp_path / "run1")
+    second = run_swarm(mission, short_paper, tmp_path / "run2")
+    for outcome in (first, second):
+        assert all(code == 0 for code in outcome.exit_codes.values()), outcome.exit_codes
+        assert outcome.steps_recorded == {a: mission.n_steps for a in mission.chain_order()}
+        pids = set(outcome.processes.values())
+        assert len(pids) == len(outcome.processes) >= 5
+    reference = load_run(tmp_path / "simulate").agents
+    runs = [load_run(tmp_path / "run1").agents, load_run(tmp_path / "run2").agents]
+    for agent_id in mission.chain_order():
+        for column in STATE_COLUMNS:
+            np.testing.assert_allclose(
+                runs[0][agent_id][column], reference[agent_id][column], rtol=0, atol=1e-6
+            )
+        for column in (*STATE_COLUMNS, "tau_X", "tau_Y", "tau_Z", "tau_K", "tau_M", "tau_N", "s_v"):
+            np.testing.assert_array_equal(runs[0][agent_id][column], runs[1][agent_id][column])
+        np.testing.assert_array_equal(runs[0][agent_id]["status"], runs[1][agent_id]["status"])
+    links = first.stats["emulator/emulator"]["links"]
+    assert links["auv1->auv2"]["delivered"] == mission.n_steps
