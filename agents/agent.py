@@ -25,7 +25,7 @@ from agents.ocp import OcpParameters
 from agents.plant import ThrusterAllocation
 from agents.safety_filter import SafetyFilter
 from swarm.mission import Mission, formation_at, reference_at
-from swarm.wire import Broadcast, Command, FormationEntry, Message
+from swarm.wire import Broadcast, Command, FormationEntry, Message, pack_plan
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,17 @@ def sense_obstacles(
         if gap <= sensing_range_m:
             seen.append((gap, ob))
     return [ob for _, ob in sorted(seen, key=lambda item: item[0])]
+
+
+def _follow_plan(msg: Broadcast, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions [m; NED] and velocities [m/s; NED] at ``times`` along a transmitted plan,
+    linear between its points and continued at its last segment's velocity beyond its end."""
+    points = msg.plan_positions()
+    plan_times = msg.t + msg.plan_dt * np.arange(len(points))
+    segment_velocity = np.diff(points, axis=0) / msg.plan_dt
+    index = np.clip(np.searchsorted(plan_times, times, side="right") - 1, 0, len(points) - 2)
+    positions = points[index] + segment_velocity[index] * (times - plan_times[index])[:, None]
+    return positions, segment_velocity[index]
 
 
 @dataclass
@@ -113,6 +124,8 @@ class AuvAgent:
         self.allocation = ThrusterAllocation()
         self.knowledge = Knowledge()
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_plan: tuple[float, np.ndarray] | None = None
+        """(time [s], planned positions [m; NED] (N+1, 3)) of the last controller step."""
         self.messages_ignored = 0
 
     def prepare(self) -> None:
@@ -149,12 +162,30 @@ class AuvAgent:
         return self.leader_id is None
 
     # ---- communication ---------------------------------------------------------------------
+    def transmits_at(self, step: int) -> bool:
+        period = self.spec.broadcast_period_s
+        if period is None:
+            return True
+        return step % max(1, round(period / self.dt)) == 0
+
     def transmit(self, step: int, t: float, state: np.ndarray) -> Broadcast:
-        """The acoustic broadcast at step k: own state and the formation vectors for those below.
+        """The acoustic broadcast at step k: own state and the formation vectors for those below
+        (and, with ``leader_prediction: plan``, the predicted path of the last plan).
 
         Sent before this step's deliveries are read, so a relayed vector is one hop older at
         each level of the chain, as on a real relay."""
-        return Broadcast(self.id, step, t, tuple(float(v) for v in state), self._relayed_formation(t))
+        plan, plan_dt = b"", 0.0
+        if self.spec.leader_prediction == "plan" and self._last_plan is not None:
+            plan_t, positions = self._last_plan
+            stride = max(1, self.horizon // (self.spec.plan_points - 1))
+            # Re-based to now: the plan made at plan_t, from its point nearest t onwards.
+            start = min(len(positions) - 1, max(0, round((t - plan_t) / self.dt)))
+            points = positions[start::stride][: self.spec.plan_points]
+            if len(points) >= 2:
+                plan, plan_dt = pack_plan(points, np.asarray(state[:3])), stride * self.dt
+        return Broadcast(
+            self.id, step, t, tuple(float(v) for v in state), self._relayed_formation(t), plan, plan_dt
+        )
 
     def _relayed_formation(self, t: float) -> dict[str, FormationEntry]:
         if self.is_head:
@@ -230,6 +261,7 @@ class AuvAgent:
         if not np.all(np.isfinite(tau)):
             tau = np.zeros(6)
         self._previous = (xi_fb.copy(), self.allocation.saturate(tau)[0])
+        self._last_plan = (t, plan.planned_states[:, :3].copy())
         return Decision(
             tau=tau,
             target=target[0].copy(),
@@ -285,10 +317,13 @@ class AuvAgent:
             target[:, 5] = self._unwrap_yaw(target[:, 5], xi_fb[5])
             leader_positions = np.tile(leader_state[:3], (self.horizon + 1, 1))
             return target, leader_positions, "track", age
-        # Constant-velocity prediction of the leader from its message time.
+        # Constant-velocity prediction of the leader from its message time, or its own plan.
         leader_velocity_ned = body_to_ned(leader_state[3:6]) @ leader_state[6:9]
         elapsed = times - leader_msg.t
         leader_positions = leader_state[:3] + np.outer(elapsed, leader_velocity_ned)
+        velocities = np.tile(leader_velocity_ned, (self.horizon + 1, 1))
+        if self.spec.leader_prediction == "plan" and leader_msg.plan:
+            leader_positions, velocities = _follow_plan(leader_msg, times)
         leader_attitude = np.tile(leader_state[3:6], (self.horizon + 1, 1))
         leader_attitude[:, 2] += elapsed * leader_state[11]
         formation = np.array([entry.value(tk) for tk in times])

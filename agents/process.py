@@ -97,8 +97,12 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     next_step += 1
                 k, t = tick.step, tick.t
                 state = plant.state.copy()
-                node.put(keys.truth(agent_id), wire.Truth(agent_id, k, t, tuple(state.tolist())))
-                node.put(keys.tx(agent_id), agent.transmit(k, t, state))
+                transmitting = agent.transmits_at(k)
+                if transmitting:
+                    node.put(keys.tx(agent_id), agent.transmit(k, t, state))
+                node.put(
+                    keys.truth(agent_id), wire.Truth(agent_id, k, t, tuple(state.tolist()), transmitting)
+                )
                 if not realtime:
                     while k not in deliveries or commands_received < (tick.commands if agent.is_head else 0):
                         if not pump(STEP_TIMEOUT_S):

@@ -31,6 +31,7 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
     channel = AcousticChannel(mission.link, mission.communication_range_m, mission.seed)
     transmissions: dict[int, dict[str, bytes]] = {}
     truths: dict[int, dict[str, np.ndarray]] = {}
+    expected_tx: dict[int, set[str]] = {}
     latest_positions: dict[str, np.ndarray] = {}
     tx_times: dict[int, float] = {}
     with Node("emulator", EMULATOR_ID, keys, bus) as node:
@@ -56,14 +57,17 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                     tx_times[message.step] = message.t
             elif isinstance(message, wire.Truth) and key == keys.truth(source) and source in agents:
                 truths.setdefault(message.step, {})[source] = np.asarray(message.state)
+                if message.transmitted:
+                    expected_tx.setdefault(message.step, set()).add(source)
                 latest_positions[source] = np.asarray(message.state[:3])
             else:
                 node.count_dropped("unexpected message")
             return True
 
         def complete(step: int) -> bool:
-            return len(transmissions.get(step, {})) == len(agents) and len(truths.get(step, {})) == len(
-                agents
+            # Every agent's true state, and the transmission of every agent whose state says it sent one.
+            return len(truths.get(step, {})) == len(agents) and expected_tx.get(step, set()) <= set(
+                transmissions.get(step, {})
             )
 
         try:
@@ -81,13 +85,14 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 else:
                     while pump(0.0):
                         pass
-                for step in sorted(s for s in transmissions if s <= tick.step):
-                    positions = {**latest_positions, **{a: s[:3] for a, s in truths.get(step, {}).items()}}
-                    sent = transmissions.pop(step)
-                    channel.transmit(
-                        tx_times.pop(step, tick.t), {a: sent[a] for a in agents if a in sent}, positions
-                    )
-                    truths.pop(step, None)
+                for step in sorted(s for s in set(transmissions) | set(truths) if s <= tick.step):
+                    step_truths = truths.pop(step, {})
+                    expected_tx.pop(step, None)
+                    sent = transmissions.pop(step, {})
+                    if sent:
+                        positions = {**latest_positions, **{a: s[:3] for a, s in step_truths.items()}}
+                        ordered = {a: sent[a] for a in agents if a in sent}
+                        channel.transmit(tx_times.pop(step, tick.t), ordered, positions)
                 due = channel.due(tick.t)
                 for receiver in agents:
                     items = tuple(due.get(receiver, []))

@@ -30,7 +30,7 @@ Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
 
-Preset = Literal["ideal", "modem", "acoustic"]
+Preset = Literal["ideal", "propagation", "modem", "acoustic"]
 
 _CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 # Not swarm.mission.Strict: swarm.mission imports this module, so importing it back would be a cycle.
@@ -61,6 +61,18 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The paper's proximity graph E(t) (eq. 3): instant, lossless within d_c, nothing beyond.
     "ideal": {
         "sound_speed_m_s": None,
+        "bit_rate_bps": None,
+        "header_bits": 0,
+        "fixed_latency_s": 0.0,
+        "jitter_s": 0.0,
+        "loss_at_range": 0.0,
+        "loss_exponent": 2.0,
+        "tx_queue_limit": None,
+    },
+    # The physical lower bound of an acoustic link: lossless within d_c, no air time, but sound
+    # takes d / 1500 s to arrive. In lockstep a message sent at t_k is therefore read at t_{k+1}.
+    "propagation": {
+        "sound_speed_m_s": 1500.0,
         "bit_rate_bps": None,
         "header_bits": 0,
         "fixed_latency_s": 0.0,

@@ -56,3 +56,10 @@ obstacles:
 
 communication_range_m: 20
 sensing_range_m: 15
+
+# The paper assumes each follower knows its leader's state at the same instant. Sound takes
+# d / 1500 m/s to arrive (≤ 13 ms within d_c), the physical minimum: in lockstep a follower at
+# step k acts on its leader's state of step k − 1, predicted forward. `preset: ideal` gives the
+# paper's instant link; `modem` a realistic acoustic modem (link_emulator/settings.py).
+link:
+  preset: propagation

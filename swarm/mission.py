@@ -183,9 +183,15 @@ class ControllerSpec(Strict):
     """|φ|, |θ| ≤ this [rad]: keeps the Euler-angle singularity at θ = ±π/2 away."""
     reference_attitude_limit_rad: Annotated[float, Field(gt=0, lt=1.5)] = 0.6
     """Roll and pitch references (and formation targets) are clipped to ± this [rad]."""
-    leader_prediction: Literal["hold", "extrapolate"] = "extrapolate"
+    leader_prediction: Literal["hold", "extrapolate", "plan"] = "extrapolate"
     """How a follower uses ξ_L over its horizon: ``hold`` freezes it (the paper), ``extrapolate``
-    predicts it at constant velocity (a held target lags a moving leader)."""
+    predicts it at constant velocity (a held target lags a moving leader), ``plan`` follows the
+    leader's own predicted path, which every agent then transmits (``plan_points`` points)."""
+    plan_points: Annotated[int, Field(ge=2, le=64)] = 6
+    """With ``plan``: points of the predicted path sent, evenly spread over the horizon."""
+    broadcast_period_s: PositiveFloat | None = None
+    """Seconds between an agent's acoustic broadcasts; None: every control step. A modem of a few
+    kbit/s cannot carry 10 broadcasts a second (see link_emulator/settings.py)."""
     avoid_vehicles: bool = True
     """Keep clear of every vehicle heard from, with the same CBF as for obstacles."""
     max_heard_vehicles: Annotated[int, Field(ge=0, le=32)] = 3

@@ -109,7 +109,9 @@ def simulate(
             t = k * dt
             states = {agent_id: plants[agent_id].state.copy() for agent_id in order}
             transmissions = {
-                agent_id: wire.encode(agents[agent_id].transmit(k, t, states[agent_id])) for agent_id in order
+                agent_id: wire.encode(agents[agent_id].transmit(k, t, states[agent_id]))
+                for agent_id in order
+                if agents[agent_id].transmits_at(k)
             }
             channel.transmit(t, transmissions, {agent_id: states[agent_id][:3] for agent_id in order})
             inbox = channel.due(t)

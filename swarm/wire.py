@@ -18,7 +18,7 @@ Runtime kinds (the multi-process runtime's clock and bookkeeping):
 - ``tick`` (coordinator → all): step k may start at mission time t; ``commands`` counts the
   commands sent to the head so far (the head waits until it holds that many); ``stop`` ends the run.
 - ``truth`` (agent → emulator): the sender's true state ξ at t (simulation only: the channel
-  needs true positions; no agent ever subscribes to it).
+  needs true positions; no agent ever subscribes to it), and whether it transmitted at t.
 - ``delivery`` (emulator → one agent): the acoustic messages that reached ``receiver`` by t, as
   ``[sender, payload]`` pairs, in arrival order. One per agent per step, possibly empty.
 - ``done`` (agent → coordinator): the sender finished step k.
@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import msgpack
+import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from swarm.mission import AGENT_ID_PATTERN, FormationSegment, ReferenceSegment
@@ -41,6 +42,7 @@ from swarm.mission import AGENT_ID_PATTERN, FormationSegment, ReferenceSegment
 SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_FORMATION_ENTRIES = 64
+MAX_PLAN_POINTS = 64
 MAX_SEGMENTS = 256
 ID_MAX_LENGTH = 32
 _ID = re.compile(AGENT_ID_PATTERN)
@@ -72,7 +74,22 @@ class Broadcast:
     state: tuple[float, ...]
     """ξ of the sender at t, 12 values (see module docstring for frames)."""
     formation: dict[str, FormationEntry] = field(default_factory=dict)
+    plan: bytes = b""
+    """The sender's predicted positions, compactly: float32 offsets [m; NED] from ``state``'s
+    position, 3 per point, the points ``plan_dt`` seconds apart starting at ``t``. Empty: no plan."""
+    plan_dt: float = 0.0
     kind: str = "broadcast"
+
+    def plan_positions(self) -> np.ndarray:
+        """Planned positions [m; NED], shape (n_points, 3); (0, 3) without a plan."""
+        offsets = np.frombuffer(self.plan, dtype="<f4").astype(float).reshape(-1, 3)
+        return np.asarray(self.state[:3]) + offsets
+
+
+def pack_plan(positions: np.ndarray, origin: np.ndarray) -> bytes:
+    """Encode planned positions [m; NED] (n, 3) as float32 offsets from ``origin``: 12 bytes a
+    point, centimetre-exact within a few hundred metres."""
+    return np.asarray(positions - origin, dtype="<f4").tobytes()
 
 
 @dataclass(frozen=True)
@@ -101,6 +118,8 @@ class Truth:
     step: int
     t: float
     state: tuple[float, ...]
+    transmitted: bool = True
+    """The sender also transmitted at this step (the emulator then waits for that broadcast too)."""
     kind: str = "truth"
 
 
@@ -166,6 +185,8 @@ def encode(message: RuntimeMessage) -> bytes:
             "state": list(message.state),
             "formation": {k: [list(e.a), list(e.rate), e.t_eval] for k, e in message.formation.items()},
         }
+        if message.plan:
+            body["plan"] = [message.plan, message.plan_dt]
     elif isinstance(message, Command):
         body = {
             "reference": [s.model_dump() for s in message.reference],
@@ -174,7 +195,7 @@ def encode(message: RuntimeMessage) -> bytes:
     elif isinstance(message, Tick):
         body = {"commands": message.commands, "stop": message.stop}
     elif isinstance(message, Truth):
-        body = {"state": list(message.state)}
+        body = {"state": list(message.state), "transmitted": message.transmitted}
     elif isinstance(message, Delivery):
         body = {
             "receiver": message.receiver,
@@ -243,8 +264,18 @@ def decode(payload: bytes) -> RuntimeMessage:
     t = _float(data.get("t"), "t")
     if kind == "broadcast":
         expected = {"v", "kind", "sender", "step", "t", "state", "formation"}
-        if set(data) != expected:
-            raise WireError(f"broadcast fields {sorted(data)}, expected {sorted(expected)}")
+        if set(data) - {"plan"} != expected:
+            raise WireError(f"broadcast fields {sorted(data)}, expected {sorted(expected)} (+ plan)")
+        plan, plan_dt = b"", 0.0
+        if "plan" in data:
+            raw = data["plan"]
+            if not isinstance(raw, list) or len(raw) != 2 or not isinstance(raw[0], bytes):
+                raise WireError("plan: expected [float32 bytes, dt]")
+            plan, plan_dt = raw[0], _float(raw[1], "plan.dt")
+            if len(plan) % 12 or not 0 < len(plan) <= 12 * MAX_PLAN_POINTS or plan_dt <= 0:
+                raise WireError("plan: expected 1-64 points of 3 float32 and dt > 0")
+            if not np.all(np.isfinite(np.frombuffer(plan, dtype="<f4"))):
+                raise WireError("plan: not finite")
         formation_raw = data["formation"]
         if not isinstance(formation_raw, dict) or len(formation_raw) > MAX_FORMATION_ENTRIES:
             raise WireError("formation: expected a map of at most 64 entries")
@@ -258,7 +289,7 @@ def decode(payload: bytes) -> RuntimeMessage:
                 _floats(entry[1], 6, f"{name}.rate"),
                 _float(entry[2], f"{name}.t"),
             )
-        return Broadcast(sender, step, t, _floats(data["state"], 12, "state"), formation)
+        return Broadcast(sender, step, t, _floats(data["state"], 12, "state"), formation, plan, plan_dt)
     if kind == "command":
         expected = {"v", "kind", "sender", "step", "t", "reference", "formation"}
         if set(data) != expected:
@@ -279,8 +310,10 @@ def decode(payload: bytes) -> RuntimeMessage:
             raise WireError("stop: expected a boolean")
         return Tick(sender, step, t, _count(data["commands"], "commands"), data["stop"])
     if kind == "truth":
-        _fields(data, kind, {"state"})
-        return Truth(sender, step, t, _floats(data["state"], 12, "state"))
+        _fields(data, kind, {"state", "transmitted"})
+        if not isinstance(data["transmitted"], bool):
+            raise WireError("transmitted: expected a boolean")
+        return Truth(sender, step, t, _floats(data["state"], 12, "state"), data["transmitted"])
     if kind == "delivery":
         _fields(data, kind, {"receiver", "items"})
         receiver = _identifier(data["receiver"], "receiver")

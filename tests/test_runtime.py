@@ -111,8 +111,9 @@ class Harness:
         for agent_id, message in broadcasts.items():
             state = np.zeros(12)
             state[:3] = positions[agent_id]
-            self.session.put(self.keys.truth(agent_id), wire.encode(wire.Truth(agent_id, k, t, tuple(state))))
+            # The agents' protocol: the transmission first, then the true state of the step.
             self.session.put(self.keys.tx(agent_id), wire.encode(message))
+            self.session.put(self.keys.truth(agent_id), wire.encode(wire.Truth(agent_id, k, t, tuple(state))))
         self.session.put(self.keys.tick, wire.encode(wire.Tick("coordinator", k, t, 1)))
         deadline = time.monotonic() + 10
         agents = self.mission.chain_order()
