@@ -12,6 +12,7 @@ the thrusters), so the plant stays on the mission clock.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
@@ -25,6 +26,7 @@ from swarm.bus import BusConfig
 from swarm.keys import Keys
 from swarm.mission import Mission
 from swarm.node import Node, Stopped
+from swarm.results import DEADLINE_MISS_STATUS
 from swarm.simulate import telemetry_row
 from swarm.world import obstacles_at, ocean_current_for
 
@@ -60,6 +62,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         commands: list[wire.Command] = []
         commands_received = 0
         last_tau = np.zeros(6)
+        last_decision = None
         next_step = 0
 
         def pump(timeout_s: float) -> bool:
@@ -85,16 +88,24 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     if not pump(STEP_TIMEOUT_S) and not realtime:
                         raise Stopped(f"agent {agent_id}: no tick for {STEP_TIMEOUT_S} s")
                 if realtime and len(ticks) > 1:
-                    deadline_misses += len(ticks) - 1
-                    ticks = ticks[-1:]
+                    ticks = ticks[-1:]  # the steps skipped are recorded as missed below
                 tick = ticks.pop(0)
-                if tick.stop:
-                    break
-                if tick.step < next_step:
+                if tick.step < next_step and not tick.stop:
                     continue  # a repeated or stale tick
                 while next_step < tick.step:  # real time: steps missed while computing
+                    missed_t = next_step * dt
+                    missed_state = plant.state.copy()
                     plant.make_step(last_tau)
+                    if last_decision is not None:
+                        held = dataclasses.replace(
+                            last_decision, status=DEADLINE_MISS_STATUS, fallback=True, solve_ms=0.0
+                        )
+                        row = telemetry_row(next_step, missed_t, missed_state, held, plant, float("nan"))
+                        node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, next_step, missed_t, row))
+                    deadline_misses += 1
                     next_step += 1
+                if tick.stop:
+                    break
                 k, t = tick.step, tick.t
                 state = plant.state.copy()
                 transmitting = agent.transmits_at(k)
@@ -125,13 +136,11 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 messages.extend(commands)
                 commands.clear()
                 agent.receive(messages)
-                started = time.monotonic()
                 sensed = sense_obstacles(obstacles_at(mission, t), state[:3], mission.sensing_range_m)
                 decision = agent.act(k, t, state, sensed)
                 plant.make_step(decision.tau)
                 last_tau = decision.tau
-                if realtime and time.monotonic() - started > dt:
-                    deadline_misses += 1
+                last_decision = decision
                 row = telemetry_row(k, t, state, decision, plant, decision.leader_message_age_s)
                 node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
                 node.put(keys.done(agent_id), wire.Done(agent_id, k, t))

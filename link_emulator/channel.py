@@ -70,6 +70,9 @@ class LinkCounters:
     """Sum over delivered packets of arrival − send time [s]."""
     delay_max_s: float = 0.0
     """Largest arrival − send time of a delivered packet [s]."""
+    distance_sum_m: float = 0.0
+    """Sum over delivered packets of the sender-receiver distance at sending [m]."""
+    bytes_delivered: int = 0
 
     def as_dict(self) -> dict[str, float | int]:
         mean = self.delay_sum_s / self.delivered if self.delivered else 0.0
@@ -81,6 +84,8 @@ class LinkCounters:
             "dropped_queue": self.dropped_queue,
             "mean_delay_s": mean,
             "max_delay_s": self.delay_max_s,
+            "mean_distance_m": self.distance_sum_m / self.delivered if self.delivered else 0.0,
+            "mean_payload_bytes": self.bytes_delivered / self.delivered if self.delivered else 0.0,
         }
 
 
@@ -117,8 +122,13 @@ class AcousticChannel:
     ) -> None:
         """Offer what each sender transmits at mission time ``t`` [s] to every other vehicle in
         ``positions`` (true positions at t [m; NED]). A value of ``transmissions`` is one payload
-        or a sequence of payloads sent back to back."""
-        self._advance(t)
+        or a sequence of payloads sent back to back. A transmission offered late (real time: it
+        reached the emulator after the channel's clock had moved on) is scheduled from its own
+        send time; whatever is already overdue then comes with the next ``due``."""
+        if not np.isfinite(t):
+            raise ValueError(f"time must be finite, got {t}")
+        if t >= self._now:
+            self._advance(t)
         points = {vid: np.asarray(p, dtype=float) for vid, p in positions.items()}
         self._receivers.update(points)
         receivers = sorted(points)
@@ -159,7 +169,7 @@ class AcousticChannel:
                         + float(u_jitter) * self.link.jitter_s
                     )
                     heap = self._scheduled.setdefault(receiver, [])
-                    heapq.heappush(heap, (arrival, sender, self._sequence, t, payload))
+                    heapq.heappush(heap, (arrival, sender, self._sequence, t, distance, payload))
                     self._sequence += 1
 
     def due(self, t: float) -> dict[str, list[tuple[str, bytes]]]:
@@ -170,11 +180,13 @@ class AcousticChannel:
         inbox: dict[str, list[tuple[str, bytes]]] = {receiver: [] for receiver in sorted(self._receivers)}
         for receiver, heap in self._scheduled.items():
             while heap and heap[0][0] <= t + TIME_TOLERANCE_S:
-                arrival, sender, _, sent_at, payload = heapq.heappop(heap)
+                arrival, sender, _, sent_at, distance, payload = heapq.heappop(heap)
                 link = self.counters[f"{sender}->{receiver}"]
                 delay = arrival - sent_at
                 link.delivered += 1
                 link.delay_sum_s += delay
+                link.distance_sum_m += distance
+                link.bytes_delivered += len(payload)
                 link.delay_max_s = max(link.delay_max_s, delay)
                 inbox[receiver].append((sender, payload))
         return inbox
@@ -230,6 +242,8 @@ class AcousticChannel:
             total.dropped_loss += c.dropped_loss
             total.dropped_queue += c.dropped_queue
             total.delay_sum_s += c.delay_sum_s
+            total.distance_sum_m += c.distance_sum_m
+            total.bytes_delivered += c.bytes_delivered
             total.delay_max_s = max(total.delay_max_s, c.delay_max_s)
         return total
 

@@ -92,7 +92,10 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                     if sent:
                         positions = {**latest_positions, **{a: s[:3] for a, s in step_truths.items()}}
                         ordered = {a: sent[a] for a in agents if a in sent}
-                        channel.transmit(tx_times.pop(step, tick.t), ordered, positions)
+                        try:
+                            channel.transmit(tx_times.pop(step, tick.t), ordered, positions)
+                        except ValueError as exc:  # a step the channel cannot take: drop it, count it
+                            node.count_dropped(f"channel refused step: {exc}")
                 due = channel.due(tick.t)
                 for receiver in agents:
                     items = tuple(due.get(receiver, []))

@@ -19,9 +19,16 @@ app = typer.Typer(
 console = Console(stderr=True)
 
 
-def _load(mission_path: Path) -> Mission:
+SetOption = typer.Option(
+    None,
+    "--set",
+    help="Override a mission setting, KEY=VALUE (YAML value); repeatable. E.g. link.preset=modem",
+)
+
+
+def _load(mission_path: Path, overrides: list[str] | None = None) -> Mission:
     try:
-        return load_mission(mission_path)
+        return load_mission(mission_path, overrides)
     except MissionError as exc:
         console.print(f"[bold red]error:[/] {exc}", highlight=False)
         raise typer.Exit(code=2) from None
@@ -52,11 +59,12 @@ def simulate(
         None, help="Stop after this many control steps (default: the whole mission)."
     ),
     plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
+    overrides: list[str] | None = SetOption,
 ) -> None:
-    """Run a mission in one process (every agent, its plant and an ideal channel) and write results."""
+    """Run a mission in one process (every agent, its plant, the channel model) and write results."""
     from swarm.simulate import simulate as run_simulation
 
-    mission = _load(mission_file)
+    mission = _load(mission_file, overrides)
     total = mission.n_steps if steps is None else min(steps, mission.n_steps)
     dt = mission.timing.control_dt_s
     with Progress(
@@ -181,11 +189,12 @@ def run(
         help="Join an existing Zenoh router (tcp/HOST:PORT) instead of hosting one on 127.0.0.1.",
     ),
     plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
+    overrides: list[str] | None = SetOption,
 ) -> None:
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV."""
     from swarm.run import run_swarm
 
-    mission = _load(mission_file)
+    mission = _load(mission_file, overrides)
     router = router or mission.network.router
     dt = mission.timing.control_dt_s
     with Progress(

@@ -419,8 +419,40 @@ def _format_validation_error(path: Path, error: ValidationError) -> str:
     return "\n".join(lines)
 
 
-def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission file; raise MissionError with a readable message."""
+def apply_overrides(data: dict, overrides: list[str], source: Path) -> dict:
+    """``key.sub=value`` settings (value in YAML) applied over a mission's data, e.g.
+    ``controller.leader_prediction=plan`` or ``link={preset: modem}``."""
+    data = dict(data)
+    for item in overrides:
+        path, sep, raw = item.partition("=")
+        if not sep or not path.strip():
+            raise MissionError(f"{source}: override {item!r}: expected KEY=VALUE, e.g. link.preset=modem")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise MissionError(f"{source}: override {item!r}: value is not YAML: {exc}") from None
+        node = data
+        parts = path.strip().split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            if child is None:
+                child = {}
+            elif not isinstance(child, dict):
+                raise MissionError(f"{source}: override {item!r}: {part} is not a section")
+            node[part] = dict(child)
+            node = node[part]
+        node[parts[-1]] = value
+    return data
+
+
+def dump_mission(mission: Mission, path: Path) -> None:
+    """Write a mission (e.g. one with overrides applied) as a mission file that loads back equal."""
+    path.write_text(yaml.safe_dump(mission.model_dump(mode="json"), sort_keys=False))
+
+
+def load_mission(path: str | Path, overrides: list[str] | None = None) -> Mission:
+    """Read and validate a mission file (with optional ``KEY=VALUE`` overrides); raise
+    MissionError with a readable message."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -432,6 +464,8 @@ def load_mission(path: str | Path) -> Mission:
         raise MissionError(f"{path}: not valid YAML: {exc}") from None
     if not isinstance(data, dict):
         raise MissionError(f"{path}: a mission file must be a YAML mapping, got {type(data).__name__}")
+    if overrides:
+        data = apply_overrides(data, overrides, path)
     try:
         return Mission.model_validate(data)
     except ValidationError as exc:

@@ -99,7 +99,10 @@ class Node:
                 raise Stopped(f"{self.role} {self.process_id}: stop requested")
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                return None
+                try:
+                    return self.inbox.get_nowait()
+                except queue.Empty:
+                    return None
             try:
                 return self.inbox.get(timeout=min(remaining, 0.2))
             except queue.Empty:

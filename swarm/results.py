@@ -468,12 +468,19 @@ def _fraction(mask: np.ndarray) -> float | None:
     return float(np.mean(mask)) if mask.size else None
 
 
+DEADLINE_MISS_STATUS = "deadline_miss"
+"""Status of a real-time step the vehicle missed (``agents.process``)."""
+
+
 def _solver_stats(columns: dict[str, np.ndarray]) -> dict[str, Any]:
-    solve_ms = columns["solve_ms"]
+    # Real time: a step the vehicle's computer missed holds the last input and solves nothing.
+    solved = columns["status"] != DEADLINE_MISS_STATUS
+    solve_ms = columns["solve_ms"][solved]
     timed = solve_ms[np.isfinite(solve_ms)]
     return {
-        "solves": int(len(solve_ms)),
-        "failures": int(np.count_nonzero(columns["fallback"] == 1)),
+        "solves": int(np.count_nonzero(solved)),
+        "failures": int(np.count_nonzero((columns["fallback"] == 1) & solved)),
+        "deadline_misses": int(np.count_nonzero(~solved)),
         "median_ms": float(np.median(timed)) if timed.size else None,
         "p99_ms": float(np.percentile(timed, 99)) if timed.size else None,
         "max_ms": float(np.max(timed)) if timed.size else None,

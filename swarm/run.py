@@ -27,6 +27,7 @@ from swarm.bus import BusConfig, client_config, free_loopback_port, open_session
 from swarm.keys import Keys
 from swarm.mission import Mission
 from swarm.results import TimeSeriesWriter
+from swarm.simulate import _copy_mission
 from swarm.world import obstacles_at
 
 STOP_GRACE_S = 10.0
@@ -83,7 +84,9 @@ def run_swarm(
 ) -> RunOutcome:
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
-    (out_dir / "mission.yaml").write_bytes(mission_path.read_bytes())
+    # Every process loads the run's own copy: the effective mission, overrides included.
+    _copy_mission(mission, mission_path, out_dir)
+    mission_path = out_dir / "mission.yaml"
     run_id = new_run_id()
     keys = Keys(run_id)
     if router is None:

@@ -21,7 +21,7 @@ from agents.model import INPUT_NAMES, STATE_NAMES, VehicleModel
 from agents.plant import Plant
 from link_emulator.channel import AcousticChannel
 from swarm import wire
-from swarm.mission import Mission
+from swarm.mission import Mission, dump_mission, load_mission
 from swarm.results import TimeSeriesWriter
 from swarm.world import obstacles_at, ocean_current_for
 
@@ -137,10 +137,10 @@ def simulate(
 
 
 def _copy_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
+    """The run's own copy of its mission: the file as written (comments kept) when it is the
+    mission that ran, the effective mission otherwise (overrides applied)."""
     target = out_dir / "mission.yaml"
-    if mission_path is not None:
+    if mission_path is not None and load_mission(mission_path) == mission:
         shutil.copyfile(mission_path, target)
     else:
-        import yaml
-
-        target.write_text(yaml.safe_dump(mission.model_dump(mode="json"), sort_keys=False))
+        dump_mission(mission, target)

@@ -96,7 +96,7 @@ def test_explicit_fields_override_the_preset_one_at_a_time() -> None:
     assert latency_only.bit_rate_bps is None and latency_only.sound_speed_m_s is None
     unbounded = LinkSettings(preset="modem", tx_queue_limit=None).resolve()
     assert unbounded.tx_queue_limit == 1  # None means "the preset's", not "unbounded"
-    assert set(PRESETS) == {"ideal", "modem", "acoustic"}
+    assert set(PRESETS) == {"ideal", "propagation", "modem", "acoustic"}
 
 
 @pytest.mark.parametrize(
@@ -138,8 +138,11 @@ def test_ideal_delivers_instantly_within_range_and_nothing_beyond() -> None:
     assert summary["a->b"]["delivered"] == 1 and summary["a->b"]["max_delay_s"] == 0.0  # exactly at d_c
     assert summary["a->c"] == {
         "sent": 1, "delivered": 0, "dropped_range": 1, "dropped_loss": 0, "dropped_queue": 0,
-        "mean_delay_s": 0.0, "max_delay_s": 0.0,
+        "mean_delay_s": 0.0, "max_delay_s": 0.0, "mean_distance_m": 0.0, "mean_payload_bytes": 0.0,
     }  # fmt: skip
+    assert summary["a->b"]["mean_distance_m"] == D_C and summary["a->b"]["mean_payload_bytes"] == len(
+        b"from-a"
+    )
     assert summary["c->a"]["dropped_range"] == 1 and summary["c->b"]["delivered"] == 1
     assert channel.in_flight == 0
     assert channel.deliver({"a": b"x"}, positions, t=7.3)["b"] == [("a", b"x")]  # same step, any t

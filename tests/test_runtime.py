@@ -252,3 +252,41 @@ def test_ideal_lockstep_run_reproduces_simulate_and_is_deterministic(
         np.testing.assert_array_equal(runs[0][agent_id]["status"], runs[1][agent_id]["status"])
     links = first.stats["emulator/emulator"]["links"]
     assert links["auv1->auv2"]["delivered"] == mission.n_steps
+
+
+def test_follower_out_of_range_holds_until_its_leader_comes_within_d_c(tmp_path: Path) -> None:
+    """AUV2 starts 24 m from AUV1 (d_c = 20 m); AUV1 comes towards it at 1 m/s. Nothing reaches
+    AUV2 while they are out of range, and it holds position; once in range it follows."""
+    mission = mission_from_dict(
+        {
+            "version": 1,
+            "name": "out_of_range",
+            "duration_s": 7.0,
+            "team": [
+                {"id": "auv1", "initial_pose": [0, 0, 2, 0, 0, 0]},
+                {"id": "auv2", "leader": "auv1", "initial_pose": [24, 0, 2, 0, 0, 0]},
+            ],
+            "reference": [
+                {"start_s": 0, "end_s": 7, "pose": {"a": [0, 0, 2, 0, 0, 0], "b": [1.0, 0, 0, 0, 0, 0]}}
+            ],
+            "formation": [{"start_s": 0, "end_s": 7, "vectors": {"auv2": {"a": [3, 0, 0, 0, 0, 0]}}}],
+            "link": {"preset": "propagation"},
+        }
+    )
+    simulate(mission, tmp_path)
+    run = load_run(tmp_path).agents
+    leader, follower = run["auv1"], run["auv2"]
+    distance = np.hypot(leader["x"] - follower["x"], leader["y"] - follower["y"])
+    out_of_range = distance > mission.communication_range_m
+    assert out_of_range[:10].all() and not out_of_range[-10:].any(), "the test mission must cross d_c"
+    never_heard = np.isnan(follower["leader_msg_age_s"])
+    # No message crosses the link while the two are out of range ...
+    assert never_heard[out_of_range].all()
+    assert (follower["mode"][out_of_range] == "hold").all()
+    start = np.array([24.0, 0.0, 2.0])
+    held = np.column_stack([follower["x"], follower["y"], follower["z"]])[out_of_range]
+    assert np.max(np.linalg.norm(held - start, axis=1)) < 0.1
+    # ... and once in range the follower hears its leader and tracks within a step or two.
+    first_in_range = int(np.argmax(~out_of_range))
+    assert (follower["mode"][first_in_range + 2 :] == "track").all()
+    assert not never_heard[first_in_range + 2 :].any()

@@ -1,0 +1,87 @@
+"""Acceptance: the shipped missions end to end, through the real command line (minutes each).
+
+Marked ``acceptance``: ``make test`` leaves them out, ``make acceptance`` (and CI) runs them.
+The figures asserted are the issues' "what it must show".
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.acceptance
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+TIMEOUT_S = 40 * 60
+
+
+def swarm(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([*SWARM, *args, "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def finish(proc: subprocess.Popen) -> str:
+    output, _ = proc.communicate(timeout=TIMEOUT_S)
+    text = output.decode(errors="replace")
+    assert proc.returncode == 0, text[-3000:]
+    return text
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
+    """``swarm simulate`` of both paper missions, side by side (one core each)."""
+    out = tmp_path_factory.mktemp("simulate")
+    procs = {
+        name: swarm("simulate", f"mission_files/{name}.yaml", "--out", str(out / name))
+        for name in ("paper", "paper_current")
+    }
+    for proc in procs.values():
+        finish(proc)
+    return {name: json.loads((out / name / "summary.json").read_text()) for name in procs}
+
+
+def check_safety(summary: dict) -> None:
+    team = summary["team"]
+    assert team["min_obstacle_clearance_m"] >= 0.0
+    assert team["min_inter_agent_distance_m"] >= 2 * team["r_rb_m"]
+    assert team["connectivity_fraction"] == 1.0
+
+
+@pytest.mark.parametrize("name", ["paper", "paper_current"])
+def test_simulate_paper_missions(simulated: dict[str, dict], name: str) -> None:
+    summary = simulated[name]
+    check_safety(summary)
+    for agent in summary["agents"].values():
+        limit = 0.25 if agent["role"] == "leader" else 0.5
+        assert agent["steady_rms_tracking_error_m"] <= limit, agent
+        # A failed solve falls back to the shifted previous plan: every step has a command.
+        assert agent["solver"]["solves"] == summary["team"]["steps"]
+        assert agent["solver"]["deadline_misses"] == 0
+
+
+def test_run_paper_mission_as_processes(tmp_path: Path) -> None:
+    finish(swarm("run", "mission_files/paper.yaml", "--out", str(tmp_path)))
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    check_safety(summary)
+    pids = summary["processes"]
+    assert len(set(pids.values())) == len(pids) >= 5
+    assert {"coordinator", "link_emulator", "auv1", "auv2", "auv3"} <= set(pids)
+    delivered = {k: v for k, v in summary["links"].items() if v["delivered"]}
+    assert delivered
+    for link in delivered.values():
+        assert link["mean_delay_s"] >= link["mean_distance_m"] / 1500.0 - 1e-12
+
+
+def test_sitl_line_runs_in_real_time(tmp_path: Path) -> None:
+    finish(swarm("run", "mission_files/sitl_line.yaml", "--out", str(tmp_path), "--realtime"))
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["mode"] == "realtime"
+    assert summary["team"]["steps"] == 1400
+    # Every step is recorded: solved, or missed while the computer was busy (the last input held).
+    for agent in summary["agents"].values():
+        assert agent["solver"]["solves"] + agent["solver"]["deadline_misses"] == 1400
+        assert agent["solver"]["solves"] > 0
+    assert summary["team"]["min_inter_agent_distance_m"] >= 2 * summary["team"]["r_rb_m"]
