@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.controller import NmpcController
+from agents.controller import ControlStep, NmpcController
 from agents.estimator import CurrentEstimator
 from agents.model import N_STATE, VehicleModel, body_to_ned, wrap_angle
 from agents.ocp import OcpParameters
@@ -68,22 +68,18 @@ class Decision:
     """What the agent decided at one step, with the telemetry the recorder keeps."""
 
     tau: np.ndarray
-    """Input to apply [N, N·m; body], (6,)."""
+    """Input to apply, after the safety filter [N, N·m; body], (6,)."""
     target: np.ndarray
     """Tracking target at stage 0, (12,)."""
     mode: str
     """``track`` or ``hold``."""
-    clf_slack: float
-    cbf_slack_min: float
-    status: str
-    solve_ms: float
-    iterations: int
-    fallback: bool
+    step: ControlStep
+    """The controller's step: its plan, slacks, status and solve time."""
     filter_active: bool
     current_estimate_ned: np.ndarray
+    """Estimated water velocity [m/s; NED], (3,)."""
     leader_message_age_s: float
-    planned_positions: np.ndarray
-    """Planned positions over the horizon [m; NED], (N+1, 3)."""
+    """Age of the leader message used [s]; NaN for the head or when none was heard."""
 
 
 @dataclass
@@ -266,16 +262,10 @@ class AuvAgent:
             tau=tau,
             target=target[0].copy(),
             mode=mode,
-            clf_slack=plan.clf_slack,
-            cbf_slack_min=plan.cbf_slack_min,
-            status=plan.status,
-            solve_ms=plan.solve_ms,
-            iterations=plan.iterations,
-            fallback=plan.fallback,
+            step=plan,
             filter_active=filter_active,
             current_estimate_ned=current.copy(),
             leader_message_age_s=leader_age,
-            planned_positions=plan.planned_states[:, :3].copy(),
         )
 
     def _estimate_current(self, xi_fb: np.ndarray) -> np.ndarray:

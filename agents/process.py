@@ -97,9 +97,10 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     missed_state = plant.state.copy()
                     plant.make_step(last_tau)
                     if last_decision is not None:
-                        held = dataclasses.replace(
-                            last_decision, status=DEADLINE_MISS_STATUS, fallback=True, solve_ms=0.0
+                        missed = dataclasses.replace(
+                            last_decision.step, status=DEADLINE_MISS_STATUS, fallback=True, solve_ms=0.0
                         )
+                        held = dataclasses.replace(last_decision, step=missed)
                         row = telemetry_row(next_step, missed_t, missed_state, held, plant, float("nan"))
                         node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, next_step, missed_t, row))
                     deadline_misses += 1

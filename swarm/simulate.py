@@ -48,12 +48,12 @@ def telemetry_row(
     current = plant.current.velocity_ned
     row.update(
         {
-            "s_v": decision.clf_slack,
-            "s_h_min": decision.cbf_slack_min,
-            "solve_ms": decision.solve_ms,
-            "iterations": decision.iterations,
-            "status": decision.status,
-            "fallback": int(decision.fallback),
+            "s_v": decision.step.clf_slack,
+            "s_h_min": decision.step.cbf_slack_min,
+            "solve_ms": decision.step.solve_ms,
+            "iterations": decision.step.iterations,
+            "status": decision.step.status,
+            "fallback": int(decision.step.fallback),
             "filter_active": int(decision.filter_active),
             "saturated": int(plant.saturated),
             "mode": decision.mode,

@@ -315,6 +315,7 @@ def test_solver_and_mode_statistics(tiny_run: Path) -> None:
     assert agent["solver"] == {
         "solves": 81,
         "failures": 9,
+        "deadline_misses": 0,
         "median_ms": 40.0,
         "p99_ms": pytest.approx(79.2, abs=1e-9),
         "max_ms": 80.0,
