@@ -179,6 +179,29 @@ def coordinator(
 
 
 @app.command()
+def router(
+    listen: list[str] = typer.Option(
+        ["tcp/127.0.0.1:7447"], "--listen", help="Endpoint(s) to listen on; repeatable. Loopback unless told."
+    ),
+) -> None:
+    """A Zenoh router for a run whose processes live in several containers or on several machines."""
+    import signal
+    import threading
+
+    from swarm.bus import BusConfig, open_session
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(BusConfig(mode="router", listen=listen))
+    console.print(f"zenoh router listening on {', '.join(listen)} (multicast scouting off)")
+    try:
+        stop.wait()
+    finally:
+        session.close()
+
+
+@app.command()
 def run(
     mission_file: Path = typer.Argument(..., help="Mission file (YAML)."),
     out: Path = typer.Option(Path("runs/run"), "--out", "-o", help="Output directory."),

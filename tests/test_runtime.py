@@ -161,6 +161,22 @@ def test_emulator_delivers_to_every_vehicle_in_range_and_none_beyond() -> None:
     assert links["auv1->auv3"]["dropped_range"] == 1 and links["auv3->auv1"]["delivered"] == 0
 
 
+def test_emulator_loses_packets_by_distance() -> None:
+    """Loss rises as loss_at_range·(d/d_c)²: certain at d_c, about 0.6 % at 1.5 m."""
+    positions = {"auv1": np.zeros(3), "auv2": np.array([20.0, 0, 0]), "auv3": np.array([21.5, 0, 0])}
+    mission = chain_mission(
+        [list(p) for p in positions.values()], link={"preset": "ideal", "loss_at_range": 1.0}
+    )
+    steps = 20
+    with harness(mission, "loss") as h:
+        for k in range(steps):
+            h.step(k, {a: plain_broadcast(a, k, k * 0.1, p) for a, p in positions.items()}, positions)
+    links = h.stats["links"]
+    assert links["auv1->auv2"]["dropped_loss"] == steps and links["auv1->auv2"]["delivered"] == 0
+    assert links["auv2->auv3"]["delivered"] >= steps - 1
+    assert links["auv1->auv3"]["dropped_range"] == steps  # 21.5 m > d_c: range, not loss
+
+
 def test_emulator_delays_by_propagation_and_air_time() -> None:
     positions = {"auv1": np.zeros(3), "auv2": np.array([15.0, 0, 0])}
     link = {"preset": "modem", "jitter_s": 0.0, "loss_at_range": 0.0}
