@@ -239,6 +239,7 @@ def short_paper(tmp_path_factory: pytest.TempPathFactory) -> Path:
     data = yaml.safe_load(PAPER.read_text())
     data["duration_s"] = 1.5
     data["name"] = "paper_short"
+    data["link"] = {"preset": "ideal"}  # the equivalence is stated for the ideal link
     path = tmp_path_factory.mktemp("missions") / "paper_short.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
