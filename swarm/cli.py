@@ -34,15 +34,24 @@ def _load(mission_path: Path, overrides: list[str] | None = None) -> Mission:
         raise typer.Exit(code=2) from None
 
 
-def _finish_run(out: Path, extra: dict | None = None, plots: bool = True) -> dict:
-    from swarm.plots import make_plots
-    from swarm.results import compute_summary, load_run, print_summary_table, write_summary
+def _write_run_summary(out: Path, extra: dict | None = None) -> tuple[object, dict]:
+    from swarm.results import compute_summary, load_run, write_summary
 
     run = load_run(out)
     summary = compute_summary(run)
     if extra:
         summary.update(extra)
     write_summary(out, summary)
+    return run, summary
+
+
+def _finish_run(
+    out: Path, extra: dict | None = None, plots: bool = True, written: tuple | None = None
+) -> dict:
+    from swarm.plots import make_plots
+    from swarm.results import print_summary_table
+
+    run, summary = written if written is not None else _write_run_summary(out, extra)
     if plots:
         for path in make_plots(run, out):
             console.print(f"plot: {path}")
@@ -170,12 +179,79 @@ def coordinator(
     run_id: str = RunIdOption,
     connect: str = ConnectOption,
     realtime: bool = RealtimeOption,
+    with_recorder: bool = typer.Option(
+        False,
+        "--with-recorder",
+        help="Also wait for the recorder's liveliness token before starting the clock.",
+    ),
 ) -> None:
     """The base computer: mission clock, and AUV1's reference and formation schedule."""
     from swarm.coordinator import run_coordinator
 
     mission, keys, bus = _process_context(mission_file, run_id, connect)
-    raise typer.Exit(code=run_coordinator(mission, keys, bus, realtime))
+    wait_for = ()
+    if with_recorder:
+        from swarm.recorder import RECORDER_ID
+
+        wait_for = (keys.alive("recorder", RECORDER_ID),)
+    raise typer.Exit(code=run_coordinator(mission, keys, bus, realtime, wait_for=wait_for))
+
+
+@app.command()
+def record(
+    mission_file: Path = MissionOption,
+    run_id: str = RunIdOption,
+    connect: str = ConnectOption,
+    out: Path = typer.Option(Path("runs/record"), "--out", "-o", help="Directory for run.mcap."),
+    realtime: bool = RealtimeOption,
+    await_summary: float = typer.Option(
+        0.0,
+        "--await-summary",
+        help="After the stop tick, wait up to this many seconds for the launcher's summary.json "
+        "(what `swarm run` does); 0: end once every process's stats are in.",
+    ),
+) -> None:
+    """Record a run's whole key space to DIR/run.mcap (raw messages + Foxglove scene and plots)."""
+    from swarm.recorder import run_recorder
+
+    mission, keys, bus = _process_context(mission_file, run_id, connect)
+    raise typer.Exit(code=run_recorder(mission, mission_file, keys, bus, out, realtime, await_summary))
+
+
+@app.command()
+def replay(
+    recording: Path = typer.Argument(..., help="A run.mcap written by the recorder."),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Output directory (default: replay/ beside the recording)."
+    ),
+    plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
+) -> None:
+    """Rebuild a run's time series and summary.json from its recording alone."""
+    from swarm.replay import replay_recording, summary_differences
+
+    if not recording.is_file():
+        console.print(f"[bold red]error:[/] {recording}: no such file")
+        raise typer.Exit(code=2)
+    out = out if out is not None else recording.parent / "replay"
+    try:
+        outcome = replay_recording(recording, out)
+    except ValueError as exc:
+        console.print(f"[bold red]error:[/] {exc}")
+        raise typer.Exit(code=2) from None
+    if outcome.truncated:
+        console.print(
+            f"[yellow]recording truncated[/] ({outcome.truncated}): replayed up to its last complete chunk"
+        )
+    console.print(f"replayed {outcome.steps} steps from {recording}")
+    summary = _finish_run(out, outcome.extra, plots=plots)
+    if outcome.recorded_summary is not None:
+        differences = summary_differences(summary, outcome.recorded_summary)
+        if differences:
+            console.print("[bold red]the replayed summary differs from the recorded one:[/]")
+            for line in differences[:20]:
+                console.print(f"  {line}", highlight=False)
+            raise typer.Exit(code=1)
+        console.print("replayed summary equals the recorded one (mission, team, agents)")
 
 
 @app.command()
@@ -212,9 +288,11 @@ def run(
         help="Join an existing Zenoh router (tcp/HOST:PORT) instead of hosting one on 127.0.0.1.",
     ),
     plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
+    no_record: bool = typer.Option(False, "--no-record", help="Do not start the recorder (no DIR/run.mcap)."),
     overrides: list[str] | None = SetOption,
 ) -> None:
-    """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV."""
+    """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,
+    and the recorder (DIR/run.mcap)."""
     from swarm.run import run_swarm
 
     mission = _load(mission_file, overrides)
@@ -239,21 +317,39 @@ def run(
         def progress(done: int, _total: int, wall_s: float) -> None:
             bar.update(task, completed=done, sim_t=done * dt, rtf=(done * dt) / max(wall_s, 1e-9))
 
-        outcome = run_swarm(mission, mission_file, out, realtime=realtime, router=router, progress=progress)
+        written: list[tuple] = []
+
+        def finalize(outcome) -> None:  # noqa: ANN001 - swarm.run.RunOutcome
+            # Before the recorder ends: it attaches this summary.json to run.mcap. The recorder's
+            # own exit code cannot be in it (see swarm.run).
+            emulator_stats = outcome.stats.get("emulator/emulator", {})
+            extra = {
+                "wall_s": outcome.wall_s,
+                "mode": "realtime" if realtime else "lockstep",
+                "processes": outcome.processes,
+                "exit_codes": outcome.exit_codes,
+                "links": emulator_stats.get("links", {}),
+                "process_stats": outcome.stats,
+            }
+            written.append(_write_run_summary(out, extra))
+
+        outcome = run_swarm(
+            mission,
+            mission_file,
+            out,
+            realtime=realtime,
+            router=router,
+            progress=progress,
+            record=not no_record,
+            finalize=finalize,
+        )
     console.print(
         f"ran {min(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
     )
     failed = {name: code for name, code in outcome.exit_codes.items() if code not in (0, None)}
-    emulator_stats = outcome.stats.get("emulator/emulator", {})
-    extra = {
-        "wall_s": outcome.wall_s,
-        "mode": "realtime" if realtime else "lockstep",
-        "processes": outcome.processes,
-        "exit_codes": outcome.exit_codes,
-        "links": emulator_stats.get("links", {}),
-        "process_stats": outcome.stats,
-    }
-    _finish_run(out, extra, plots=plots)
+    _finish_run(out, plots=plots, written=written[0] if written else None)
+    if not no_record:
+        console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
     if failed or min(outcome.steps_recorded.values()) < mission.n_steps:
         console.print(
             f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {failed}"

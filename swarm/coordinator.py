@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 
 from link_emulator.process import EMULATOR_ID
 from swarm import wire
@@ -30,7 +30,9 @@ def run_coordinator(
     bus: BusConfig,
     realtime: bool = False,
     on_step: Callable[[int], None] | None = None,
+    wait_for: Collection[str] = (),
 ) -> int:
+    """``wait_for``: further liveliness keys to wait for before the clock starts (the recorder's)."""
     from swarm.simulate import command_for
 
     agents = mission.chain_order()
@@ -40,6 +42,7 @@ def run_coordinator(
         node.announce()
         try:
             expected = {keys.alive("agent", a) for a in agents} | {keys.alive("emulator", EMULATOR_ID)}
+            expected |= set(wait_for)
             node.wait_for_tokens(expected, STARTUP_TIMEOUT_S)
             node.put(keys.command(mission.head), command_for(mission, 0, 0.0))
             done: dict[int, set[str]] = {}

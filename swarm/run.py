@@ -5,6 +5,13 @@ existing network to join), starts the coordinator, the link emulator and one pro
 fresh OS processes (never forked with a session open), writes the agents' telemetry to the time
 series as it arrives, and when the coordinator is done collects every process's counters, stops
 whatever is still running (SIGTERM, then SIGKILL, by pid) and writes the summary.
+
+Unless told not to, it starts the recorder (``swarm.recorder``) first, and the coordinator waits
+for it before the clock starts. The recorder is stopped last: once the other processes have
+ended and ``finalize`` has written summary.json, the launcher hands that file to the recorder
+over Zenoh (``swarm/<run>/recorder/summary``), which attaches it and finishes run.mcap. (An MCAP
+file cannot be appended to once finished, and the summary needs every process's counters, so
+the recorder is the one process that outlives the summary.)
 """
 
 from __future__ import annotations
@@ -26,12 +33,18 @@ from swarm import wire
 from swarm.bus import BusConfig, client_config, free_loopback_port, open_session, router_config
 from swarm.keys import Keys
 from swarm.mission import Mission
-from swarm.results import TimeSeriesWriter
+from swarm.results import SUMMARY_FILE, TimeSeriesWriter
 from swarm.simulate import _copy_mission
 from swarm.world import obstacles_at
 
 STOP_GRACE_S = 10.0
 DRAIN_TIMEOUT_S = 30.0
+RECORDER_FINISH_S = 30.0
+"""How long the recorder may take to finish run.mcap once it has the summary."""
+AWAIT_SUMMARY_S = 300.0
+"""How long the recorder waits for the summary after the stop tick (the launcher first drains
+the telemetry and computes the summary)."""
+RECORDER = "recorder"
 
 Progress = Callable[[int, int, float], None]
 
@@ -58,17 +71,25 @@ def _spawn(argv: list[str], log_path: Path) -> subprocess.Popen:
 
 
 def process_commands(
-    mission_path: Path, mission: Mission, run_id: str, endpoint: str, realtime: bool
+    mission_path: Path,
+    mission: Mission,
+    run_id: str,
+    endpoint: str,
+    realtime: bool,
+    record_to: Path | None = None,
 ) -> dict[str, list[str]]:
-    """The command line of every process of the run, by role name (same flags as typed by hand)."""
+    """The command line of every process of the run, by role name (same flags as typed by hand),
+    in start order: the recorder first when ``record_to`` names its output directory."""
     base = [sys.executable, "-m", "swarm.cli"]
     common = ["--mission", str(mission_path), "--run-id", run_id, "--connect", endpoint]
     if realtime:
         common.append("--realtime")
-    commands = {
-        "coordinator": [*base, "coordinator", *common],
-        "link_emulator": [*base, "link-emulator", *common],
-    }
+    commands: dict[str, list[str]] = {}
+    if record_to is not None:
+        wait = ["--await-summary", f"{AWAIT_SUMMARY_S:g}"]
+        commands[RECORDER] = [*base, "record", *common, "--out", str(record_to), *wait]
+    commands["coordinator"] = [*base, "coordinator", *common, *(["--with-recorder"] if record_to else [])]
+    commands["link_emulator"] = [*base, "link-emulator", *common]
     for agent_id in mission.chain_order():
         commands[agent_id] = [*base, "agent", "--id", agent_id, *common]
     return commands
@@ -81,7 +102,12 @@ def run_swarm(
     realtime: bool = False,
     router: str | None = None,
     progress: Progress | None = None,
+    record: bool = True,
+    finalize: Callable[[RunOutcome], None] | None = None,
 ) -> RunOutcome:
+    """Run the mission's processes to the end. ``finalize`` is called once the run's processes
+    (all but the recorder) have ended, with the session still open: it writes summary.json, which
+    is then handed to the recorder for run.mcap."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
     # Every process loads the run's own copy: the effective mission, overrides included.
@@ -145,10 +171,15 @@ def run_swarm(
         else:
             dropped += 1
 
+    commands = process_commands(
+        mission_path, mission, run_id, endpoint, realtime, record_to=out_dir if record else None
+    )
+    outcome: RunOutcome | None = None
     try:
         with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
-            for name, argv in process_commands(mission_path, mission, run_id, endpoint, realtime).items():
+            for name, argv in commands.items():
                 children[name] = _spawn(argv, out_dir / "logs" / f"{name}.log")
+            run_processes = {n: p for n, p in children.items() if n != RECORDER}
             coordinator = children["coordinator"]
             while coordinator.poll() is None:
                 drain(writer, 0.1)
@@ -160,30 +191,52 @@ def run_swarm(
                     )
                     break
             deadline = time.monotonic() + DRAIN_TIMEOUT_S
-            expected_stats = len(children)
+            expected_stats = len(run_processes)  # the recorder reports in run.mcap, after the summary
             while time.monotonic() < deadline and (
                 min(recorded.values()) < mission.n_steps or len(stats) < expected_stats
             ):
-                if all(p.poll() is not None for p in children.values()) and inbox.empty():
+                if all(p.poll() is not None for p in run_processes.values()) and inbox.empty():
                     break
                 drain(writer, 0.1)
             while not inbox.empty():
                 drain(writer, 0.0)
+        if dropped:
+            stats["launcher"] = {"dropped": dropped}
+        outcome = RunOutcome(
+            out_dir=out_dir,
+            steps_recorded=recorded,
+            processes={name: proc.pid for name, proc in children.items()},
+            exit_codes=_stop_all(run_processes),
+            stats=stats,
+            wall_s=time.perf_counter() - started,
+        )
+        if finalize is not None:
+            finalize(outcome)
+        if RECORDER in children:
+            _hand_over_summary(session, keys, out_dir / SUMMARY_FILE if finalize else None)
+            try:
+                children[RECORDER].wait(timeout=RECORDER_FINISH_S)
+            except subprocess.TimeoutExpired:
+                print(
+                    f"run: the recorder did not finish in {RECORDER_FINISH_S:g} s; stopping it",
+                    file=sys.stderr,
+                )
     finally:
-        exit_codes = _stop_all(children)
+        exit_codes = _stop_all(children)  # whatever is still running (everything, after an error)
         for sub in subscribers:
             sub.undeclare()
         session.close()
-    if dropped:
-        stats["launcher"] = {"dropped": dropped}
-    return RunOutcome(
-        out_dir=out_dir,
-        steps_recorded=recorded,
-        processes={name: proc.pid for name, proc in children.items()},
-        exit_codes=exit_codes,
-        stats=stats,
-        wall_s=time.perf_counter() - started,
-    )
+    assert outcome is not None  # set on every path that does not raise
+    outcome.exit_codes = exit_codes
+    return outcome
+
+
+def _hand_over_summary(session: zenoh.Session, keys: Keys, summary_path: Path | None) -> None:
+    """Give the recorder summary.json, byte for byte, to attach to run.mcap (empty: none is coming)."""
+    from swarm.recorder import summary_key
+
+    payload = summary_path.read_bytes() if summary_path is not None and summary_path.exists() else b""
+    session.put(summary_key(keys), payload)
 
 
 def _stop_all(children: dict[str, subprocess.Popen]) -> dict[str, int | None]:

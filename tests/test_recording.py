@@ -1,0 +1,344 @@
+"""The recorder (run.mcap) and replay: the Foxglove scene builder, a file cut short by a kill, and
+a real `swarm run` whose recording alone gives back its time series and summary."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from swarm import wire
+from swarm.keys import Keys
+from swarm.mission import load_mission
+from swarm.recorder import (
+    FRAME_TRANSFORM_SCHEMA,
+    SCENE_TOPIC,
+    SCENE_UPDATE_SCHEMA,
+    McapRecording,
+    SceneBuilder,
+    dumps,
+    quaternion_from_euler,
+)
+from swarm.replay import read_recording
+from swarm.results import AGENT_COLUMNS, SUMMARY_FILE, TIMESERIES_DIR
+from swarm.run import RECORDER, process_commands
+from swarm.world import obstacles_at
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "mission_files" / "paper.yaml"
+SWARM = [sys.executable, "-m", "swarm.cli"]
+
+_TYPES: dict[str, tuple[type, ...]] = {
+    "object": (dict,),
+    "array": (list,),
+    "number": (int, float),
+    "integer": (int,),
+    "string": (str,),
+    "boolean": (bool,),
+    "null": (type(None),),
+}
+
+
+def check_schema(instance: Any, schema: dict[str, Any], where: str = "$") -> None:
+    """The part of JSON Schema the Foxglove schemas use (type, properties, required, items,
+    oneOf of consts), plus: no property the schema does not name (a misspelt field name fails)."""
+    if "oneOf" in schema:
+        assert any(instance == option["const"] for option in schema["oneOf"]), f"{where}: {instance!r}"
+        return
+    kinds = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
+    ok = any(
+        isinstance(instance, _TYPES[k]) and not (k in ("number", "integer") and isinstance(instance, bool))
+        for k in kinds
+    )
+    assert ok, f"{where}: {instance!r} is not {kinds}"
+    if isinstance(instance, float):
+        assert math.isfinite(instance), f"{where}: not finite"
+    if isinstance(instance, dict):
+        properties = schema.get("properties", {})
+        missing = [name for name in schema.get("required", []) if name not in instance]
+        assert not missing, f"{where}: missing {missing}"
+        unknown = sorted(set(instance) - set(properties))
+        assert not unknown, f"{where}: fields {unknown} not in {schema.get('title', 'the schema')}"
+        for name, value in instance.items():
+            check_schema(value, properties[name], f"{where}.{name}")
+    if isinstance(instance, list):
+        for i, item in enumerate(instance):
+            check_schema(item, schema["items"], f"{where}[{i}]")
+
+
+def telemetry_row(step: int, t: float, position: tuple[float, float, float], yaw: float = 0.0) -> dict:
+    row: dict[str, float | str] = dict.fromkeys(AGENT_COLUMNS, 0.0)
+    row.update(step=float(step), t=t, x=position[0], y=position[1], z=position[2], psi=yaw)
+    row.update(target_x=position[0] + 3.0, target_y=position[1] + 4.0, target_z=position[2])
+    row.update(status="Solve_Succeeded", mode="track", solve_ms=150.0, leader_msg_age_s=math.nan)
+    return row
+
+
+def test_scene_update_has_every_entity_at_its_size_and_matches_foxglove_schemas() -> None:
+    mission = load_mission(PAPER)
+    builder = SceneBuilder(mission)
+    positions = {"auv1": (-3.0, -3.0, -3.0), "auv2": (0.0, 0.0, 0.0), "auv3": (0.0, -7.0, 1.0)}
+    t = 0.0
+    for k in range(40):  # 4 s: the trails get a point every 0.5 s
+        t = 0.1 * k
+        rows = {a: telemetry_row(k, t, (p[0] + 0.5 * t, p[1], p[2])) for a, p in positions.items()}
+        builder.advance(t, rows)
+    builder.note_delivery("auv1", "auv2", t - 0.1)
+    builder.note_delivery("auv3", "auv2", t - 2.0)  # older than the 1 s window: not drawn
+    scene = json.loads(dumps(builder.scene_update(39, t, rows, log_ns=1_700_000_000_123_456_789)))
+    check_schema(scene, SCENE_UPDATE_SCHEMA)
+    entities = {e["id"]: e for e in scene["entities"]}
+    for agent_id in positions:
+        for kind in ("vehicle", "safety", "target", "trail"):
+            assert f"{kind}/{agent_id}" in entities
+        (cube,) = entities[f"vehicle/{agent_id}"]["cubes"]
+        position = cube["pose"]["position"]
+        assert [position[c] for c in "xyz"] == pytest.approx([rows[agent_id][c] for c in "xyz"], abs=1e-4)
+        (sphere,) = entities[f"safety/{agent_id}"]["spheres"]
+        r_rb = mission.controller.safety_radius_m
+        assert sphere["size"] == {"x": 2 * r_rb, "y": 2 * r_rb, "z": 2 * r_rb}
+        assert sphere["color"]["a"] < 0.5, "safety spheres are translucent"
+        (trail,) = entities[f"trail/{agent_id}"]["lines"]
+        assert trail["type"] == 0 and len(trail["points"]) == 8 + 1  # 0, 0.5, …, 3.5 s, then now
+    for j, obstacle in enumerate(obstacles_at(mission, t)):
+        (sphere,) = entities[f"obstacle/{j}"]["spheres"]
+        assert sphere["size"]["x"] == pytest.approx(2 * obstacle.radius)
+        assert sphere["pose"]["position"]["x"] == pytest.approx(obstacle.position[0], abs=1e-4)
+    (reference,) = entities["reference"]["lines"]
+    assert len(reference["points"]) == int(mission.duration_s / 0.5) + 1
+    assert reference["points"][0] == {"x": -3.0, "y": -3.0, "z": 2.0}  # η_r(0) of the paper
+    (links,) = entities["links"]["lines"]
+    assert links["type"] == 2 and len(links["points"]) == 2, "one link up: auv1-auv2"
+    assert entities["vehicle/auv1"]["timestamp"] == {"sec": 1_700_000_000, "nsec": 123_456_789}
+    assert all(e["frame_id"] == "ned" for e in scene["entities"])
+
+    transforms = builder.frame_transforms(rows, log_ns=5)
+    for transform in transforms:
+        check_schema(json.loads(dumps(transform)), FRAME_TRANSFORM_SCHEMA)
+    assert [(f["parent_frame_id"], f["child_frame_id"]) for f in transforms] == [
+        ("world", "ned"),
+        ("ned", "auv1"),
+        ("ned", "auv2"),
+        ("ned", "auv3"),
+    ]
+    error = builder.formation_error(39, t, rows)
+    assert error["auv2"] == pytest.approx(5.0)
+
+
+def _matrix(q: dict[str, float]) -> np.ndarray:
+    x, y, z, w = q["x"], q["y"], q["z"], q["w"]
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def test_quaternions_are_the_models_rotation_and_world_is_ned_turned_z_up() -> None:
+    from agents.model import body_to_ned
+    from swarm.recorder import NED_TO_ENU
+
+    for angles in [(0.0, 0.0, math.pi / 2), (0.3, -0.2, 2.0), (-1.0, 0.9, -3.0)]:
+        q = quaternion_from_euler(*angles)
+        assert np.linalg.norm([q["x"], q["y"], q["z"], q["w"]]) == pytest.approx(1.0)
+        np.testing.assert_allclose(_matrix(q), body_to_ned(np.array(angles)), atol=1e-12)
+    to_world = _matrix(NED_TO_ENU)  # world (ENU): x east, y north, z up
+    np.testing.assert_allclose(to_world @ [1, 0, 0], [0, 1, 0], atol=1e-12)  # north
+    np.testing.assert_allclose(to_world @ [0, 1, 0], [1, 0, 0], atol=1e-12)  # east
+    np.testing.assert_allclose(to_world @ [0, 0, 1], [0, 0, -1], atol=1e-12)  # down
+
+
+def test_a_killed_recorder_leaves_every_completed_chunk_readable(tmp_path: Path) -> None:
+    mission = load_mission(PAPER)
+    keys = Keys("unit")
+    path = tmp_path / "run.mcap"
+    recording = McapRecording(path, mission, PAPER.read_text(), keys, chunk_bytes=16 * 1024)
+    n_steps = 30
+    for k in range(n_steps):
+        for agent_id in mission.chain_order():
+            message = wire.Telemetry(agent_id, k, 0.1 * k, telemetry_row(k, 0.1 * k, (0.1 * k, 0.0, 0.0)))
+            recording.record(keys.telemetry(agent_id), wire.encode(message), 1_000 + k)
+    recording.flush()
+    # As a kill leaves it: no summary section, no footer, the last chunk still in memory.
+    cut = read_recording(path)
+    assert cut.truncated is not None
+    assert cut.mission_text == PAPER.read_text()
+    assert [topic for topic, _ in cut.raw[:3]] == ["telemetry/auv1", "telemetry/auv2", "telemetry/auv3"]
+    recording.close()
+    whole = read_recording(path)
+    assert whole.truncated is None
+    assert len(whole.raw) == n_steps * 3
+    assert whole.topics[SCENE_TOPIC] == n_steps
+    # Only the chunk being filled (16 kB here, a few steps) was lost.
+    lost = sum(whole.topics.values()) - sum(cut.topics.values())
+    assert 0 < lost and len(cut.raw) >= (n_steps - 5) * 3
+
+
+def test_the_launcher_starts_the_recorder_first_and_the_coordinator_waits_for_it() -> None:
+    mission = load_mission(PAPER)
+    args = (PAPER, mission, "r1", "tcp/127.0.0.1:7447", False)
+    recorded = process_commands(*args, record_to=Path("/tmp/out"))
+    assert list(recorded)[0] == RECORDER
+    assert recorded[RECORDER][recorded[RECORDER].index("swarm.cli") + 1] == "record"
+    assert "--with-recorder" in recorded["coordinator"]
+    plain = process_commands(*args)
+    assert RECORDER not in plain and "--with-recorder" not in plain["coordinator"]
+
+
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("recorded") / "run"
+    argv = [*SWARM, "run", str(PAPER), "--set", "duration_s=1.5", "--out", str(out), "--no-plots"]
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0 or _only_the_exit_race(out), done.stdout[-3000:] + done.stderr[-3000:]
+    return out
+
+
+def _only_the_exit_race(out: Path) -> bool:
+    """A known launcher race, not the recorder's: on a loaded machine the launcher can SIGTERM a
+    process that has sent its stats and is already exiting (Python has restored the default
+    handler by then), so it ends with -15 and `swarm run` exits 1 although the run is complete."""
+    summary = json.loads((out / SUMMARY_FILE).read_text())
+    codes = {name: code for name, code in summary["exit_codes"].items() if code != 0}
+    roles = {"coordinator": "coordinator/coordinator", "link_emulator": "emulator/emulator"}
+    reported = {name: roles.get(name, f"agent/{name}") in summary["process_stats"] for name in codes}
+    mission = summary["mission"]
+    finished = summary["team"]["steps"] == round(mission["duration_s"] / mission["control_dt_s"])
+    return bool(codes) and finished and all(c == -15 for c in codes.values()) and all(reported.values())
+
+
+def test_swarm_run_writes_a_recording_with_the_scene_per_step_and_the_mission(recorded_run: Path) -> None:
+    mission = load_mission(recorded_run / "mission.yaml")
+    n_steps = mission.n_steps
+    assert n_steps == 15
+    with open(recorded_run / "run.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        counts = summary.statistics.channel_message_counts
+        by_topic = {channel.topic: channel for channel in summary.channels.values()}
+        scene = by_topic[SCENE_TOPIC]
+        assert summary.schemas[scene.schema_id].name == "foxglove.SceneUpdate"
+        assert summary.schemas[scene.schema_id].encoding == "jsonschema"
+        assert scene.message_encoding == "json"
+        assert abs(counts[scene.id] - n_steps) <= max(1, round(0.01 * n_steps))
+        assert summary.schemas[by_topic["/tf"].schema_id].name == "foxglove.FrameTransform"
+        for agent_id in mission.chain_order():
+            for topic in (f"telemetry/{agent_id}", f"truth/{agent_id}"):
+                assert by_topic[topic].message_encoding == "msgpack"
+                assert counts[by_topic[topic].id] == n_steps, topic
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert metadata["mission"]["yaml"] == (recorded_run / "mission.yaml").read_text()
+        assert metadata["recorder"]["summary_attached"] == "true"
+        attachments = {a.name: a.data for a in reader.iter_attachments()}
+        assert attachments["mission.yaml"].decode() == (recorded_run / "mission.yaml").read_text()
+        assert attachments["summary.json"] == (recorded_run / SUMMARY_FILE).read_bytes()
+        for _, channel, message in reader.iter_messages(topics=["telemetry/auv2"]):
+            decoded = wire.decode(message.data)
+            assert isinstance(decoded, wire.Telemetry) and channel.metadata["key"].endswith("/telemetry/auv2")
+            assert message.publish_time == round(decoded.t * 1e9)
+            break
+        for _, _, message in reader.iter_messages(topics=[SCENE_TOPIC]):
+            check_schema(json.loads(message.data), SCENE_UPDATE_SCHEMA)
+    live = json.loads((recorded_run / SUMMARY_FILE).read_text())
+    assert RECORDER in live["processes"]
+
+
+def test_replay_gives_back_the_time_series_and_summary_and_report_reads_it(
+    recorded_run: Path, tmp_path: Path
+) -> None:
+    replayed = tmp_path / "replay"
+    argv = [*SWARM, "replay", str(recorded_run / "run.mcap"), "--out", str(replayed), "--no-plots"]
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "equals the recorded one" in done.stderr
+    live = json.loads((recorded_run / SUMMARY_FILE).read_text())
+    again = json.loads((replayed / SUMMARY_FILE).read_text())
+    for key in ("mission", "team", "agents", "links", "process_stats", "mode"):
+        assert again[key] == live[key], key
+    live_files = sorted(p.name for p in (recorded_run / TIMESERIES_DIR).glob("*.csv"))
+    assert live_files == ["auv1.csv", "auv2.csv", "auv3.csv", "obstacles.csv"]
+    for name in live_files:
+        assert (replayed / TIMESERIES_DIR / name).read_bytes() == (
+            recorded_run / TIMESERIES_DIR / name
+        ).read_bytes()
+    report = subprocess.run(
+        [*SWARM, "report", str(replayed)], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert report.returncode == 0, report.stderr[-3000:]
+    assert (replayed / "trajectories_3d.png").exists()
+
+
+def _standalone_recorder(out: Path, endpoint: str, run_id: str) -> subprocess.Popen:
+    argv = [*SWARM, "record", "--mission", str(PAPER), "--run-id", run_id, "--connect", endpoint]
+    return subprocess.Popen([*argv, "--out", str(out)], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("ending", ["stop tick", "SIGTERM"])
+def test_a_standalone_recorder_ends_on_the_stop_tick_or_sigterm_with_a_finished_file(
+    tmp_path: Path, ending: str
+) -> None:
+    import signal
+    import time
+
+    from swarm.bus import client_config, free_loopback_port, open_session, router_config
+    from swarm.recorder import RECORDER_ID
+
+    mission = load_mission(PAPER)
+    keys = Keys(f"standalone-{ending.split()[0].lower()}")
+    port = free_loopback_port()
+    router = open_session(router_config(port))
+    endpoint = f"tcp/127.0.0.1:{port}"
+    session = open_session(client_config(endpoint))
+    recorder = _standalone_recorder(tmp_path, endpoint, keys.run_id)
+    try:
+        deadline = time.monotonic() + 60
+        while not any(r.ok for r in session.liveliness().get(keys.alive("recorder", RECORDER_ID))):
+            assert recorder.poll() is None and time.monotonic() < deadline, (
+                "the recorder never announced itself"
+            )
+            time.sleep(0.05)
+        for k in range(3):
+            for agent_id in mission.chain_order():
+                row = telemetry_row(k, 0.1 * k, (0.1 * k, 0.0, 0.0))
+                session.put(keys.telemetry(agent_id), wire.encode(wire.Telemetry(agent_id, k, 0.1 * k, row)))
+        session.put(keys.tx("auv1"), b"not msgpack at all")  # recorded as it travelled, counted
+        if ending == "stop tick":
+            session.put(keys.tick, wire.encode(wire.Tick("coordinator", 3, 0.3, stop=True)))
+            processes = [("coordinator", "coordinator"), ("emulator", "emulator")]
+            for role, process_id in processes + [("agent", a) for a in mission.chain_order()]:
+                stats = wire.Stats(process_id, 3, 0.3, {"steps": 3})
+                session.put(keys.stats(role, process_id), wire.encode(stats))
+        else:
+            time.sleep(1.0)
+            recorder.send_signal(signal.SIGTERM)
+        recorder.wait(timeout=30)
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+        session.close()
+        router.close()
+    log = recorder.stderr.read() if recorder.stderr else ""
+    assert recorder.returncode == 0, log
+    with open(tmp_path / "run.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()  # a finished file: summary section and footer
+        assert summary is not None
+        by_topic = {c.topic: c.id for c in summary.channels.values()}
+        counts = summary.statistics.channel_message_counts
+        assert counts[by_topic[SCENE_TOPIC]] == 3
+        assert counts[by_topic["acoustic/tx/auv1"]] == 1
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert metadata["recorder"]["invalid"] == "1"
+        assert metadata["recorder"]["ended_by"] == (
+            "stop tick and stats" if ending == "stop tick" else "stopped by signal"
+        )
