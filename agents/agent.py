@@ -268,6 +268,24 @@ class AuvAgent:
             leader_message_age_s=leader_age,
         )
 
+    def idle_decision(self, state: np.ndarray, status: str) -> Decision:
+        """What a step the vehicle never computed looks like in the record: zero input, no plan."""
+        horizon = self.horizon
+        step = ControlStep(
+            tau=np.zeros(6),
+            planned_states=np.tile(state, (horizon + 1, 1)),
+            planned_inputs=np.zeros((horizon, 6)),
+            clf_slack=float("nan"),
+            cbf_slack_min=float("nan"),
+            status=status,
+            solve_ms=0.0,
+            iterations=0,
+            fallback=True,
+        )
+        return Decision(
+            np.zeros(6), np.asarray(state, dtype=float).copy(), "hold", step, False, np.zeros(3), float("nan")
+        )
+
     def _estimate_current(self, xi_fb: np.ndarray) -> np.ndarray:
         if self._previous is not None:
             previous_state, applied_tau = self._previous

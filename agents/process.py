@@ -96,13 +96,15 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     missed_t = next_step * dt
                     missed_state = plant.state.copy()
                     plant.make_step(last_tau)
-                    if last_decision is not None:
+                    if last_decision is None:
+                        held = agent.idle_decision(missed_state, DEADLINE_MISS_STATUS)
+                    else:
                         missed = dataclasses.replace(
                             last_decision.step, status=DEADLINE_MISS_STATUS, fallback=True, solve_ms=0.0
                         )
                         held = dataclasses.replace(last_decision, step=missed)
-                        row = telemetry_row(next_step, missed_t, missed_state, held, plant, float("nan"))
-                        node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, next_step, missed_t, row))
+                    row = telemetry_row(next_step, missed_t, missed_state, held, plant, float("nan"))
+                    node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, next_step, missed_t, row))
                     deadline_misses += 1
                     next_step += 1
                 if tick.stop:

@@ -92,7 +92,7 @@ def simulate(
 
         result = run_simulation(mission, out, mission_path=mission_file, progress=progress, steps=steps)
     console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
-    _finish_run(out, {"wall_s": result.wall_s}, plots=plots)
+    _finish_run(out, {"wall_s": result.wall_s, "links": result.links}, plots=plots)
 
 
 @app.command()
@@ -290,12 +290,26 @@ def run(
     plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
     no_record: bool = typer.Option(False, "--no-record", help="Do not start the recorder (no DIR/run.mcap)."),
     overrides: list[str] | None = SetOption,
+    run_id: str | None = typer.Option(
+        None,
+        "--run-id",
+        help="Key prefix swarm/<run-id>/ (default: a fresh random id); give one to let "
+        "processes started elsewhere (swarm agent --run-id ...) join this run.",
+    ),
 ) -> None:
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,
     and the recorder (DIR/run.mcap)."""
     from swarm.run import run_swarm
 
     mission = _load(mission_file, overrides)
+    if run_id is not None:
+        from swarm.keys import Keys
+
+        try:
+            Keys(run_id)
+        except ValueError as exc:
+            console.print(f"[bold red]error:[/] {exc}")
+            raise typer.Exit(code=2) from None
     router = router or mission.network.router
     dt = mission.timing.control_dt_s
     with Progress(
@@ -342,6 +356,7 @@ def run(
             progress=progress,
             record=not no_record,
             finalize=finalize,
+            run_id=run_id,
         )
     console.print(
         f"ran {min(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"

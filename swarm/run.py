@@ -38,6 +38,8 @@ from swarm.simulate import _copy_mission
 from swarm.world import obstacles_at
 
 STOP_GRACE_S = 10.0
+EXIT_GRACE_S = 10.0
+"""After a complete run, how long the processes get to close their sessions and exit on their own."""
 DRAIN_TIMEOUT_S = 30.0
 RECORDER_FINISH_S = 30.0
 """How long the recorder may take to finish run.mcap once it has the summary."""
@@ -104,6 +106,7 @@ def run_swarm(
     progress: Progress | None = None,
     record: bool = True,
     finalize: Callable[[RunOutcome], None] | None = None,
+    run_id: str | None = None,
 ) -> RunOutcome:
     """Run the mission's processes to the end. ``finalize`` is called once the run's processes
     (all but the recorder) have ended, with the session still open: it writes summary.json, which
@@ -113,7 +116,7 @@ def run_swarm(
     # Every process loads the run's own copy: the effective mission, overrides included.
     _copy_mission(mission, mission_path, out_dir)
     mission_path = out_dir / "mission.yaml"
-    run_id = new_run_id()
+    run_id = run_id or new_run_id()
     keys = Keys(run_id)
     if router is None:
         port = free_loopback_port()
@@ -181,6 +184,7 @@ def run_swarm(
                 children[name] = _spawn(argv, out_dir / "logs" / f"{name}.log")
             run_processes = {n: p for n, p in children.items() if n != RECORDER}
             coordinator = children["coordinator"]
+            crashed: list[str] = []
             while coordinator.poll() is None:
                 drain(writer, 0.1)
                 crashed = [n for n, p in children.items() if p.poll() not in (None, 0)]
@@ -206,7 +210,7 @@ def run_swarm(
             out_dir=out_dir,
             steps_recorded=recorded,
             processes={name: proc.pid for name, proc in children.items()},
-            exit_codes=_stop_all(run_processes),
+            exit_codes=_stop_all(run_processes, exit_grace_s=0.0 if crashed else EXIT_GRACE_S),
             stats=stats,
             wall_s=time.perf_counter() - started,
         )
@@ -239,8 +243,16 @@ def _hand_over_summary(session: zenoh.Session, keys: Keys, summary_path: Path | 
     session.put(summary_key(keys), payload)
 
 
-def _stop_all(children: dict[str, subprocess.Popen]) -> dict[str, int | None]:
-    """SIGTERM every child still running, then SIGKILL what has not ended after a grace period."""
+def _stop_all(children: dict[str, subprocess.Popen], exit_grace_s: float = 0.0) -> dict[str, int | None]:
+    """Give the children ``exit_grace_s`` to end by themselves (a process that has reported its
+    counters is on its way out: a signal then would only turn its clean exit into −15), SIGTERM
+    whatever still runs, then SIGKILL what has not ended after a grace period."""
+    deadline = time.monotonic() + exit_grace_s
+    for proc in children.values():
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
     for proc in children.values():
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)

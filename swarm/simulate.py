@@ -74,6 +74,8 @@ class SimulationResult:
     out_dir: Path
     steps: int
     wall_s: float
+    links: dict[str, dict[str, float | int]]
+    """Per-link counters of the channel ("sender->receiver" → sent, delivered, drops, delays)."""
 
 
 def simulate(
@@ -133,7 +135,7 @@ def simulate(
                 )
             if progress is not None:
                 progress(k + 1, n_steps, time.perf_counter() - started)
-    return SimulationResult(out_dir, n_steps, time.perf_counter() - started)
+    return SimulationResult(out_dir, n_steps, time.perf_counter() - started, channel.link_summary())
 
 
 def _copy_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:

@@ -290,7 +290,7 @@ def test_follower_out_of_range_holds_until_its_leader_comes_within_d_c(tmp_path:
             "link": {"preset": "propagation"},
         }
     )
-    simulate(mission, tmp_path)
+    result = simulate(mission, tmp_path)
     run = load_run(tmp_path).agents
     leader, follower = run["auv1"], run["auv2"]
     distance = np.hypot(leader["x"] - follower["x"], leader["y"] - follower["y"])
@@ -307,3 +307,5 @@ def test_follower_out_of_range_holds_until_its_leader_comes_within_d_c(tmp_path:
     first_in_range = int(np.argmax(~out_of_range))
     assert (follower["mode"][first_in_range + 2 :] == "track").all()
     assert not never_heard[first_in_range + 2 :].any()
+    link = result.links["auv1->auv2"]
+    assert link["dropped_range"] == int(out_of_range.sum()) and link["delivered"] > 0
