@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import typer
@@ -45,6 +47,26 @@ def _write_run_summary(out: Path, extra: dict | None = None) -> tuple[object, di
     return run, summary
 
 
+@contextlib.contextmanager
+def mission_progress(label: str, total_steps: int, dt: float) -> Iterator[Callable[[int, int, float], None]]:
+    """A progress bar in mission time and real-time factor; yields the callback drivers call."""
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("t = {task.fields[sim_t]:.1f} / {task.fields[duration]:.1f} s"),
+        TextColumn("real-time factor {task.fields[rtf]:.2f}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+    ) as bar:
+        task = bar.add_task(label, total=total_steps, sim_t=0.0, duration=total_steps * dt, rtf=0.0)
+
+        def progress(done: int, _total: int, wall_s: float) -> None:
+            bar.update(task, completed=done, sim_t=done * dt, rtf=(done * dt) / max(wall_s, 1e-9))
+
+        yield progress
+
+
 def _finish_run(
     out: Path, extra: dict | None = None, plots: bool = True, written: tuple | None = None
 ) -> dict:
@@ -76,20 +98,7 @@ def simulate(
     mission = _load(mission_file, overrides)
     total = mission.n_steps if steps is None else min(steps, mission.n_steps)
     dt = mission.timing.control_dt_s
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("t = {task.fields[sim_t]:.1f} / {task.fields[duration]:.1f} s"),
-        TextColumn("real-time factor {task.fields[rtf]:.2f}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-    ) as bar:
-        task = bar.add_task(mission.name, total=total, sim_t=0.0, duration=total * dt, rtf=0.0)
-
-        def progress(done: int, _total: int, wall_s: float) -> None:
-            bar.update(task, completed=done, sim_t=done * dt, rtf=(done * dt) / max(wall_s, 1e-9))
-
+    with mission_progress(mission.name, total, dt) as progress:
         result = run_simulation(mission, out, mission_path=mission_file, progress=progress, steps=steps)
     console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
     _finish_run(out, {"wall_s": result.wall_s, "links": result.links}, plots=plots)
@@ -312,25 +321,7 @@ def run(
             raise typer.Exit(code=2) from None
     router = router or mission.network.router
     dt = mission.timing.control_dt_s
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("t = {task.fields[sim_t]:.1f} / {task.fields[duration]:.1f} s"),
-        TextColumn("real-time factor {task.fields[rtf]:.2f}"),
-        TimeElapsedColumn(),
-        console=console,
-    ) as bar:
-        task = bar.add_task(
-            f"{mission.name} (processes)",
-            total=mission.n_steps,
-            sim_t=0.0,
-            duration=mission.duration_s,
-            rtf=0.0,
-        )
-
-        def progress(done: int, _total: int, wall_s: float) -> None:
-            bar.update(task, completed=done, sim_t=done * dt, rtf=(done * dt) / max(wall_s, 1e-9))
-
+    with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
         written: list[tuple] = []
 
         def finalize(outcome) -> None:  # noqa: ANN001 - swarm.run.RunOutcome
