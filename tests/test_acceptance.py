@@ -63,8 +63,11 @@ def test_simulate_paper_missions(simulated: dict[str, dict], name: str) -> None:
 
 
 def test_run_paper_mission_as_processes(tmp_path: Path) -> None:
-    finish(swarm("run", "mission_files/paper.yaml", "--out", str(tmp_path)))
-    summary = json.loads((tmp_path / "summary.json").read_text())
+    from test_recording import check_recording, check_replay
+
+    run_dir = tmp_path / "run"
+    finish(swarm("run", "mission_files/paper.yaml", "--out", str(run_dir)))
+    summary = json.loads((run_dir / "summary.json").read_text())
     check_safety(summary)
     pids = summary["processes"]
     assert len(set(pids.values())) == len(pids) >= 5
@@ -73,6 +76,9 @@ def test_run_paper_mission_as_processes(tmp_path: Path) -> None:
     assert delivered
     for link in delivered.values():
         assert link["mean_delay_s"] >= link["mean_distance_m"] / 1500.0 - 1e-12
+    # The recording of the whole mission, and the summary given back from it alone.
+    check_recording(run_dir)
+    check_replay(run_dir, tmp_path / "replay")
 
 
 def test_sitl_line_runs_in_real_time(tmp_path: Path) -> None:

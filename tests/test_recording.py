@@ -199,27 +199,20 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("recorded") / "run"
     argv = [*SWARM, "run", str(PAPER), "--set", "duration_s=1.5", "--out", str(out), "--no-plots"]
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0 or _only_the_exit_race(out), done.stdout[-3000:] + done.stderr[-3000:]
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return out
 
 
-def _only_the_exit_race(out: Path) -> bool:
-    """A known launcher race, not the recorder's: on a loaded machine the launcher can SIGTERM a
-    process that has sent its stats and is already exiting (Python has restored the default
-    handler by then), so it ends with -15 and `swarm run` exits 1 although the run is complete."""
-    summary = json.loads((out / SUMMARY_FILE).read_text())
-    codes = {name: code for name, code in summary["exit_codes"].items() if code != 0}
-    roles = {"coordinator": "coordinator/coordinator", "link_emulator": "emulator/emulator"}
-    reported = {name: roles.get(name, f"agent/{name}") in summary["process_stats"] for name in codes}
-    mission = summary["mission"]
-    finished = summary["team"]["steps"] == round(mission["duration_s"] / mission["control_dt_s"])
-    return bool(codes) and finished and all(c == -15 for c in codes.values()) and all(reported.values())
-
-
 def test_swarm_run_writes_a_recording_with_the_scene_per_step_and_the_mission(recorded_run: Path) -> None:
+    assert load_mission(recorded_run / "mission.yaml").n_steps == 15
+    check_recording(recorded_run)
+
+
+def check_recording(recorded_run: Path) -> None:
+    """run.mcap: a SceneUpdate per control step (±1 %), telemetry and truth channels per vehicle,
+    the mission as metadata and attachment, the summary attached."""
     mission = load_mission(recorded_run / "mission.yaml")
     n_steps = mission.n_steps
-    assert n_steps == 15
     with open(recorded_run / "run.mcap", "rb") as stream:
         reader = make_reader(stream)
         summary = reader.get_summary()
@@ -256,7 +249,11 @@ def test_swarm_run_writes_a_recording_with_the_scene_per_step_and_the_mission(re
 def test_replay_gives_back_the_time_series_and_summary_and_report_reads_it(
     recorded_run: Path, tmp_path: Path
 ) -> None:
-    replayed = tmp_path / "replay"
+    check_replay(recorded_run, tmp_path / "replay")
+
+
+def check_replay(recorded_run: Path, replayed: Path) -> None:
+    """``swarm replay`` of run.mcap gives back the live summary and time series, byte for byte."""
     argv = [*SWARM, "replay", str(recorded_run / "run.mcap"), "--out", str(replayed), "--no-plots"]
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
