@@ -66,9 +66,6 @@ class NmpcController:
             for cap in (spec.solver_options.max_solve_time_s, spec.solver_options.initial_solve_time_s)
         }
         self._w: np.ndarray | None = None
-        self._lam_g: np.ndarray | None = None
-        self._lam_x: np.ndarray | None = None
-        self._plan_age = 0
         self.solves = 0
         self.failures = 0
         self.solve_times_ms: list[float] = []
@@ -112,9 +109,6 @@ class NmpcController:
             "lbg": self.ocp.lbg,
             "ubg": self.ocp.ubg,
         }
-        if self._lam_g is not None:
-            kwargs["lam_g0"] = self._lam_g
-            kwargs["lam_x0"] = self._lam_x
         result = solver(**kwargs)
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
@@ -124,15 +118,10 @@ class NmpcController:
         self.solves += 1
         if ok:
             self._w = w
-            self._lam_g = np.asarray(result["lam_g"]).ravel()
-            self._lam_x = np.asarray(result["lam_x"]).ravel()
-            self._plan_age = 0
             used = w
         else:
             # The previous plan, shifted once per step since it was made, is the fallback.
             self.failures += 1
-            self._lam_g = None
-            self._lam_x = None
             used = self._w
             status = f"fallback:{status}"
         step = self._extract(used, parameters, status, iterations, fallback=not ok)
@@ -174,10 +163,6 @@ class NmpcController:
             block = w[sl].reshape(rows, n)
             shifted[sl] = np.hstack([block[:, 1:], block[:, -1:]]).ravel()
         self._w = shifted
-        if self._lam_g is not None:
-            self._lam_g = None  # multipliers do not shift cleanly with the CBF slot reordering
-            self._lam_x = None
-        self._plan_age += 1
 
     def _cold_start(self, parameters: OcpParameters) -> np.ndarray:
         """First iterate: the vehicle at rest at its measured state, zero input, slacks at rest."""
@@ -187,17 +172,3 @@ class NmpcController:
         w[layout.s_v] = 0.0
         w[layout.s_h] = 1.0
         return w
-
-    @property
-    def plan_age(self) -> int:
-        """Steps since the plan in use was solved (0 right after a successful solve)."""
-        return self._plan_age
-
-    def reset(self) -> None:
-        self._w = None
-        self._lam_g = None
-        self._lam_x = None
-
-
-def zero_input() -> np.ndarray:
-    return np.zeros(N_INPUT)
