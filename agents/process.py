@@ -102,8 +102,10 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                         missed = dataclasses.replace(
                             last_decision.step, status=DEADLINE_MISS_STATUS, fallback=True, solve_ms=0.0
                         )
-                        held = dataclasses.replace(last_decision, step=missed)
-                    row = telemetry_row(next_step, missed_t, missed_state, held, plant, float("nan"))
+                        held = dataclasses.replace(
+                            last_decision, step=missed, leader_message_age_s=float("nan")
+                        )
+                    row = telemetry_row(next_step, missed_t, missed_state, held, plant)
                     node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, next_step, missed_t, row))
                     deadline_misses += 1
                     next_step += 1
@@ -144,7 +146,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 plant.make_step(decision.tau)
                 last_tau = decision.tau
                 last_decision = decision
-                row = telemetry_row(k, t, state, decision, plant, decision.leader_message_age_s)
+                row = telemetry_row(k, t, state, decision, plant)
                 node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
                 node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
                 next_step = k + 1

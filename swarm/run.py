@@ -34,7 +34,7 @@ from swarm.bus import BusConfig, client_config, free_loopback_port, open_session
 from swarm.keys import Keys
 from swarm.mission import Mission
 from swarm.results import SUMMARY_FILE, TimeSeriesWriter
-from swarm.simulate import _copy_mission
+from swarm.simulate import write_run_mission
 from swarm.world import obstacles_at
 
 STOP_GRACE_S = 10.0
@@ -114,7 +114,7 @@ def run_swarm(
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
     # Every process loads the run's own copy: the effective mission, overrides included.
-    _copy_mission(mission, mission_path, out_dir)
+    write_run_mission(mission, mission_path, out_dir)
     mission_path = out_dir / "mission.yaml"
     run_id = run_id or new_run_id()
     keys = Keys(run_id)

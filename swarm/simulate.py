@@ -37,7 +37,7 @@ def command_for(mission: Mission, step: int, t: float) -> wire.Command:
 
 
 def telemetry_row(
-    step: int, t: float, state: np.ndarray, decision: Decision, plant: Plant, leader_age: float
+    step: int, t: float, state: np.ndarray, decision: Decision, plant: Plant
 ) -> dict[str, float | str]:
     """One time-series row (columns: ``swarm.results.AGENT_COLUMNS``)."""
     row: dict[str, float | str] = {"step": step, "t": t}
@@ -63,7 +63,7 @@ def telemetry_row(
             "current_n": float(current[0]),
             "current_e": float(current[1]),
             "current_d": float(current[2]),
-            "leader_msg_age_s": leader_age,
+            "leader_msg_age_s": decision.leader_message_age_s,
         }
     )
     return row
@@ -86,7 +86,7 @@ def simulate(
     steps: int | None = None,
 ) -> SimulationResult:
     out_dir.mkdir(parents=True, exist_ok=True)
-    _copy_mission(mission, mission_path, out_dir)
+    write_run_mission(mission, mission_path, out_dir)
     model = VehicleModel()
     dt = mission.timing.control_dt_s
     order = mission.chain_order()
@@ -129,16 +129,14 @@ def simulate(
                 plants[agent_id].make_step(decision.tau)
                 writer.add_agent_row(
                     agent_id,
-                    telemetry_row(
-                        k, t, states[agent_id], decision, plants[agent_id], decision.leader_message_age_s
-                    ),
+                    telemetry_row(k, t, states[agent_id], decision, plants[agent_id]),
                 )
             if progress is not None:
                 progress(k + 1, n_steps, time.perf_counter() - started)
     return SimulationResult(out_dir, n_steps, time.perf_counter() - started, channel.link_summary())
 
 
-def _copy_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
+def write_run_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
     """The run's own copy of its mission: the file as written (comments kept) when it is the
     mission that ran, the effective mission otherwise (overrides applied)."""
     target = out_dir / "mission.yaml"
