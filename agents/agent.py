@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.controller import ControlStep, NmpcController
+from agents.controller import Controller, ControlStep, make_controller
 from agents.estimator import CurrentEstimator
 from agents.model import N_STATE, VehicleModel, body_to_ned, wrap_angle
 from agents.ocp import OcpParameters
@@ -114,7 +114,7 @@ class AuvAgent:
         self.n_vehicle_slots = self.spec.max_heard_vehicles if self.spec.avoid_vehicles else 0
         n_slots = self.n_obstacle_slots + self.n_vehicle_slots
         self._build = (model, n_slots, cbf_slack_nonnegative, realtime)
-        self._controller: NmpcController | None = None
+        self._controller: Controller | None = None
         self._safety_filter: SafetyFilter | None = None
         self._estimator: CurrentEstimator | None = None
         self.allocation = ThrusterAllocation()
@@ -130,7 +130,7 @@ class AuvAgent:
         if self._controller is not None:
             return
         model, n_slots, cbf_slack_nonnegative, realtime = self._build
-        self._controller = NmpcController(
+        self._controller = make_controller(
             model, self.spec, self.dt, n_slots, cbf_slack_nonnegative, wall_time_caps=realtime
         )
         self._safety_filter = SafetyFilter(
@@ -139,7 +139,7 @@ class AuvAgent:
         self._estimator = CurrentEstimator(model, self.dt, enabled=self.mission.current.estimate)
 
     @property
-    def controller(self) -> NmpcController:
+    def controller(self) -> Controller:
         self.prepare()
         return self._controller
 

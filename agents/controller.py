@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import casadi as ca
 import numpy as np
@@ -172,3 +173,31 @@ class NmpcController:
         w[layout.s_v] = 0.0
         w[layout.s_h] = 1.0
         return w
+
+
+class Controller(Protocol):
+    """What the agent needs of a solver path (``baseline`` here, ``rti`` in ``agents.rti``)."""
+
+    solves: int
+    failures: int
+    solve_times_ms: list[float]
+
+    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep: ...
+
+
+def make_controller(
+    model: VehicleModel,
+    spec: ControllerSpec,
+    dt: float,
+    n_slots: int,
+    cbf_slack_nonnegative: bool = True,
+    wall_time_caps: bool = False,
+) -> Controller:
+    """The controller that ``spec.solver`` names."""
+    if spec.solver == "rti":
+        if not cbf_slack_nonnegative:
+            raise ValueError("the rti path always bounds s_h ≥ 0; use the baseline to drop the bound")
+        from agents.rti import RtiController
+
+        return RtiController(model, spec, dt, n_slots, wall_time_caps=wall_time_caps)
+    return NmpcController(model, spec, dt, n_slots, cbf_slack_nonnegative, wall_time_caps=wall_time_caps)

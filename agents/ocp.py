@@ -93,14 +93,18 @@ def parameter_size(dims: OcpDimensions) -> int:
 
 @dataclass(frozen=True)
 class StageFunctions:
-    """Per-stage pieces of the OCP, each a CasADi function of one stage's quantities."""
+    """Per-stage pieces of the OCP, each a CasADi function of one stage's quantities.
+
+    Weights are inputs, not constants, so that a compiled copy of a stage (``agents.rti``) serves
+    every weight setting."""
 
     dynamics: ca.Function
     """F(ξ, τ, v_c) → ξ⁺ (RK4, paper eq. rk4)."""
     stage_cost: ca.Function
-    """ℓ(ξ, τ, target, v_c) = eᵀ W_ξ e + (τ − τ_eq)ᵀ W_u (τ − τ_eq), τ_eq = τ_eq(target, v_c)."""
+    """ℓ(ξ, τ, target, v_c, w_ξ, w_u) = eᵀ diag(w_ξ) e + (τ − τ_eq)ᵀ diag(w_u) (τ − τ_eq),
+    τ_eq = τ_eq(target, v_c)."""
     clf: ca.Function
-    """V(ξ, target) = e^T W_v e."""
+    """V(ξ, target, w_v) = eᵀ diag(w_v) e."""
     cbf: ca.Function
     """B(p, centre, r) = ‖p − centre‖² − r²  (paper eq. 8)."""
 
@@ -110,10 +114,10 @@ def build_stage_functions(model: VehicleModel, spec: ControllerSpec, dt: float) 
     tau = ca.SX.sym("tau", N_INPUT)
     target = ca.SX.sym("target", N_STATE)
     current = ca.SX.sym("current", N_CURRENT)
+    w_state = ca.SX.sym("w_state", N_STATE)
+    w_input = ca.SX.sym("w_input", N_INPUT)
+    w_clf = ca.SX.sym("w_clf", N_STATE)
     error = xi - target
-    w_state = ca.DM(spec.weights.state)
-    w_input = ca.DM(spec.weights.input)
-    w_clf = ca.DM(spec.weights.clf)
     # The paper penalizes τᵀW_uτ; penalizing the departure from the thrust that holds the target
     # (drag, current, net buoyancy) instead removes the steady tracking lag that τᵀW_uτ trades
     # for thrust. ``input_cost: absolute`` gives the paper's form.
@@ -128,8 +132,8 @@ def build_stage_functions(model: VehicleModel, spec: ControllerSpec, dt: float) 
     barrier = ca.sumsqr(p - centre) - radius**2
     return StageFunctions(
         dynamics=model.discrete_step(dt, 1),
-        stage_cost=ca.Function("stage_cost", [xi, tau, target, current], [cost]),
-        clf=ca.Function("clf", [xi, target], [v]),
+        stage_cost=ca.Function("stage_cost", [xi, tau, target, current, w_state, w_input], [cost]),
+        clf=ca.Function("clf", [xi, target, w_clf], [v]),
         cbf=ca.Function("cbf", [p, centre, radius], [barrier]),
     )
 
@@ -231,16 +235,21 @@ def transcribe(
     s_h = ca.reshape(w[layout.s_h], n, n_slots) if n_slots else None
     s_c = w[layout.s_c]
     wts = spec.weights
+    w_state, w_input, w_clf = ca.DM(wts.state), ca.DM(wts.input), ca.DM(wts.clf)
     alpha, gamma = spec.clf_decay, spec.cbf_decay
 
     objective = 0
     g_eq, g_clf, g_cbf, g_range = [xs[:, 0] - x_fb], [], [], []
     for m in range(n):
         x_m, x_next, u_m = xs[:, m], xs[:, m + 1], us[:, m]
-        objective += stage.stage_cost(x_m, u_m, target[:, m], current) + wts.clf_slack * s_v[m] ** 2
+        objective += (
+            stage.stage_cost(x_m, u_m, target[:, m], current, w_state, w_input) + wts.clf_slack * s_v[m] ** 2
+        )
         g_eq.append(x_next - stage.dynamics(x_m, u_m, current))
         g_clf.append(
-            (1 - alpha) * stage.clf(x_m, target[:, m]) + s_v[m] - stage.clf(x_next, target[:, m + 1])
+            (1 - alpha) * stage.clf(x_m, target[:, m], w_clf)
+            + s_v[m]
+            - stage.clf(x_next, target[:, m + 1], w_clf)
         )
         for j in range(n_slots):
             c_m = centres[3 * m : 3 * m + 3, j]

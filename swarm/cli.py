@@ -105,6 +105,56 @@ def simulate(
 
 
 @app.command()
+def bench(
+    mission_file: Path = typer.Option(
+        Path("mission_files/paper.yaml"), "--mission", help="Mission the solver comparison is cut from."
+    ),
+    duration: float = typer.Option(
+        45.0, help="Seconds of the mission (leader + first follower) per solver path."
+    ),
+    solver: list[str] | None = typer.Option(
+        None, "--solver", help="Solver paths to compare (default: baseline rti)."
+    ),
+    scale: str = typer.Option(
+        "3,5,10,20", help="Chain sizes of the scale run, comma-separated; '' for none."
+    ),
+    scale_duration: float = typer.Option(10.0, help="Mission length of each scale run [s]."),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Keep the runs here (default: a temporary directory)."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),
+) -> None:
+    """Measure the solver paths side by side on one closed loop, and the runtime at scale."""
+    import json
+
+    from swarm.bench import SOLVERS, print_bench
+    from swarm.bench import bench as run_bench
+    from swarm.mission import ControllerSpec
+
+    allowed = ControllerSpec.model_fields["solver"].annotation.__args__
+    solvers = solver or list(SOLVERS)
+    unknown = [s for s in solvers if s not in allowed]
+    if unknown:
+        console.print(f"[bold red]error:[/] unknown solver(s) {unknown}; choose from {list(allowed)}")
+        raise typer.Exit(code=2)
+    try:
+        sizes = [int(n) for n in scale.split(",") if n.strip()]
+    except ValueError:
+        console.print(f"[bold red]error:[/] --scale {scale!r}: expected comma-separated integers")
+        raise typer.Exit(code=2) from None
+    _load(mission_file, None)  # a clear error for a bad mission file, before any work
+
+    def progress(label: str, step: int, total: int) -> None:
+        if step == 0 or step == total or step % 100 == 0:
+            console.print(f"bench: {label} {step}/{total}", highlight=False)
+
+    result = run_bench(mission_file, duration, solvers, sizes, scale_duration, out, progress)
+    print_bench(result, console)
+    if as_json:
+        print(json.dumps(result, indent=2, default=str))
+
+
+@app.command()
 def report(run_dir: Path = typer.Argument(..., help="A run directory written by simulate or run.")) -> None:
     """Redraw a run's plots and print its summary as a table."""
     if not (run_dir / "timeseries").is_dir():

@@ -140,6 +140,9 @@ class Weights(Strict):
     """W2 in Γ(s_h) = W2·(s_h − 1)²."""
     range_slack: PositiveFloat = 1.0e4
     """Exact-penalty weight on the communication-range slack [1/m²]; see ``ControllerSpec``."""
+    state_bound_slack: PositiveFloat = 1.0e4
+    """``rti``: exact-penalty weight on the slack of the roll, pitch and angular-rate bounds
+    [1/rad, s/rad] (``agents.rti``); the baseline keeps those bounds hard."""
 
 
 class SolverOptions(Strict):
@@ -151,14 +154,25 @@ class SolverOptions(Strict):
     """IPOPT iteration cap (every mode)."""
     initial_solve_time_s: PositiveFloat = 30.0
     """Cap of the solve at t = 0, before the mission clock starts (cold start)."""
+    sqp_iterations: Annotated[int, Field(ge=1, le=20)] = 1
+    """``rti``: QPs per controller step (1 = a real-time iteration)."""
+    qp_max_iterations: Annotated[int, Field(ge=1)] = 200
+    """``rti``: HPIPM's interior-point iteration cap per QP."""
+    qp_mode: Literal["speed_abs", "speed", "balance", "robust"] = "robust"
+    """``rti``: HPIPM's preset (its own trade of speed against robustness)."""
+    qp_warm_start: bool = False
+    """``rti``: start HPIPM from the previous step's multipliers."""
+    hessian_floor: PositiveFloat = 1.0e-4
+    """``rti``: smallest eigenvalue each stage's Hessian block is given (its convexification)."""
 
 
 class ControllerSpec(Strict):
     """NMPC-CLF-CBF settings. The paper gives no dt, N, weights, α, γ or r_rb: these defaults
     are the ones measured in shared/notes/solver-measurements.md and the issue's suggestion."""
 
-    solver: Literal["baseline"] = "baseline"
-    """``baseline``: the paper-faithful IPOPT (exact Hessian) through CasADi."""
+    solver: Literal["baseline", "rti"] = "baseline"
+    """``baseline``: the paper-faithful IPOPT (exact Hessian) through CasADi. ``rti``: real-time
+    iterations on a structured QP (HPIPM) with compiled stage functions (``agents.rti``)."""
     horizon: Annotated[int, Field(ge=2, le=200)] = 20
     """N, prediction steps (N·dt = 2 s, about the distance a vehicle needs to stop from 1 m/s)."""
     clf_decay: Annotated[float, Field(gt=0, lt=1)] = 0.1

@@ -24,6 +24,7 @@ from agents.ocp import (
 from swarm.mission import ControllerSpec, Weights
 
 DT = 0.1
+W_X, W_U, W_V = Weights().state, Weights().input, Weights().clf
 
 
 @pytest.fixture(scope="module")
@@ -79,25 +80,25 @@ def test_default_clf_weights() -> None:
 def test_clf_is_weighted_squared_error(stage: StageFunctions) -> None:
     w_v = np.array(Weights().clf)
     target = np.array([1.0, -3.0, 2.0, 0.0, 0.0, 0.3, 0.7, 0.0, 0.0, 0.0, 0.0, 0.0])
-    assert scalar(stage.clf(target, target)) == 0.0
+    assert scalar(stage.clf(target, target, W_V)) == 0.0
     # Position error (1, 2, 2): V = 1 + 4 + 4 = 9.
     xi = target.copy()
     xi[:3] += [1.0, 2.0, 2.0]
-    assert scalar(stage.clf(xi, target)) == pytest.approx(9.0, abs=1e-12)
+    assert scalar(stage.clf(xi, target, W_V)) == pytest.approx(9.0, abs=1e-12)
     # Attitude error 0.2 rad in each angle: V = 3 · 0.5 · 0.04 = 0.06.
     xi = target.copy()
     xi[3:6] += 0.2
-    assert scalar(stage.clf(xi, target)) == pytest.approx(0.06, abs=1e-12)
+    assert scalar(stage.clf(xi, target, W_V)) == pytest.approx(0.06, abs=1e-12)
     # Velocity error 1 in each of the six: V = 6 · 0.1 = 0.6.
     xi = target.copy()
     xi[6:] += 1.0
-    assert scalar(stage.clf(xi, target)) == pytest.approx(0.6, abs=1e-12)
+    assert scalar(stage.clf(xi, target, W_V)) == pytest.approx(0.6, abs=1e-12)
     rng = np.random.default_rng(2)
     for _ in range(5):
         xi = rng.normal(size=N_STATE)
         tgt = rng.normal(size=N_STATE)
         e = xi - tgt
-        assert scalar(stage.clf(xi, tgt)) == pytest.approx(float(e @ np.diag(w_v) @ e), rel=1e-12)
+        assert scalar(stage.clf(xi, tgt, W_V)) == pytest.approx(float(e @ np.diag(w_v) @ e), rel=1e-12)
 
 
 # ---- stage cost ------------------------------------------------------------------------------
@@ -109,9 +110,11 @@ def test_stage_cost_is_zero_at_target_with_equilibrium_input(
         target = np.concatenate([rng.uniform(-5, 5, 6) * [1, 1, 1, 0.1, 0.1, 1], rng.uniform(-0.5, 0.5, 6)])
         current = rng.uniform(-0.3, 0.3, 3)
         tau_eq = np.asarray(model.equilibrium_input(target, current)).ravel()
-        assert scalar(stage.stage_cost(target, tau_eq, target, current)) == pytest.approx(0.0, abs=1e-12)
+        assert scalar(stage.stage_cost(target, tau_eq, target, current, W_X, W_U)) == pytest.approx(
+            0.0, abs=1e-12
+        )
         # Any other τ costs W_u·Δτ².
-        cost = scalar(stage.stage_cost(target, tau_eq + [1, 0, 0, 0, 0, 2], target, current))
+        cost = scalar(stage.stage_cost(target, tau_eq + [1, 0, 0, 0, 0, 2], target, current, W_X, W_U))
         assert cost == pytest.approx(0.01 * (1 + 4), abs=1e-12)
 
 
@@ -121,7 +124,7 @@ def test_stage_cost_at_rest_by_hand(stage: StageFunctions) -> None:
     target = np.zeros(N_STATE)
     xi = target.copy()
     xi[0] = 1.0
-    assert scalar(stage.stage_cost(xi, np.zeros(N_INPUT), target, np.zeros(3))) == pytest.approx(
+    assert scalar(stage.stage_cost(xi, np.zeros(N_INPUT), target, np.zeros(3), W_X, W_U)) == pytest.approx(
         10.04, abs=1e-12
     )
 
@@ -130,8 +133,10 @@ def test_absolute_input_cost_is_the_papers(model: VehicleModel) -> None:
     stage = build_stage_functions(model, ControllerSpec(input_cost="absolute"), DT)
     target = np.zeros(N_STATE)
     tau = np.array([1.0, 2.0, 0, 0, 0, 3.0])
-    assert scalar(stage.stage_cost(target, tau, target, np.zeros(3))) == pytest.approx(0.01 * 14, abs=1e-12)
-    assert scalar(stage.stage_cost(target, np.zeros(N_INPUT), target, np.zeros(3))) == 0.0
+    assert scalar(stage.stage_cost(target, tau, target, np.zeros(3), W_X, W_U)) == pytest.approx(
+        0.01 * 14, abs=1e-12
+    )
+    assert scalar(stage.stage_cost(target, np.zeros(N_INPUT), target, np.zeros(3), W_X, W_U)) == 0.0
 
 
 def test_stage_dynamics_is_one_rk4_step(stage: StageFunctions, model: VehicleModel) -> None:

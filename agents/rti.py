@@ -1,0 +1,636 @@
+"""The fast solver path: OCP_1/OCP_i solved by real-time iterations on a structured QP.
+
+Same problem as ``agents.ocp`` (same stage cost, CLF with slack s_v, CBFs with decay-rate slack
+s_h ≥ 0, range constraint with exact-penalty slack, bounds), written stage by stage so that every
+term depends on one stage only:
+
+    stage k = 0..N−1:  y_k = [ξ_k, z_k],  z_k = [τ_k, s_v,k, s_h,k (one per slot), s_c,k]
+    gap:   F(ξ_k, τ_k) − ξ_{k+1} = 0
+    CLF:   (1 − α)·V(ξ_k) + s_v,k − V(F(ξ_k, τ_k)) ≥ 0
+    CBF j: B_j(F(ξ_k, τ_k)) − s_h,j,k·(1 − γ)·B_j(ξ_k) ≥ 0
+    range: ‖F_p(ξ_k, τ_k) − p_L,k+1‖² − (d_c − margin)² − s_c,k ≤ 0
+    X:     |φ|, |θ| ≤ φ_max + s_x,k and |p|, |q|, |r| ≤ ω_max + s_x,k on F(ξ_k, τ_k),  s_x ≥ 0
+
+The last line is the one departure from the baseline's form: the roll, pitch and angular-rate
+bounds of X are exact-penalty soft constraints (weight ``weights.state_bound_slack``) instead of
+hard bounds. A QP linearized at a plan that the vehicle has left (a saturation, the safety filter,
+a gust) can have no point within hard attitude-rate bounds even where the NLP has one; with the
+exact penalty the optimum is the hard-bounded one whenever that is feasible (for a weight above
+the bound's multiplier), and the QP always has a solution. The linear-speed bounds stay hard box
+bounds: a BlueROV2 cannot reach them (its top surge speed is about 1 m/s).
+
+With the gap closed, F(ξ_k, τ_k) is ξ_{k+1}, so this is the baseline's NLP with its constraints
+moved one stage back: both have the same optimum (the tests check it).
+
+Each controller step is one real-time iteration (Diehl et al. 2005; as in acados' SQP-RTI):
+linearize at the shifted previous solution, build the QP with each stage's exact Hessian of the
+Lagrangian made positive definite (eigenvalues floored), and solve it with HPIPM through CasADi's
+``conic``. Gauss-Newton Hessians are not an option with the CLF in the problem
+(shared/notes/solver-measurements.md: its curvature, times a multiplier of ~6e4 at t = 0, makes GN
+steps grow without bound). The stage derivatives are one CasADi function, compiled to C once and
+cached (``agents.codegen``), and evaluated for all stages in one call through a ``map``.
+
+The first iterate comes from a converged IPOPT solve of the same stage-wise NLP, done at t = 0
+before the mission clock starts.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from agents.codegen import CompilationError, compiled
+from agents.controller import SUCCESS_STATUSES, ControlStep
+from agents.model import N_CURRENT, N_INPUT, N_STATE, VehicleModel
+from agents.ocp import OcpParameters, StageFunctions, build_stage_functions
+from swarm.mission import ControllerSpec
+
+log = logging.getLogger(__name__)
+
+QP_INFINITY = 1.0e4
+"""HPIPM's stand-in for an absent bound (CasADi's default 1e8 runs HPIPM into its iteration
+limit; shared/notes/solver-measurements.md)."""
+N_SETTINGS = 2 * N_STATE + N_INPUT + 9
+SOFT_STATES = (3, 4, 9, 10, 11)
+"""φ, θ, p, q, r: the state bounds written as soft constraints."""
+
+
+@dataclass(frozen=True)
+class StageDimensions:
+    """Sizes of one stage of the stage-wise problem."""
+
+    n_slots: int
+
+    @property
+    def n_z(self) -> int:
+        """τ (6), s_v, s_h per slot, s_c, s_x."""
+        return N_INPUT + 1 + self.n_slots + 2
+
+    @property
+    def n_y(self) -> int:
+        """ξ and z of one stage."""
+        return N_STATE + self.n_z
+
+    @property
+    def n_c(self) -> int:
+        """CLF, one CBF per slot, range, two per soft state bound."""
+        return 1 + self.n_slots + 1 + 2 * len(SOFT_STATES)
+
+    @property
+    def n_q(self) -> int:
+        """Stage parameters: target_k, target_k+1, v_c, p_L,k+1, range on/off, d_c, centres at k
+        and k+1, radii, slot on/off."""
+        return 2 * N_STATE + N_CURRENT + 3 + 2 + 6 * self.n_slots + 2 * self.n_slots
+
+    @property
+    def n_in(self) -> int:
+        return self.n_y + N_STATE + self.n_c + self.n_q + N_SETTINGS
+
+    @property
+    def n_out(self) -> int:
+        n_y, n_c = self.n_y, self.n_c
+        return N_STATE + N_STATE * n_y + 1 + n_y + n_c + n_c * n_y + n_y * n_y
+
+
+def settings_vector(spec: ControllerSpec) -> np.ndarray:
+    """Weights, decay rates and the range margin, as the stage function takes them."""
+    w = spec.weights
+    return np.concatenate(
+        [
+            w.state,
+            w.input,
+            w.clf,
+            [
+                w.clf_slack,
+                w.cbf_slack,
+                w.range_slack,
+                w.state_bound_slack,
+                spec.clf_decay,
+                spec.cbf_decay,
+                spec.range_margin_m,
+                spec.attitude_limit_rad,
+                spec.angular_speed_limit_rad_s,
+            ],
+        ]
+    )
+
+
+def stage_parameters(parameters: OcpParameters, n_slots: int) -> np.ndarray:
+    """Per-stage parameter columns, shape (N, n_q): row k is what stage k reads."""
+    target = parameters.target
+    n = target.shape[0] - 1
+    centres = parameters.sphere_centres.reshape(n_slots, n + 1, 3)
+    return np.hstack(
+        [
+            target[:-1],
+            target[1:],
+            np.tile(parameters.current_ned, (n, 1)),
+            parameters.leader_positions[1:],
+            np.tile([parameters.range_active, parameters.range_m], (n, 1)),
+            centres[:, :-1, :].transpose(1, 0, 2).reshape(n, 3 * n_slots),
+            centres[:, 1:, :].transpose(1, 0, 2).reshape(n, 3 * n_slots),
+            np.tile(parameters.sphere_radii, (n, 1)),
+            np.tile(parameters.sphere_active, (n, 1)),
+        ]
+    )
+
+
+@dataclass
+class StageProblem:
+    """One stage's terms as CasADi expressions of (ξ_k, z_k, q_k, settings)."""
+
+    dims: StageDimensions
+    x: ca.SX
+    z: ca.SX
+    q: ca.SX
+    settings: ca.SX
+    cost: ca.SX
+    x_next: ca.SX
+    constraints: ca.SX
+    lbc: np.ndarray
+    ubc: np.ndarray
+
+
+def build_stage_problem(stage: StageFunctions, n_slots: int) -> StageProblem:
+    dims = StageDimensions(n_slots)
+    x = ca.SX.sym("xi", N_STATE)
+    z = ca.SX.sym("z", dims.n_z)
+    q = ca.SX.sym("q", dims.n_q)
+    settings = ca.SX.sym("settings", N_SETTINGS)
+    tau, s_v = z[:N_INPUT], z[N_INPUT]
+    s_h, s_c = z[N_INPUT + 1 : N_INPUT + 1 + n_slots], z[N_INPUT + 1 + n_slots]
+    s_x = z[N_INPUT + 2 + n_slots]
+
+    parts = ca.vertsplit(
+        q,
+        np.cumsum(
+            [0, N_STATE, N_STATE, N_CURRENT, 3, 1, 1, 3 * n_slots, 3 * n_slots, n_slots, n_slots]
+        ).tolist(),
+    )
+    target, target_next, current, leader_next, range_active, range_m = parts[:6]
+    centres, centres_next, radii, active = parts[6:]
+    s_parts = ca.vertsplit(settings, np.cumsum([0, N_STATE, N_INPUT, N_STATE] + [1] * 9).tolist())
+    w_state, w_input, w_clf, w1, w2, w_range, w_bounds, alpha, gamma, margin = s_parts[:10]
+    attitude_limit, rate_limit = s_parts[10:]
+
+    x_next = stage.dynamics(x, tau, current)
+    cost = (
+        stage.stage_cost(x, tau, target, current, w_state, w_input)
+        + w1 * s_v**2
+        + w_range * s_c
+        + w_bounds * s_x
+    )
+    clf = (1 - alpha) * stage.clf(x, target, w_clf) + s_v - stage.clf(x_next, target_next, w_clf)
+    cbfs = []
+    for j in range(n_slots):
+        b_now = stage.cbf(x[:3], centres[3 * j : 3 * j + 3], radii[j])
+        b_next = stage.cbf(x_next[:3], centres_next[3 * j : 3 * j + 3], radii[j])
+        cbfs.append(active[j] * (b_next - s_h[j] * (1 - gamma) * b_now))
+        cost += w2 * (s_h[j] - 1) ** 2
+    kept_range = range_m - margin
+    range_term = range_active * (ca.sumsqr(x_next[:3] - leader_next) - kept_range**2 - s_c)
+    bounds = []
+    for i in SOFT_STATES:
+        limit = attitude_limit if i < 6 else rate_limit
+        bounds += [limit + s_x - x_next[i], limit + s_x + x_next[i]]
+    constraints = ca.vertcat(clf, *cbfs, range_term, *bounds)
+    n_bounds = 2 * len(SOFT_STATES)
+    lbc = np.concatenate([[0.0], np.zeros(n_slots), [-np.inf], np.zeros(n_bounds)])
+    ubc = np.concatenate([[np.inf], np.full(n_slots, np.inf), [0.0], np.full(n_bounds, np.inf)])
+    return StageProblem(dims, x, z, q, settings, cost, x_next, constraints, lbc, ubc)
+
+
+def stage_derivatives(problem: StageProblem) -> ca.Function:
+    """Everything the QP needs of one stage, as one flat input and one flat output.
+
+    in  = [ξ_k, z_k, λ_k (gap multipliers), μ_k (constraint multipliers), q_k, settings]
+    out = [F, vec(∂F/∂y), ℓ, ∇ℓ, c, vec(∂c/∂y), vec(∇²_yy (ℓ + λᵀF + μᵀc))], vec column-major."""
+    dims = problem.dims
+    y = ca.vertcat(problem.x, problem.z)
+    lam = ca.SX.sym("lam", N_STATE)
+    mu = ca.SX.sym("mu", dims.n_c)
+    lagrangian = problem.cost + ca.dot(lam, problem.x_next) + ca.dot(mu, problem.constraints)
+    hessian, _ = ca.hessian(lagrangian, y)
+    outputs = ca.vertcat(
+        problem.x_next,
+        ca.vec(ca.densify(ca.jacobian(problem.x_next, y))),
+        problem.cost,
+        ca.densify(ca.gradient(problem.cost, y)),
+        problem.constraints,
+        ca.vec(ca.densify(ca.jacobian(problem.constraints, y))),
+        ca.vec(ca.densify(hessian)),
+    )
+    inputs = ca.vertcat(y, lam, mu, problem.q, problem.settings)
+    name = f"auv_stage_qp_s{dims.n_slots}"
+    return ca.Function(name, [inputs], [outputs], ["stage_in"], ["stage_out"])
+
+
+class StageWiseLayout:
+    """Index maps of the stage-wise decision vector [y_0, …, y_{N−1}, ξ_N] and of the QP rows
+    [gap_0, c_0, gap_1, c_1, …] (HPIPM's order), and the sparsity of the QP's matrices."""
+
+    def __init__(self, horizon: int, n_slots: int) -> None:
+        self.horizon = n = horizon
+        self.dims = dims = StageDimensions(n_slots)
+        n_y, n_c = dims.n_y, dims.n_c
+        self.n_w = n * n_y + N_STATE
+        self.n_rows = n * (N_STATE + n_c)
+        self.terminal = slice(n * n_y, self.n_w)
+
+        # Hessian: dense blocks on the diagonal (stage blocks, then ξ_N's).
+        rows, cols = [], []
+        for k in range(n):
+            idx = k * n_y + np.arange(n_y)
+            r, c = np.meshgrid(idx, idx, indexing="ij")
+            rows.append(r.ravel()), cols.append(c.ravel())
+        idx = n * n_y + np.arange(N_STATE)
+        r, c = np.meshgrid(idx, idx, indexing="ij")
+        rows.append(r.ravel()), cols.append(c.ravel())
+        self.h_sparsity, self.h_order = _sparsity(
+            self.n_w, self.n_w, np.concatenate(rows), np.concatenate(cols)
+        )
+
+        # Constraint matrix, per stage: ∂F/∂y (column-major, as the stage function gives it),
+        # −I on ξ_{k+1}, then ∂c/∂y (column-major).
+        rows, cols = [], []
+        for k in range(n):
+            row0, col0 = k * (N_STATE + n_c), k * n_y
+            r, c = np.meshgrid(np.arange(N_STATE), np.arange(n_y), indexing="ij")
+            rows.append(row0 + r.T.ravel()), cols.append(col0 + c.T.ravel())
+            rows.append(row0 + np.arange(N_STATE)), cols.append((k + 1) * n_y + np.arange(N_STATE))
+            r, c = np.meshgrid(np.arange(n_c), np.arange(n_y), indexing="ij")
+            rows.append(row0 + N_STATE + r.T.ravel()), cols.append(col0 + c.T.ravel())
+        self.a_sparsity, self.a_order = _sparsity(
+            self.n_rows, self.n_w, np.concatenate(rows), np.concatenate(cols)
+        )
+        self.gap_rows = np.concatenate([k * (N_STATE + n_c) + np.arange(N_STATE) for k in range(n)])
+        self.constraint_rows = np.concatenate(
+            [k * (N_STATE + n_c) + N_STATE + np.arange(n_c) for k in range(n)]
+        )
+
+        # Slices of the stage function's flat output.
+        sizes = [N_STATE, N_STATE * n_y, 1, n_y, n_c, n_c * n_y, n_y * n_y]
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        self.out = [slice(int(offsets[i]), int(offsets[i + 1])) for i in range(len(sizes))]
+
+    def stages(self, w: np.ndarray) -> np.ndarray:
+        """View of the stage blocks, shape (N, n_y)."""
+        return w[: self.horizon * self.dims.n_y].reshape(self.horizon, self.dims.n_y)
+
+    def states(self, w: np.ndarray) -> np.ndarray:
+        """Planned states ξ_0..ξ_N, shape (N+1, 12)."""
+        return np.vstack([self.stages(w)[:, :N_STATE], w[self.terminal]])
+
+    def inputs(self, w: np.ndarray) -> np.ndarray:
+        """Planned inputs [N, N·m; body], shape (N, 6)."""
+        return self.stages(w)[:, N_STATE : N_STATE + N_INPUT]
+
+    def cbf_slacks(self, w: np.ndarray) -> np.ndarray:
+        """s_h, shape (n_slots, N)."""
+        start = N_STATE + N_INPUT + 1
+        return self.stages(w)[:, start : start + self.dims.n_slots].T
+
+    def clf_slacks(self, w: np.ndarray) -> np.ndarray:
+        return self.stages(w)[:, N_STATE + N_INPUT]
+
+    def shift(self, v: np.ndarray, width: int) -> np.ndarray:
+        """Drop the first of N blocks of ``width`` entries and repeat the last (Algorithm 1's Shift)."""
+        blocks = v.reshape(-1, width)
+        return np.vstack([blocks[1:], blocks[-1:]]).ravel()
+
+
+class InPlaceCall:
+    """A CasADi function evaluated on numpy arrays in place (``Function.buffer``): each input and
+    output is one flat array of its nonzeros in ``io``, allocated once; a call converts nothing."""
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self._buffer, self._trigger = function.buffer()
+        self.io: dict[str, np.ndarray] = {}
+        for i, name in enumerate(function.name_in()):
+            self.io[name] = np.zeros(function.nnz_in(i))
+            self._buffer.set_arg(i, memoryview(self.io[name]))
+        for i, name in enumerate(function.name_out()):
+            self.io[name] = np.zeros(function.nnz_out(i))
+            self._buffer.set_res(i, memoryview(self.io[name]))
+
+    def __call__(self) -> None:
+        self._trigger()
+
+    def stats(self) -> dict:
+        return self._buffer.stats()
+
+
+def nonzero_function(function: ca.Function, outputs: Sequence[str]) -> ca.Function:
+    """``function`` as an MX function of its inputs' nonzeros (inputs with none left out)."""
+    symbols, arguments = [], {}
+    for i, name in enumerate(function.name_in()):
+        sparsity = function.sparsity_in(i)
+        if sparsity.nnz() == 0:
+            arguments[name] = ca.MX(sparsity)
+            continue
+        symbol = ca.MX.sym(name, sparsity.nnz())
+        symbols.append((name, symbol))
+        arguments[name] = ca.MX(sparsity, symbol)
+    result = function.call(arguments)
+    return ca.Function(
+        f"{function.name()}_nz",
+        [symbol for _, symbol in symbols],
+        [result[name] for name in outputs],
+        [name for name, _ in symbols],
+        list(outputs),
+    )
+
+
+def _sparsity(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray) -> tuple[ca.Sparsity, np.ndarray]:
+    """CCS sparsity of the given entries and the permutation from their order to CCS order."""
+    order = np.lexsort((rows, cols))
+    sparsity = ca.Sparsity.triplet(n_rows, n_cols, rows[order].tolist(), cols[order].tolist())
+    assert sparsity.nnz() == len(rows), "duplicate entries in a QP block pattern"
+    return sparsity, order
+
+
+class RtiController:
+    """``make_step(parameters)``: one real-time iteration of OCP_1/OCP_i (Algorithm 1 with the
+    fast path). Same interface and statistics as ``agents.controller.NmpcController``."""
+
+    def __init__(
+        self,
+        model: VehicleModel,
+        spec: ControllerSpec,
+        dt: float,
+        n_slots: int,
+        wall_time_caps: bool = False,
+        compile_stages: bool = True,
+    ) -> None:
+        self.spec = spec
+        self.wall_time_caps = wall_time_caps
+        self.layout = layout = StageWiseLayout(spec.horizon, n_slots)
+        self.problem = build_stage_problem(build_stage_functions(model, spec, dt), n_slots)
+        derivatives = stage_derivatives(self.problem)
+        self.compiled = False
+        if compile_stages:
+            try:
+                derivatives, _ = compiled(derivatives)
+                self.compiled = True
+            except CompilationError as error:
+                log.warning("stage functions not compiled (%s); using CasADi's virtual machine", error)
+        dims = layout.dims
+        self._stages = InPlaceCall(derivatives.map(spec.horizon))
+        self._stage_in = self._stages.io["stage_in"].reshape(spec.horizon, dims.n_in)
+        self._stage_out = self._stages.io["stage_out"].reshape(spec.horizon, dims.n_out)
+        self._stage_in[:, dims.n_in - N_SETTINGS :] = settings_vector(spec)
+        self.settings = settings_vector(spec)
+
+        options = spec.solver_options
+        self._qp = ca.conic(
+            "rti_qp",
+            "hpipm",
+            {"h": layout.h_sparsity, "a": layout.a_sparsity},
+            {
+                "N": spec.horizon,
+                "nx": [N_STATE] * (spec.horizon + 1),
+                "nu": [dims.n_z] * spec.horizon + [0],
+                "ng": [dims.n_c] * spec.horizon + [0],
+                "inf": QP_INFINITY,
+                "error_on_fail": False,
+                "print_problem": False,
+                "hpipm": {
+                    "iter_max": options.qp_max_iterations,
+                    "mode": options.qp_mode,
+                    "warm_start": 2 if options.qp_warm_start else 0,
+                },
+            },
+        )
+        self._lbw, self._ubw = self._variable_bounds()
+        # Through an MX function of the QP's nonzeros: a buffered call of the conic itself would
+        # reuse the H, g and A of its first call (CasADi 3.8.2).
+        self._qp_call = InPlaceCall(nonzero_function(self._qp, ("x", "lam_a", "lam_x")))
+        self._qp_io = self._qp_call.io
+        floor = spec.solver_options.hessian_floor
+        self._h_values = np.concatenate(
+            [np.zeros(spec.horizon * dims.n_y**2), (floor * np.eye(N_STATE)).ravel()]
+        )
+        self._minus_identity = np.full((spec.horizon, N_STATE), -1.0)
+        self._lam_x = np.zeros(layout.n_w)
+        self._initial_solver: ca.Function | None = None
+        self._w: np.ndarray | None = None
+        self._lam: np.ndarray | None = None
+        self.solves = 0
+        self.failures = 0
+        self.solve_times_ms: list[float] = []
+
+    # ---- bounds ------------------------------------------------------------------------------
+    def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        spec, layout = self.spec, self.layout
+        x_lb, x_ub = np.full(N_STATE, -np.inf), np.full(N_STATE, np.inf)
+        x_lb[6:9], x_ub[6:9] = -spec.linear_speed_limit_m_s, spec.linear_speed_limit_m_s
+        u_bound = np.array([spec.force_limit_n] * 3 + [spec.torque_limit_nm] * 3)
+        n_slack = layout.dims.n_z - N_INPUT
+        stage_lb = np.concatenate([x_lb, -u_bound, np.zeros(n_slack)])
+        stage_ub = np.concatenate([x_ub, u_bound, np.full(n_slack, np.inf)])
+        lbw = np.concatenate([np.tile(stage_lb, layout.horizon), x_lb])
+        ubw = np.concatenate([np.tile(stage_ub, layout.horizon), x_ub])
+        return lbw, ubw
+
+    def _constraint_bounds(self, parameters: OcpParameters) -> tuple[np.ndarray, np.ndarray]:
+        """Each stage's constraint bounds; an empty CBF slot or an inactive range term (a row of
+        zeros) is left unbounded, since a zero row held at its bound gives the interior point an
+        arbitrary, huge multiplier that would then enter the next Hessian."""
+        lbc, ubc = self.problem.lbc.copy(), self.problem.ubc.copy()
+        n_slots = self.layout.dims.n_slots
+        unused = np.concatenate([[False], parameters.sphere_active < 0.5, [parameters.range_active < 0.5]])
+        unused = np.concatenate([unused, np.zeros(len(lbc) - n_slots - 2, bool)])
+        lbc[unused], ubc[unused] = -np.inf, np.inf
+        return lbc, ubc
+
+    # ---- Algorithm 1 -----------------------------------------------------------------------
+    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep:
+        started = time.perf_counter()
+        q = stage_parameters(parameters, self.layout.dims.n_slots)
+        if self._w is None:
+            status, iterations, ok = self._converged_solve(parameters, q)
+        else:
+            status, iterations, ok = self._iterate(parameters, q)
+        self.solves += 1
+        if not ok:
+            self.failures += 1
+            status = f"fallback:{status}"
+        step = self._extract(self._w, parameters, status, iterations, fallback=not ok)
+        self._shift()
+        step.solve_ms = (time.perf_counter() - started) * 1e3
+        self.solve_times_ms.append(step.solve_ms)
+        return step
+
+    def _iterate(self, parameters: OcpParameters, q: np.ndarray) -> tuple[str, int, bool]:
+        """The real-time iteration(s): linearize at the current iterate, solve the QP, step."""
+        status, iterations = "no_iteration", 0
+        w, lam = self._w.copy(), self._lam.copy()
+        w[:N_STATE] = parameters.state  # linearize at the measured ξ_0: the QP takes no step there
+        qp = self._qp_io
+        for _ in range(self.spec.solver_options.sqp_iterations):
+            self._fill_qp(w, lam, parameters, q)
+            if self.spec.solver_options.qp_warm_start:
+                qp["lam_a0"][:] = lam
+                qp["lam_x0"][:] = self._lam_x
+            result = self._solve_qp()
+            stats = self._qp_call.stats()
+            status = str(stats.get("return_status", "unknown"))
+            iterations += int(stats.get("iter_count", 0))
+            step, new_lam = result["x"], result["lam_a"]
+            ok = bool(stats.get("success", False)) and np.isfinite(step).all() and np.isfinite(new_lam).all()
+            if not ok:
+                return status, iterations, False
+            w = w + step
+            lam = new_lam
+            self._lam_x = result["lam_x"]
+        self._w, self._lam = w, lam
+        return status, iterations, True
+
+    def _solve_qp(self) -> dict[str, np.ndarray]:
+        self._qp_call()
+        return {name: self._qp_io[name].copy() for name in ("x", "lam_a", "lam_x")}
+
+    def _fill_qp(self, w: np.ndarray, lam: np.ndarray, parameters: OcpParameters, q: np.ndarray) -> None:
+        """Write the QP at the iterate (w, lam) into the solver's input buffers (Δ form: the
+        unknown is the step from w; its multipliers are the new multipliers)."""
+        layout = self.layout
+        dims = layout.dims
+        n, n_y, n_c = layout.horizon, dims.n_y, dims.n_c
+        stage_in = self._stage_in
+        stage_in[:, :n_y] = layout.stages(w)
+        stage_in[:, n_y : n_y + N_STATE] = lam[layout.gap_rows].reshape(n, N_STATE)
+        stage_in[:, n_y + N_STATE : n_y + N_STATE + n_c] = lam[layout.constraint_rows].reshape(n, n_c)
+        stage_in[:, n_y + N_STATE + n_c : dims.n_in - N_SETTINGS] = q
+        self._stages()
+        out = self._stage_out
+        sl = layout.out
+        x_next, jac_next, grad, c, jac_c = (out[:, sl[i]] for i in (0, 1, 3, 4, 5))
+        hessians = convexify(out[:, sl[6]].reshape(n, n_y, n_y), self.spec.solver_options.hessian_floor)
+
+        qp = self._qp_io
+        self._h_values[: hessians.size] = hessians.ravel()
+        qp["h"][:] = self._h_values[layout.h_order]
+        a_values = np.hstack([jac_next, self._minus_identity, jac_c]).ravel()
+        qp["a"][:] = a_values[layout.a_order]
+        qp["g"][: n * n_y] = grad.ravel()
+        gap = (x_next - layout.states(w)[1:]).ravel()
+        qp["lba"][layout.gap_rows] = -gap
+        qp["uba"][layout.gap_rows] = -gap
+        lbc, ubc = self._constraint_bounds(parameters)
+        qp["lba"][layout.constraint_rows] = (lbc - c).ravel()
+        qp["uba"][layout.constraint_rows] = (ubc - c).ravel()
+        np.subtract(self._lbw, w, out=qp["lbx"])
+        np.subtract(self._ubw, w, out=qp["ubx"])
+        qp["lbx"][:N_STATE] = qp["ubx"][:N_STATE] = parameters.state - w[:N_STATE]
+
+    # ---- the first iterate -------------------------------------------------------------------
+    def _converged_solve(self, parameters: OcpParameters, q: np.ndarray) -> tuple[str, int, bool]:
+        """IPOPT to convergence on the stage-wise NLP: the iteration's first iterate, primal and
+        dual, from the vehicle at rest at its measured state."""
+        if self._initial_solver is None:
+            self._initial_solver = self._build_initial_solver()
+        layout = self.layout
+        w0 = np.zeros(layout.n_w)
+        stages = layout.stages(w0)
+        stages[:, :N_STATE] = parameters.state
+        stages[:, N_STATE + N_INPUT + 1 : N_STATE + N_INPUT + 1 + layout.dims.n_slots] = 1.0
+        w0[layout.terminal] = parameters.state
+        lbw, ubw = self._lbw.copy(), self._ubw.copy()
+        lbw[:N_STATE] = ubw[:N_STATE] = parameters.state
+        lbg = np.zeros(layout.n_rows)
+        ubg = np.zeros(layout.n_rows)
+        lbc, ubc = self._constraint_bounds(parameters)
+        lbg[layout.constraint_rows] = np.tile(lbc, layout.horizon)
+        ubg[layout.constraint_rows] = np.tile(ubc, layout.horizon)
+        p = np.concatenate([q.ravel(), self.settings])
+        result = self._initial_solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+        stats = self._initial_solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        w = np.asarray(result["x"]).ravel()
+        lam = np.asarray(result["lam_g"]).ravel()
+        ok = status in SUCCESS_STATUSES and np.all(np.isfinite(w))
+        if not ok:
+            # With no previous plan there is nothing better to hold than rest at the measured state.
+            w, lam = w0, np.zeros(layout.n_rows)
+        self._w, self._lam = w, lam
+        return f"initial:{status}", int(stats.get("iter_count", -1)), ok
+
+    def _build_initial_solver(self) -> ca.Function:
+        layout, problem = self.layout, self.problem
+        n, dims = layout.horizon, layout.dims
+        w = ca.SX.sym("w", layout.n_w)
+        q = ca.SX.sym("q", dims.n_q, n)
+        settings = ca.SX.sym("settings", N_SETTINGS)
+        stage = ca.Function(
+            "stage_terms",
+            [problem.x, problem.z, problem.q, problem.settings],
+            [problem.cost, problem.x_next, problem.constraints],
+        )
+        objective, rows = 0, []
+        for k in range(n):
+            y = w[k * dims.n_y : (k + 1) * dims.n_y]
+            x_after = w[(k + 1) * dims.n_y : (k + 1) * dims.n_y + N_STATE]
+            cost, x_next, constraints = stage(y[:N_STATE], y[N_STATE:], q[:, k], settings)
+            objective += cost
+            rows += [x_next - x_after, constraints]
+        nlp = {"x": w, "p": ca.vertcat(ca.vec(q), settings), "f": objective, "g": ca.vertcat(*rows)}
+        options = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": 500,
+            "ipopt.max_wall_time": float(self.spec.solver_options.initial_solve_time_s),
+            "ipopt.tol": 1e-6,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.acceptable_iter": 5,
+        }
+        return ca.nlpsol("rti_initial", "ipopt", nlp, options)
+
+    # ---- plan bookkeeping --------------------------------------------------------------------
+    def _extract(
+        self, w: np.ndarray, parameters: OcpParameters, status: str, iterations: int, fallback: bool
+    ) -> ControlStep:
+        layout = self.layout
+        active = parameters.sphere_active > 0.5
+        s_h = layout.cbf_slacks(w)
+        return ControlStep(
+            tau=layout.inputs(w)[0].copy(),
+            planned_states=layout.states(w).copy(),
+            planned_inputs=layout.inputs(w).copy(),
+            clf_slack=float(layout.clf_slacks(w)[0]),
+            cbf_slack_min=float(s_h[active, 0].min()) if active.any() else 1.0,
+            status=status,
+            solve_ms=0.0,
+            iterations=iterations,
+            fallback=fallback,
+        )
+
+    def _shift(self) -> None:
+        """Shift primal and dual iterates one stage: the next step's linearization point."""
+        self._w = self._shift_stages(self._w, terminal_state=True)
+        self._lam_x = self._shift_stages(self._lam_x, terminal_state=False)
+        self._lam = self.layout.shift(self._lam, N_STATE + self.layout.dims.n_c)
+
+    def _shift_stages(self, v: np.ndarray, terminal_state: bool) -> np.ndarray:
+        """[y_1, …, y_{N−1}, y_{N−1}, ξ_N]; with ``terminal_state`` the repeated stage starts
+        from ξ_N, the state the plan ends in."""
+        layout = self.layout
+        n_y = layout.dims.n_y
+        stages = layout.shift(v[: layout.horizon * n_y], n_y).reshape(layout.horizon, n_y)
+        terminal = v[layout.terminal]
+        if terminal_state:
+            stages[-1, :N_STATE] = terminal
+        return np.concatenate([stages.ravel(), terminal])
+
+
+def convexify(hessians: np.ndarray, floor: float) -> np.ndarray:
+    """Each symmetric block with its eigenvalues floored at ``floor``, shape (N, n, n)."""
+    values, vectors = np.linalg.eigh(hessians)
+    np.maximum(values, floor, out=values)
+    return (vectors * values[:, None, :]) @ vectors.transpose(0, 2, 1)

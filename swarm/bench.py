@@ -1,0 +1,257 @@
+"""``swarm bench``: the solver paths measured side by side, and the runtime at scale.
+
+Two measurements, both printed as tables and returned as one JSON-ready dict:
+
+- **solvers**: the same closed loop (the paper mission's leader and first follower, its first
+  ``duration_s`` seconds: the start transient, the formation change at 30 s and the obstacle on
+  the leader's path at 40 s) run with each solver path, one after the other in this process. For
+  each path: the controller step time (parameter packing, solve and extraction, from the
+  controller's own clock; the converged solve at t = 0, which happens before the mission clock
+  starts, is reported apart), fallbacks, steps without a command, tracking RMS and obstacle
+  clearance; and ``ratio_median`` = baseline median / fast median.
+- **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs;
+  for each n, the real-time factor (simulated seconds per wall-clock second of the mission loop,
+  from the first step every agent reported to the last) and the whole run's wall time.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.mission import Mission, dump_mission, load_mission, mission_from_dict
+from swarm.results import compute_summary, load_run
+
+DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_files" / "paper.yaml"
+SOLVERS = ("baseline", "rti")
+
+
+def excerpt(mission: Mission, duration_s: float, n_agents: int) -> Mission:
+    """The first ``n_agents`` of the chain and the first ``duration_s`` seconds of ``mission``."""
+    keep = mission.chain_order()[:n_agents]
+    data = mission.model_dump(mode="json")
+    data["team"] = [vehicle for vehicle in data["team"] if vehicle["id"] in keep]
+    for segment in data["formation"]:
+        segment["vectors"] = {k: v for k, v in segment["vectors"].items() if k in keep}
+    data["duration_s"] = min(duration_s, mission.duration_s)
+    data["name"] = f"{mission.name}-excerpt"
+    return mission_from_dict(data)
+
+
+def _percentiles(values: np.ndarray) -> dict[str, float | None]:
+    if values.size == 0:
+        return {"median": None, "p95": None, "p99": None, "max": None}
+    return {
+        "median": float(np.median(values)),
+        "p95": float(np.percentile(values, 95)),
+        "p99": float(np.percentile(values, 99)),
+        "max": float(np.max(values)),
+    }
+
+
+def path_figures(run_dir: Path) -> dict[str, Any]:
+    """One solver path's figures, from its run directory."""
+    run = load_run(run_dir)
+    summary = compute_summary(run)
+    step_ms, initial_ms, failures, missing = [], [], 0, 0
+    for columns in run.agents.values():
+        solve_ms = columns["solve_ms"]
+        initial_ms.append(float(solve_ms[0]))
+        step_ms.append(solve_ms[1:])
+        failures += int(np.count_nonzero(columns["fallback"] == 1))
+        tau = np.column_stack([columns[f"tau_{axis}"] for axis in ("X", "Y", "Z", "K", "M", "N")])
+        missing += int(np.count_nonzero(~np.isfinite(tau).all(axis=1)))
+    agents = summary["agents"]
+    rms = {agent_id: agents[agent_id]["rms_tracking_error_m"] for agent_id in agents}
+    squares = [value**2 for value in rms.values() if value is not None]
+    return {
+        "step_ms": _percentiles(np.concatenate(step_ms)),
+        "initial_solve_ms": max(initial_ms),
+        "steps": int(sum(len(columns["solve_ms"]) for columns in run.agents.values())),
+        "failures": failures,
+        "steps_without_command": missing,
+        "rms_tracking_error_m": float(np.sqrt(np.mean(squares))) if squares else None,
+        "rms_tracking_error_by_agent_m": rms,
+        "min_obstacle_clearance_m": summary["team"]["min_obstacle_clearance_m"],
+        "min_inter_agent_distance_m": summary["team"]["min_inter_agent_distance_m"],
+    }
+
+
+def compare_solvers(
+    mission: Mission,
+    out_dir: Path,
+    solvers: Sequence[str] = SOLVERS,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Run ``mission`` once per solver path, one after the other, and compare them."""
+    from swarm.simulate import simulate
+
+    figures: dict[str, Any] = {}
+    for solver in solvers:
+        data = mission.model_dump(mode="json")
+        data["controller"]["solver"] = solver
+        variant = mission_from_dict(data)
+        run_dir = out_dir / solver
+
+        def report(step: int, total: int, _elapsed: float, solver: str = solver) -> None:
+            if progress is not None:
+                progress(solver, step, total)
+
+        result = simulate(variant, run_dir, progress=report)
+        figures[solver] = path_figures(run_dir) | {"wall_s": result.wall_s}
+    out: dict[str, Any] = {"mission": mission.name, "duration_s": mission.duration_s, "paths": figures}
+    if "baseline" in figures and len(figures) > 1:
+        base = figures["baseline"]["step_ms"]["median"]
+        for solver in figures:
+            if solver != "baseline":
+                fast = figures[solver]["step_ms"]["median"]
+                out[f"ratio_median_{solver}"] = base / fast if base and fast else None
+        fast_solver = next(s for s in figures if s != "baseline")
+        out["ratio_median"] = out[f"ratio_median_{fast_solver}"]
+    return out
+
+
+def chain_mission(n: int, duration_s: float, solver: str = "rti") -> Mission:
+    """A generated chain of ``n`` AUVs, 3 m apart in a line behind the head, following a straight
+    reference at 0.5 m/s past one obstacle."""
+    spacing = 3.0
+    team = [{"id": "auv1", "initial_pose": [0, 0, 5, 0, 0, 0]}]
+    for i in range(2, n + 1):
+        team.append(
+            {"id": f"auv{i}", "leader": f"auv{i - 1}", "initial_pose": [-(i - 1) * spacing, 0, 5, 0, 0, 0]}
+        )
+    vectors = {f"auv{i}": {"a": [-spacing, 0, 0, 0, 0, 0]} for i in range(2, n + 1)}
+    data = {
+        "version": 1,
+        "name": f"chain{n}",
+        "duration_s": duration_s,
+        "team": team,
+        "reference": [
+            {"start_s": 0, "end_s": duration_s, "pose": {"a": [0, 0, 5, 0, 0, 0], "b": [0.5, 0, 0, 0, 0, 0]}}
+        ],
+        "formation": [{"start_s": 0, "end_s": duration_s, "vectors": vectors}] if n > 1 else [],
+        "obstacles": [{"position": [6, 3, 5], "radius": 1.0}],
+        "controller": {"solver": solver},
+        "link": {"preset": "propagation"},
+    }
+    return mission_from_dict(data)
+
+
+def scale_run(n: int, duration_s: float, out_dir: Path, solver: str = "rti") -> dict[str, Any]:
+    """``swarm run`` (lockstep, separate processes) of ``chain_mission(n)``; the real-time factor
+    of its mission loop."""
+    import time
+
+    from swarm.run import run_swarm
+
+    mission = chain_mission(n, duration_s, solver)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    mission_path = out_dir / "generated.yaml"
+    dump_mission(mission, mission_path)
+    marks: dict[str, float] = {}
+
+    def progress(done: int, total: int, _elapsed: float) -> None:
+        now = time.perf_counter()
+        if done >= 1 and "first" not in marks:
+            marks["first"] = now
+        if done >= total:
+            marks.setdefault("last", now)
+
+    started = time.perf_counter()
+    outcome = run_swarm(mission, mission_path, out_dir, progress=progress, record=False)
+    wall = time.perf_counter() - started
+    complete = min(outcome.steps_recorded.values()) == mission.n_steps
+    loop_s = marks.get("last", np.nan) - marks.get("first", np.nan)
+    simulated_s = (mission.n_steps - 1) * mission.timing.control_dt_s
+    summary = compute_summary(load_run(out_dir)) if complete else None
+    return {
+        "n": n,
+        "complete": complete,
+        "simulated_s": simulated_s,
+        "loop_wall_s": loop_s,
+        "real_time_factor": simulated_s / loop_s if complete and loop_s > 0 else None,
+        "run_wall_s": wall,
+        "failures": sum(a["solver"]["failures"] for a in summary["agents"].values()) if summary else None,
+        "min_inter_agent_distance_m": summary["team"]["min_inter_agent_distance_m"] if summary else None,
+        "exit_codes": outcome.exit_codes,
+    }
+
+
+def bench(
+    mission_path: Path = DEFAULT_MISSION,
+    duration_s: float = 45.0,
+    solvers: Sequence[str] = SOLVERS,
+    scale: Sequence[int] = (3, 5, 10, 20),
+    scale_duration_s: float = 10.0,
+    out_dir: Path | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="swarm-bench-") as scratch:
+        root = out_dir or Path(scratch)
+        mission = excerpt(load_mission(mission_path), duration_s, n_agents=2)
+        result = compare_solvers(mission, root / "solvers", solvers, progress)
+        result["scale"] = []
+        for n in scale:
+            if progress is not None:
+                progress(f"scale n={n}", 0, 1)
+            result["scale"].append(scale_run(n, scale_duration_s, root / f"scale{n}"))
+    return result
+
+
+def _ms(value: float | None) -> str:
+    return "—" if value is None else f"{value:.2f}"
+
+
+def print_bench(result: dict[str, Any], console: Any) -> None:
+    from rich.table import Table
+
+    paths = result["paths"]
+    table = Table(title=f"solver paths: {result['mission']}, {result['duration_s']:g} s, leader + follower")
+    table.add_column("figure")
+    for solver in paths:
+        table.add_column(solver, justify="right")
+    rows: list[tuple[str, Callable[[dict], str]]] = [
+        ("step median [ms]", lambda f: _ms(f["step_ms"]["median"])),
+        ("step p95 [ms]", lambda f: _ms(f["step_ms"]["p95"])),
+        ("step p99 [ms]", lambda f: _ms(f["step_ms"]["p99"])),
+        ("step max [ms]", lambda f: _ms(f["step_ms"]["max"])),
+        ("solve at t = 0 [ms]", lambda f: _ms(f["initial_solve_ms"])),
+        ("steps", lambda f: str(f["steps"])),
+        ("fallbacks", lambda f: str(f["failures"])),
+        ("steps without a command", lambda f: str(f["steps_without_command"])),
+        ("RMS tracking error [m]", lambda f: _ms(f["rms_tracking_error_m"])),
+        ("min obstacle clearance [m]", lambda f: f"{f['min_obstacle_clearance_m']:+.3f}"),
+        ("min inter-agent distance [m]", lambda f: f"{f['min_inter_agent_distance_m']:.3f}"),
+        ("wall time [s]", lambda f: f"{f['wall_s']:.1f}"),
+    ]
+    for label, cell in rows:
+        table.add_row(label, *(cell(paths[solver]) for solver in paths))
+    console.print(table)
+    if result.get("ratio_median") is not None:
+        console.print(f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}")
+    if result.get("scale"):
+        scale = Table(title="scale: swarm run, lockstep, chain of n AUVs")
+        for column in (
+            "n",
+            "simulated [s]",
+            "mission loop [s]",
+            "real-time factor",
+            "whole run [s]",
+            "fallbacks",
+        ):
+            scale.add_column(column, justify="right")
+        for row in result["scale"]:
+            rtf = row["real_time_factor"]
+            scale.add_row(
+                str(row["n"]),
+                f"{row['simulated_s']:.1f}",
+                f"{row['loop_wall_s']:.1f}",
+                "incomplete" if rtf is None else f"{rtf:.2f}",
+                f"{row['run_wall_s']:.1f}",
+                str(row["failures"]),
+            )
+        console.print(scale)

@@ -1,0 +1,183 @@
+"""The fast solver path (``agents.rti``) against the paper-faithful baseline.
+
+On fixed OCP instances, both paths must find the same optimum: the stage-wise NLP's converged
+solve, and the real-time iteration's QP steps repeated to convergence (which only reach the
+baseline's optimum if the stage derivatives, the multipliers' signs, the convexified Hessian and
+the QP's structure are all right). Then a closed loop: the fast path keeps a vehicle out of an
+obstacle on its path, with no fallback. No timing is asserted here; ``swarm bench`` measures speed.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from agents.codegen import compiled, library_key
+from agents.controller import NmpcController
+from agents.model import N_STATE, VehicleModel
+from agents.ocp import OcpParameters
+from agents.rti import RtiController, StageWiseLayout, convexify, stage_parameters
+from swarm.mission import ControllerSpec, SolverOptions
+from tests.test_closed_loop import OBSTACLE, OBSTACLE_RADIUS, fly, head_on_mission
+
+DT = 0.1
+N_SLOTS = 3
+HORIZON = 20
+
+
+@pytest.fixture(scope="module")
+def model() -> VehicleModel:
+    return VehicleModel()
+
+
+def cruise_target(t0: float, speed: float = 0.5) -> np.ndarray:
+    """ξ_r(t0 + m·dt), m = 0..N: along x at ``speed`` m/s, 2 m deep [m, rad; NED | m/s; body]."""
+    times = t0 + DT * np.arange(HORIZON + 1)
+    target = np.zeros((HORIZON + 1, N_STATE))
+    target[:, 0] = speed * times
+    target[:, 2] = 2.0
+    target[:, 6] = speed
+    return target
+
+
+def instance(
+    t0: float,
+    state: np.ndarray,
+    obstacle: tuple[float, float, float] | None = None,
+    leader: np.ndarray | None = None,
+) -> OcpParameters:
+    """A leader cruising (optionally toward a sphere), or a follower with a leader at ``leader``."""
+    centres = np.zeros((N_SLOTS, HORIZON + 1, 3))
+    active = np.zeros(N_SLOTS)
+    if obstacle is not None:
+        centres[0, :, :] = obstacle
+        active[0] = 1.0
+    leader_positions = np.zeros((HORIZON + 1, 3)) if leader is None else np.tile(leader, (HORIZON + 1, 1))
+    return OcpParameters(
+        state=state,
+        target=cruise_target(t0),
+        current_ned=np.array([0.1, -0.05, 0.0]),
+        leader_positions=leader_positions,
+        range_active=0.0 if leader is None else 1.0,
+        range_m=6.0,
+        sphere_centres=centres,
+        sphere_radii=np.full(N_SLOTS, 1.5),
+        sphere_active=active,
+    )
+
+
+def rest(x: float, y: float = 0.0, z: float = 2.0) -> np.ndarray:
+    state = np.zeros(N_STATE)
+    state[:3] = x, y, z
+    return state
+
+
+INSTANCES = {
+    "leader cruising": lambda: instance(0.0, rest(-1.0, 0.5, 2.5)),
+    "obstacle ahead": lambda: instance(0.0, rest(0.0), obstacle=(2.2, 0.3, 2.0)),
+    "follower at the range limit": lambda: instance(
+        0.0, rest(0.0, 1.0, 2.0), leader=np.array([-5.0, 0.0, 2.0])
+    ),
+}
+
+
+def baseline_plan(
+    model: VehicleModel, spec: ControllerSpec, parameters: OcpParameters
+) -> tuple[np.ndarray, str]:
+    controller = NmpcController(model, spec, DT, N_SLOTS)
+    step = controller.make_step(parameters)
+    return step.planned_inputs, step.status
+
+
+@pytest.mark.parametrize("name", list(INSTANCES))
+def test_converged_solve_matches_baseline_optimum(model: VehicleModel, name: str) -> None:
+    spec = ControllerSpec(solver="rti")
+    parameters = INSTANCES[name]()
+    reference, status = baseline_plan(model, spec, parameters)
+    assert status == "Solve_Succeeded"
+    step = RtiController(model, spec, DT, N_SLOTS).make_step(parameters)
+    assert not step.fallback and step.status == "initial:Solve_Succeeded"
+    np.testing.assert_allclose(step.planned_inputs, reference, atol=2e-3 * 50)
+    assert np.abs(step.planned_inputs[0] - reference[0]).max() < 0.05
+
+
+@pytest.mark.parametrize("name", list(INSTANCES))
+def test_iterated_qp_steps_reach_baseline_optimum(model: VehicleModel, name: str) -> None:
+    """The first iterate is the converged plan of an instance 0.3 s earlier, from another state;
+    twenty QP steps at the instance itself must land on the baseline's optimum of it."""
+    spec = ControllerSpec(solver="rti", solver_options=SolverOptions(sqp_iterations=20))
+    parameters = INSTANCES[name]()
+    earlier = INSTANCES[name]()
+    earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
+    earlier.target = cruise_target(-0.3)
+    controller = RtiController(model, spec, DT, N_SLOTS)
+    controller.make_step(earlier)
+    step = controller.make_step(parameters)
+    assert not step.fallback, step.status
+    reference, status = baseline_plan(model, spec, parameters)
+    assert status == "Solve_Succeeded"
+    assert np.abs(step.planned_inputs - reference).max() < 0.1
+    assert np.abs(step.planned_inputs[0] - reference[0]).max() < 0.05
+
+
+def test_one_qp_step_moves_toward_the_optimum(model: VehicleModel) -> None:
+    """A single real-time iteration from a shifted plan is closer to the optimum than the plan."""
+    parameters = INSTANCES["obstacle ahead"]()
+    earlier = INSTANCES["obstacle ahead"]()
+    earlier.state = parameters.state - np.array([0.3, 0.0, 0.0] + [0.0] * 9)
+    controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+    controller.make_step(earlier)
+    shifted = controller.layout.inputs(controller._w).copy()
+    step = controller.make_step(parameters)
+    reference, _ = baseline_plan(model, ControllerSpec(), parameters)
+    assert np.abs(step.planned_inputs - reference).max() < np.abs(shifted - reference).max()
+
+
+def test_fast_path_keeps_vehicle_out_of_obstacle() -> None:
+    clearance, final_x, failures = fly(head_on_mission(solver="rti"))
+    assert clearance >= 0.0, f"clearance {clearance:.3f} m"
+    assert final_x > OBSTACLE[0] + OBSTACLE_RADIUS
+    assert failures == 0
+
+
+def test_convexify_floors_eigenvalues_and_keeps_definite_blocks() -> None:
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(4, 6, 6))
+    blocks = a + a.transpose(0, 2, 1)
+    out = convexify(blocks.copy(), 1e-3)
+    assert np.linalg.eigvalsh(out).min() >= 1e-3 - 1e-9
+    definite = np.einsum("kij,klj->kil", a, a) + np.eye(6)
+    np.testing.assert_allclose(convexify(definite.copy(), 1e-3), definite, atol=1e-9)
+
+
+def test_stage_parameters_columns_follow_the_horizon() -> None:
+    parameters = instance(0.0, rest(0.0), obstacle=(2.2, 0.3, 2.0))
+    parameters.sphere_centres[0, :, 0] = np.arange(HORIZON + 1)
+    q = stage_parameters(parameters, N_SLOTS)
+    assert q.shape == (HORIZON, StageWiseLayout(HORIZON, N_SLOTS).dims.n_q)
+    np.testing.assert_array_equal(q[:, :N_STATE], parameters.target[:-1])
+    np.testing.assert_array_equal(q[:, N_STATE : 2 * N_STATE], parameters.target[1:])
+    start = 2 * N_STATE + 3 + 3 + 2
+    np.testing.assert_array_equal(q[:, start], np.arange(HORIZON))  # slot 0's centre x at stage k
+    np.testing.assert_array_equal(q[:, start + 3 * N_SLOTS], np.arange(1, HORIZON + 1))  # … at k+1
+
+
+def test_compiled_function_is_cached_and_equal(tmp_path) -> None:
+    x = ca.SX.sym("x", 3)
+    function = ca.Function("cache_probe", [x], [ca.sin(x) * ca.sumsqr(x)])
+    first, built = compiled(function, tmp_path)
+    assert built
+    second, built_again = compiled(function, tmp_path)
+    assert not built_again
+    value = np.array([0.3, -1.2, 2.0])
+    expected = np.asarray(function(value)).ravel()
+    np.testing.assert_allclose(np.asarray(first(value)).ravel(), expected, rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(second(value)).ravel(), expected, rtol=1e-14)
+    changed = ca.Function("cache_probe", [x], [ca.cos(x) * ca.sumsqr(x)])
+    assert library_key(changed) != library_key(function)
+
+
+def test_unknown_solver_is_rejected_with_the_choices() -> None:
+    with pytest.raises(ValueError, match="baseline.*rti"):
+        ControllerSpec(solver="fast")
