@@ -13,7 +13,7 @@ An agent never reads another agent's truth state: only messages.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,6 +80,8 @@ class Decision:
     """Estimated water velocity [m/s; NED], (3,)."""
     leader_message_age_s: float
     """Age of the leader message used [s]; NaN for the head or when none was heard."""
+    leader: str = "-"
+    """The vehicle followed ("-" for the head, or the nearest live one while holding detached)."""
 
 
 @dataclass
@@ -105,7 +107,18 @@ class AuvAgent:
         self.mission = mission
         self.id = agent_id
         self.spec = mission.controller
-        self.leader_id = mission.vehicle(agent_id).leader
+        self.mission_leader = mission.vehicle(agent_id).leader
+        """The leader the mission file gives; ``None`` for the chain head."""
+        self.leader_id = self.mission_leader
+        """The leader followed now: the mission's, or after a loss the nearest live one up the chain."""
+        self.offset_chain: tuple[str, ...] = (agent_id,)
+        """Whose formation vectors, summed, give this agent's offset from ``leader_id``: its own,
+        after those of the lost vehicles between them (offsets compose along the chain)."""
+        self.detached = False
+        """True while the leader is lost and no live vehicle up the chain can be followed: hold."""
+        self.reconfigurations: list[dict[str, object]] = []
+        self.solver_failure_windows = mission.solver_failure_windows(agent_id)
+        """(start, end) [s] of injected solver failures (``solver-fail`` faults)."""
         self.below = mission.followers_below(agent_id)
         self.dt = mission.timing.control_dt_s
         self.horizon = self.spec.horizon
@@ -155,7 +168,59 @@ class AuvAgent:
 
     @property
     def is_head(self) -> bool:
-        return self.leader_id is None
+        return self.mission_leader is None
+
+    # ---- the team ----------------------------------------------------------------------------
+    def update_team(self, active: Collection[str], t: float, state: np.ndarray) -> None:
+        """Take the set of vehicles still alive. A follower whose leader is lost re-attaches to the
+        nearest live vehicle up the chain, with the lost ones' formation vectors composed into its
+        own, if it hears that vehicle within d_c; otherwise it holds position (``detached``) and
+        tries again at the next step."""
+        if self.is_head or not active or (self.leader_id in active and not self.detached):
+            return
+        chain = [self.id]
+        candidate = self.mission_leader
+        while candidate is not None and candidate not in active:
+            chain.insert(0, candidate)
+            candidate = self.mission.vehicle(candidate).leader
+        heard = self.knowledge.heard.get(candidate) if candidate is not None else None
+        reachable = (
+            heard is not None
+            and t - heard.t <= self.spec.leader_timeout_s
+            and float(np.linalg.norm(np.asarray(heard.state[:3]) - state[:3]))
+            <= self.mission.communication_range_m
+        )
+        if reachable:
+            self.leader_id, self.offset_chain, self.detached = candidate, tuple(chain), False
+            self.knowledge.leader = heard
+            event = {"t": t, "agent": self.id, "event": "reattached", "leader": candidate, "lost": chain[:-1]}
+        else:
+            if self.detached and self.leader_id == candidate:
+                return  # still no one to follow; reported when it began
+            self.leader_id, self.detached = candidate, True
+            why = "no live vehicle up the chain" if candidate is None else f"{candidate} not heard within d_c"
+            event = {
+                "t": t,
+                "agent": self.id,
+                "event": "holding",
+                "leader": candidate,
+                "lost": chain[:-1],
+                "reason": why,
+            }
+        self.reconfigurations.append(event)
+
+    def _formation_entry(self, leader_msg: Broadcast) -> FormationEntry | None:
+        """This agent's offset from its leader as the leader relays it, composed along
+        ``offset_chain``; None if the leader does not relay every part."""
+        entries = [leader_msg.formation.get(agent_id) for agent_id in self.offset_chain]
+        if any(entry is None for entry in entries):
+            return None
+        if len(entries) == 1:
+            return entries[0]
+        t_eval = leader_msg.t
+        a = np.sum([entry.value(t_eval) for entry in entries], axis=0)
+        rate = np.sum([entry.rate for entry in entries], axis=0)
+        return FormationEntry(tuple(a.tolist()), tuple(rate.tolist()), t_eval)
 
     # ---- communication ---------------------------------------------------------------------
     def transmits_at(self, step: int) -> bool:
@@ -240,7 +305,8 @@ class AuvAgent:
         )
         if parameters.leader_positions is None:
             parameters.leader_positions = np.zeros((self.horizon + 1, 3))
-        plan = self.controller.make_step(parameters, initial=step == 0)
+        injected = any(start - 1e-9 <= t < end - 1e-9 for start, end in self.solver_failure_windows)
+        plan = self.controller.make_step(parameters, initial=step == 0, injected_failure=injected)
         tau = plan.tau
         filter_active = False
         if self.spec.safety_filter:
@@ -266,6 +332,7 @@ class AuvAgent:
             filter_active=filter_active,
             current_estimate_ned=current.copy(),
             leader_message_age_s=leader_age,
+            leader=self.leader_id or "-",
         )
 
     def idle_decision(self, state: np.ndarray, status: str) -> Decision:
@@ -283,7 +350,14 @@ class AuvAgent:
             fallback=True,
         )
         return Decision(
-            np.zeros(6), np.asarray(state, dtype=float).copy(), "hold", step, False, np.zeros(3), float("nan")
+            np.zeros(6),
+            np.asarray(state, dtype=float).copy(),
+            "hold",
+            step,
+            False,
+            np.zeros(3),
+            float("nan"),
+            self.leader_id or "-",
         )
 
     def _estimate_current(self, xi_fb: np.ndarray) -> np.ndarray:
@@ -308,11 +382,11 @@ class AuvAgent:
 
         leader_msg = self.knowledge.leader
         age = float("nan") if leader_msg is None else t - leader_msg.t
-        if leader_msg is None or age > self.spec.leader_timeout_s or self.id not in leader_msg.formation:
+        entry = None if leader_msg is None or self.detached else self._formation_entry(leader_msg)
+        if entry is None or age > self.spec.leader_timeout_s:
             return self._hold_target(xi_fb), None, "hold", age
         self.knowledge.hold_pose = None
         leader_state = np.asarray(leader_msg.state)
-        entry = leader_msg.formation[self.id]
         if self.spec.leader_prediction == "hold":
             # The paper: ξ_L and A_i as received, frozen over the horizon.
             a = np.asarray(entry.value(leader_msg.t))

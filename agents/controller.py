@@ -19,6 +19,15 @@ from agents.ocp import OcpParameters, TranscribedOcp, transcribe
 from swarm.mission import ControllerSpec
 
 SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+INJECTED_FAILURE = "injected_failure"
+"""Status of a step whose solve a ``solver-fail`` fault skipped."""
+
+
+def usable_input(tau: np.ndarray, spec: ControllerSpec) -> bool:
+    """A solver's first input may be applied: finite and within the input bounds (to rounding).
+    Anything else is a failed step, whatever status the solver gave."""
+    bound = np.array([spec.force_limit_n] * 3 + [spec.torque_limit_nm] * 3)
+    return bool(np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= bound * (1 + 1e-6) + 1e-9))
 
 
 @dataclass
@@ -87,7 +96,11 @@ class NmpcController:
         return ca.nlpsol("ocp", "ipopt", nlp, options)
 
     # ---- Algorithm 1 -----------------------------------------------------------------------
-    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep:
+    def make_step(
+        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
+    ) -> ControlStep:
+        """``injected_failure``: the solve is skipped and counted as failed (a ``solver-fail``
+        fault), so the step takes the fallback."""
         started = time.perf_counter()
         p = parameters.flatten()
         if self._w is None:
@@ -110,12 +123,15 @@ class NmpcController:
             "lbg": self.ocp.lbg,
             "ubg": self.ocp.ubg,
         }
-        result = solver(**kwargs)
-        stats = solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        iterations = int(stats.get("iter_count", -1))
-        w = np.asarray(result["x"]).ravel()
-        ok = status in SUCCESS_STATUSES and np.all(np.isfinite(w))
+        if injected_failure:
+            w, status, iterations = np.full(self.layout.n_w, np.nan), INJECTED_FAILURE, 0
+        else:
+            result = solver(**kwargs)
+            stats = solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            iterations = int(stats.get("iter_count", -1))
+            w = np.asarray(result["x"]).ravel()
+        ok = status in SUCCESS_STATUSES and usable_input(self.layout.inputs(w)[0], self.spec)
         self.solves += 1
         if ok:
             self._w = w
@@ -182,7 +198,9 @@ class Controller(Protocol):
     failures: int
     solve_times_ms: list[float]
 
-    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep: ...
+    def make_step(
+        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
+    ) -> ControlStep: ...
 
 
 def make_controller(

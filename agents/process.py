@@ -113,6 +113,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     break
                 k, t = tick.step, tick.t
                 state = plant.state.copy()
+                agent.update_team(tick.active, t, state)
                 transmitting = agent.transmits_at(k)
                 if transmitting:
                     node.put(keys.tx(agent_id), agent.transmit(k, t, state))
@@ -157,6 +158,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
             "messages_ignored": agent.messages_ignored,
             "dropped": dict(node.dropped),
             "solver_failures": agent.controller.failures,
+            "reconfigurations": agent.reconfigurations,
             "steps": next_step,
         }
         node.put(keys.stats("agent", agent_id), wire.Stats(agent_id, next_step, next_step * dt, stats))

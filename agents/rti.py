@@ -45,7 +45,7 @@ import casadi as ca
 import numpy as np
 
 from agents.codegen import CompilationError, compiled
-from agents.controller import SUCCESS_STATUSES, ControlStep
+from agents.controller import INJECTED_FAILURE, SUCCESS_STATUSES, ControlStep, usable_input
 from agents.model import N_CURRENT, N_INPUT, N_STATE, VehicleModel
 from agents.ocp import OcpParameters, StageFunctions, build_stage_functions
 from swarm.mission import ControllerSpec
@@ -450,11 +450,17 @@ class RtiController:
         return lbc, ubc
 
     # ---- Algorithm 1 -----------------------------------------------------------------------
-    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep:
+    def make_step(
+        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
+    ) -> ControlStep:
+        """``injected_failure``: the iteration is skipped and counted as failed (a
+        ``solver-fail`` fault), so the step takes the fallback."""
         started = time.perf_counter()
         q = stage_parameters(parameters, self.layout.dims.n_slots)
         if self._w is None:
             status, iterations, ok = self._converged_solve(parameters, q)
+        elif injected_failure:
+            status, iterations, ok = INJECTED_FAILURE, 0, False
         else:
             status, iterations, ok = self._iterate(parameters, q)
         self.solves += 1
@@ -483,7 +489,12 @@ class RtiController:
             status = str(stats.get("return_status", "unknown"))
             iterations += int(stats.get("iter_count", 0))
             step, new_lam = result["x"], result["lam_a"]
-            ok = bool(stats.get("success", False)) and np.isfinite(step).all() and np.isfinite(new_lam).all()
+            ok = (
+                bool(stats.get("success", False))
+                and np.isfinite(new_lam).all()
+                and np.isfinite(step).all()
+                and usable_input(self.layout.inputs(w + step)[0], self.spec)
+            )
             if not ok:
                 return status, iterations, False
             w = w + step
@@ -554,7 +565,11 @@ class RtiController:
         status = str(stats.get("return_status", "unknown"))
         w = np.asarray(result["x"]).ravel()
         lam = np.asarray(result["lam_g"]).ravel()
-        ok = status in SUCCESS_STATUSES and np.all(np.isfinite(w))
+        ok = (
+            status in SUCCESS_STATUSES
+            and np.all(np.isfinite(w))
+            and usable_input(layout.inputs(w)[0], self.spec)
+        )
         if not ok:
             # With no previous plan there is nothing better to hold than rest at the measured state.
             w, lam = w0, np.zeros(layout.n_rows)

@@ -66,6 +66,8 @@ class LinkCounters:
     dropped_range: int = 0
     dropped_loss: int = 0
     dropped_queue: int = 0
+    dropped_outage: int = 0
+    """Offered while the link was cut (a ``link-down`` fault)."""
     delay_sum_s: float = 0.0
     """Sum over delivered packets of arrival − send time [s]."""
     delay_max_s: float = 0.0
@@ -82,6 +84,7 @@ class LinkCounters:
             "dropped_range": self.dropped_range,
             "dropped_loss": self.dropped_loss,
             "dropped_queue": self.dropped_queue,
+            "dropped_outage": self.dropped_outage,
             "mean_delay_s": mean,
             "max_delay_s": self.delay_max_s,
             "mean_distance_m": self.distance_sum_m / self.delivered if self.delivered else 0.0,
@@ -92,9 +95,17 @@ class LinkCounters:
 class AcousticChannel:
     """The channel between vehicles: ``transmit`` offers, ``due`` delivers (module docstring)."""
 
-    def __init__(self, settings: LinkSettings | None = None, range_m: float = 20.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        settings: LinkSettings | None = None,
+        range_m: float = 20.0,
+        seed: int = 0,
+        outages: Sequence[tuple[str, str, float, float]] = (),
+    ) -> None:
         """``settings``: the link (None: the ideal preset); ``range_m``: d_c [m]; ``seed``: of the
-        channel's random generator (the mission seed, or one derived from it)."""
+        channel's random generator (the mission seed, or one derived from it); ``outages``: (a, b,
+        start [s], end [s]): the link between a and b carries nothing, either way, from start to end."""
+        self.outages = [(frozenset((a, b)), float(start), float(end)) for a, b, start, end in outages]
         if not range_m > 0.0:
             raise ValueError(f"range_m must be positive, got {range_m}")
         self.settings = settings if settings is not None else LinkSettings()
@@ -154,6 +165,9 @@ class AcousticChannel:
                     if not accepted:
                         link.dropped_queue += 1
                         continue
+                    if self.link_down(sender, receiver, t):
+                        link.dropped_outage += 1
+                        continue
                     distance = float(np.linalg.norm(points[sender] - points[receiver]))
                     if distance > self.range_m:
                         link.dropped_range += 1
@@ -171,6 +185,11 @@ class AcousticChannel:
                     heap = self._scheduled.setdefault(receiver, [])
                     heapq.heappush(heap, (arrival, sender, self._sequence, t, distance, payload))
                     self._sequence += 1
+
+    def link_down(self, a: str, b: str, t: float) -> bool:
+        """Whether the link between a and b is cut at mission time t [s]."""
+        pair = frozenset((a, b))
+        return any(pair == cut and start - 1e-9 <= t < end - 1e-9 for cut, start, end in self.outages)
 
     def due(self, t: float) -> dict[str, list[tuple[str, bytes]]]:
         """Everything arrived by mission time ``t`` [s] (within ``TIME_TOLERANCE_S``), per receiver

@@ -20,7 +20,7 @@ from swarm import wire
 from swarm.bus import BusConfig
 from swarm.keys import Keys
 from swarm.mission import Mission
-from swarm.node import Node, Stopped
+from swarm.node import LivelinessChange, Node, Stopped
 
 EMULATOR_ID = "emulator"
 STEP_TIMEOUT_S = 120.0
@@ -28,7 +28,9 @@ STEP_TIMEOUT_S = 120.0
 
 def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bool = False) -> int:
     agents = mission.chain_order()
-    channel = AcousticChannel(mission.link, mission.communication_range_m, mission.seed)
+    channel = AcousticChannel(
+        mission.link, mission.communication_range_m, mission.seed, mission.link_outages()
+    )
     transmissions: dict[int, dict[str, bytes]] = {}
     truths: dict[int, dict[str, np.ndarray]] = {}
     expected_tx: dict[int, set[str]] = {}
@@ -38,6 +40,7 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
         node.subscribe(keys.tick)
         node.subscribe(keys.tx())
         node.subscribe(keys.truth())
+        node.watch_liveliness(keys.alive("agent"))
         node.announce()
         ticks: list[wire.Tick] = []
 
@@ -47,7 +50,13 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 return False
             key, message = got
             source = Keys.last_chunk(key)
-            if isinstance(message, wire.Tick) and key == keys.tick:
+            if isinstance(message, LivelinessChange):
+                if not message.alive:
+                    # A vehicle gone mid-step: its step will never complete; stop waiting for it
+                    # now rather than at the coordinator's next tick.
+                    lost.add(source)
+                    active.discard(source)
+            elif isinstance(message, wire.Tick) and key == keys.tick:
                 ticks.append(message)
             elif isinstance(message, wire.Broadcast) and key == keys.tx(source):
                 if source not in agents or message.sender != source:
@@ -64,9 +73,13 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 node.count_dropped("unexpected message")
             return True
 
+        active = set(agents)
+        lost: set[str] = set()
+
         def complete(step: int) -> bool:
-            # Every agent's true state, and the transmission of every agent whose state says it sent one.
-            return len(truths.get(step, {})) == len(agents) and expected_tx.get(step, set()) <= set(
+            # Every live agent's true state, and the transmission of every agent whose state says
+            # it sent one.
+            return active <= set(truths.get(step, {})) and expected_tx.get(step, set()) <= set(
                 transmissions.get(step, {})
             )
 
@@ -78,6 +91,8 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 tick = ticks.pop(0)
                 if tick.stop:
                     break
+                if tick.active:
+                    active = set(tick.active) & set(agents) - lost
                 if not realtime:
                     while not complete(tick.step):
                         if not pump(STEP_TIMEOUT_S):

@@ -28,9 +28,9 @@ SetOption = typer.Option(
 )
 
 
-def _load(mission_path: Path, overrides: list[str] | None = None) -> Mission:
+def _load(mission_path: Path, overrides: list[str] | None = None, faults: list[str] | None = None) -> Mission:
     try:
-        return load_mission(mission_path, overrides)
+        return load_mission(mission_path, overrides, faults)
     except MissionError as exc:
         console.print(f"[bold red]error:[/] {exc}", highlight=False)
         raise typer.Exit(code=2) from None
@@ -96,6 +96,12 @@ def simulate(
     from swarm.simulate import simulate as run_simulation
 
     mission = _load(mission_file, overrides)
+    process_faults = sorted({f.label() for f in mission.faults if f.kind in ("kill", "freeze")})
+    if process_faults:
+        console.print(
+            f"[bold red]error:[/] {mission_file}: faults {process_faults} act on processes; use swarm run"
+        )
+        raise typer.Exit(code=2)
     total = mission.n_steps if steps is None else min(steps, mission.n_steps)
     dt = mission.timing.control_dt_s
     with mission_progress(mission.name, total, dt) as progress:
@@ -355,12 +361,20 @@ def run(
         help="Key prefix swarm/<run-id>/ (default: a fresh random id); give one to let "
         "processes started elsewhere (swarm agent --run-id ...) join this run.",
     ),
+    fault: list[str] | None = typer.Option(
+        None,
+        "--fault",
+        help="Inject a fault (repeatable), added to the mission's own: kill:AGENT@T, freeze:AGENT@T+D, "
+        "link-down:A-B@T+D, solver-fail:AGENT@T+D, drop-coordinator@T (seconds of mission time).",
+    ),
 ) -> None:
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,
     and the recorder (DIR/run.mcap)."""
+    from swarm.faults import fault_report
+    from swarm.results import write_summary
     from swarm.run import run_swarm
 
-    mission = _load(mission_file, overrides)
+    mission = _load(mission_file, overrides, fault)
     if run_id is not None:
         from swarm.keys import Keys
 
@@ -386,7 +400,11 @@ def run(
                 "links": emulator_stats.get("links", {}),
                 "process_stats": outcome.stats,
             }
-            written.append(_write_run_summary(out, extra))
+            run, summary = _write_run_summary(out, extra)
+            summary["faults"] = fault_report(mission, outcome.stats, outcome.fault_log, run.agents)
+            summary["lost_agents"] = outcome.stats.get("coordinator/coordinator", {}).get("lost", [])
+            write_summary(out, summary)
+            written.append((run, summary))
 
         outcome = run_swarm(
             mission,
@@ -400,13 +418,18 @@ def run(
             run_id=run_id,
         )
     console.print(
-        f"ran {min(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
+        f"ran {max(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
     )
-    failed = {name: code for name, code in outcome.exit_codes.items() if code not in (0, None)}
+    failed = {
+        name: code
+        for name, code in outcome.exit_codes.items()
+        if code not in (0, None) and name not in outcome.killed
+    }
+    live = [count for agent_id, count in outcome.steps_recorded.items() if agent_id not in outcome.killed]
     _finish_run(out, plots=plots, written=written[0] if written else None)
     if not no_record:
         console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
-    if failed or min(outcome.steps_recorded.values()) < mission.n_steps:
+    if failed or min(live) < mission.n_steps:
         console.print(
             f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {failed}"
         )

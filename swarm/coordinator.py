@@ -17,11 +17,51 @@ from swarm import wire
 from swarm.bus import BusConfig
 from swarm.keys import Keys
 from swarm.mission import Mission
-from swarm.node import Node, Stopped
+from swarm.node import LivelinessChange, Node, Stopped
 
 COORDINATOR_ID = "coordinator"
 STARTUP_TIMEOUT_S = 120.0
 STEP_TIMEOUT_S = 300.0
+
+
+class Commander:
+    """What the base computer sends AUV1, and when: every ``network.command_period_s``, the
+    reference and formation segments of the next ``network.command_horizon_s`` seconds (clipped
+    there), until a ``drop-coordinator`` fault silences it."""
+
+    def __init__(self, mission: Mission) -> None:
+        self.mission = mission
+        dt = mission.timing.control_dt_s
+        self.period_steps = max(1, round(mission.network.command_period_s / dt))
+        drops = [f.at_s for f in mission.faults if f.kind == "drop-coordinator"]
+        self.silent_from_s = min(drops) if drops else None
+        self.sent = 0
+
+    def silent(self, t: float) -> bool:
+        return self.silent_from_s is not None and t >= self.silent_from_s - 1e-9
+
+    def command(self, step: int, t: float) -> wire.Command | None:
+        """The command to send at this step, if one is due."""
+        if step % self.period_steps or self.silent(t):
+            return None
+        self.sent += 1
+        return command_for(self.mission, step, t, horizon_s=self.mission.network.command_horizon_s)
+
+
+def command_for(mission: Mission, step: int, t: float, horizon_s: float | None = None) -> wire.Command:
+    """AUV1's reference and the formation schedule from t on: all of it, or (``horizon_s``) the
+    segments of [t, t + horizon_s] with the last clipped there."""
+    if horizon_s is None:
+        return wire.Command(COORDINATOR_ID, step, t, tuple(mission.reference), tuple(mission.formation))
+    end = t + horizon_s
+
+    def window(segments: list) -> tuple:
+        kept = [s for s in segments if s.end_s >= t - 1e-9 and s.start_s < end]
+        if not kept and segments:
+            kept = [segments[-1]]  # past the schedule: its last segment (its end value is held)
+        return tuple(s.model_copy(update={"end_s": min(s.end_s, end)}) for s in kept)
+
+    return wire.Command(COORDINATOR_ID, step, t, window(mission.reference), window(mission.formation))
 
 
 def run_coordinator(
@@ -32,46 +72,71 @@ def run_coordinator(
     on_step: Callable[[int], None] | None = None,
     wait_for: Collection[str] = (),
 ) -> int:
-    """``wait_for``: further liveliness keys to wait for before the clock starts (the recorder's)."""
-    from swarm.simulate import command_for
+    """``wait_for``: further liveliness keys to wait for before the clock starts (the recorder's).
 
+    An agent whose liveliness token disappears is lost: later ticks leave it out of ``active``
+    and the clock stops waiting for it."""
     agents = mission.chain_order()
     dt = mission.timing.control_dt_s
+    commander = Commander(mission)
+    alive = set(agents)
+    lost: list[dict] = []
+    events: list[dict] = []
     with Node("coordinator", COORDINATOR_ID, keys, bus) as node:
         node.subscribe(keys.done())
         node.announce()
+        done: dict[int, set[str]] = {}
+
+        def handle(got: tuple[str, object], step: int, t: float) -> None:
+            key, message = got
+            if isinstance(message, LivelinessChange):
+                agent_id = Keys.last_chunk(key)
+                if not message.alive and agent_id in alive:
+                    alive.discard(agent_id)
+                    lost.append({"agent": agent_id, "step": step, "t": t})
+                    print(f"coordinator: {agent_id} lost at t = {t:.1f} s", file=sys.stderr)
+            elif isinstance(message, wire.Done) and message.sender in agents:
+                done.setdefault(message.step, set()).add(message.sender)
+
         try:
             expected = {keys.alive("agent", a) for a in agents} | {keys.alive("emulator", EMULATOR_ID)}
             expected |= set(wait_for)
             node.wait_for_tokens(expected, STARTUP_TIMEOUT_S)
-            node.put(keys.command(mission.head), command_for(mission, 0, 0.0))
-            done: dict[int, set[str]] = {}
+            node.watch_liveliness(keys.alive("agent"))
             started = time.monotonic()
             for k in range(mission.n_steps):
-                node.put(keys.tick, wire.Tick(COORDINATOR_ID, k, k * dt, commands=1))
+                t = k * dt
+                command = commander.command(k, t)
+                if command is not None:
+                    node.put(keys.command(mission.head), command)
+                if commander.silent(t) and not any(e["kind"] == "drop-coordinator" for e in events):
+                    events.append({"kind": "drop-coordinator", "step": k, "t": t})
+                    print(f"coordinator: commands stop at t = {t:.1f} s (drop-coordinator)", file=sys.stderr)
+                active = tuple(a for a in agents if a in alive)
+                node.put(keys.tick, wire.Tick(COORDINATOR_ID, k, t, commander.sent, active=active))
                 if realtime:
                     wake = started + (k + 1) * dt
                     while time.monotonic() < wake:
-                        node.next_message(max(0.0, wake - time.monotonic()))
+                        got = node.next_message(max(0.0, wake - time.monotonic()))
+                        if got is not None:
+                            handle(got, k, t)
                     continue
-                while len(done.get(k, ())) < len(agents):
-                    got = node.next_message(STEP_TIMEOUT_S)
-                    if got is None:
+                deadline = time.monotonic() + STEP_TIMEOUT_S
+                while not alive <= done.get(k, set()):
+                    got = node.next_message(0.2)
+                    if got is not None:
+                        handle(got, k, t)
+                    elif time.monotonic() > deadline:
                         raise Stopped(
-                            f"coordinator: step {k} not done by {sorted(set(agents) - done.get(k, set()))}"
+                            f"coordinator: step {k} not done by {sorted(alive - done.get(k, set()))}"
                         )
-                    _, message = got
-                    if isinstance(message, wire.Done) and message.sender in agents:
-                        done.setdefault(message.step, set()).add(message.sender)
                 done.pop(k, None)
                 if on_step is not None:
                     on_step(k)
         except Stopped as reason:
             print(f"coordinator: stopping: {reason}", file=sys.stderr)
         node.put(keys.tick, wire.Tick(COORDINATOR_ID, mission.n_steps, mission.n_steps * dt, stop=True))
-        node.put(
-            keys.stats("coordinator", COORDINATOR_ID),
-            wire.Stats(COORDINATOR_ID, 0, 0.0, {"steps": mission.n_steps}),
-        )
+        stats = {"steps": mission.n_steps, "commands_sent": commander.sent, "lost": lost, "events": events}
+        node.put(keys.stats("coordinator", COORDINATOR_ID), wire.Stats(COORDINATOR_ID, 0, 0.0, stats))
         time.sleep(0.2)
     return 0

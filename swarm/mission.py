@@ -252,6 +252,88 @@ class NetworkSpec(Strict):
 
     router: str | None = None
     """Join this existing Zenoh router (``tcp/HOST:PORT``) instead of hosting one on loopback."""
+    command_period_s: PositiveFloat = 1.0
+    """The coordinator sends AUV1 its reference and formation schedule this often."""
+    command_horizon_s: PositiveFloat = 10.0
+    """Each command covers the next this many seconds only: AUV1 that loses the coordinator flies
+    to the end of what it was last sent and holds there."""
+
+
+FAULT_KINDS = ("kill", "freeze", "link-down", "solver-fail", "drop-coordinator")
+FAULT_SYNTAX = (
+    "kill:AGENT@T, freeze:AGENT@T+D, link-down:A-B@T+D, solver-fail:AGENT@T+D, drop-coordinator@T "
+    "(T, D in seconds of mission time)"
+)
+
+
+class FaultSpec(Strict):
+    """A fault injected into a ``swarm run``, at mission time ``at_s``.
+
+    - ``kill``: the agent's process is killed (SIGKILL) by the launcher;
+    - ``freeze``: the agent's process is stopped (SIGSTOP) for ``duration_s`` seconds of wall
+      time (in lockstep the mission clock waits for it), then continued;
+    - ``link-down``: the acoustic link between ``link[0]`` and ``link[1]`` carries nothing, either
+      way, for ``duration_s`` seconds of mission time (the link emulator drops it);
+    - ``solver-fail``: the agent's solver fails every step for ``duration_s`` seconds;
+    - ``drop-coordinator``: the base computer goes silent: no command reaches AUV1 after ``at_s``
+      (the mission clock, which stands for physical time, goes on)."""
+
+    kind: Literal["kill", "freeze", "link-down", "solver-fail", "drop-coordinator"]
+    at_s: NonNegativeFloat
+    duration_s: PositiveFloat | None = None
+    agent: str | None = None
+    link: tuple[str, str] | None = None
+
+    @model_validator(mode="after")
+    def _fields_of_kind(self) -> FaultSpec:
+        needs = {
+            "agent": self.kind in ("kill", "freeze", "solver-fail"),
+            "link": self.kind == "link-down",
+            "duration_s": self.kind in ("freeze", "link-down", "solver-fail"),
+        }
+        for name, needed in needs.items():
+            if needed != (getattr(self, name) is not None):
+                raise ValueError(f"a {self.kind} fault {'needs' if needed else 'takes no'} {name}")
+        if self.link is not None and self.link[0] == self.link[1]:
+            raise ValueError(f"link {self.link}: a link joins two different agents")
+        return self
+
+    def active(self, t: float) -> bool:
+        """Whether the fault is in force at mission time t (a kill or a drop stays)."""
+        if t < self.at_s - 1e-9:
+            return False
+        return self.duration_s is None or t < self.at_s + self.duration_s - 1e-9
+
+    def label(self) -> str:
+        """The fault in ``--fault`` syntax."""
+        target = {"kill": self.agent, "freeze": self.agent, "solver-fail": self.agent}.get(self.kind)
+        if self.link is not None:
+            target = f"{self.link[0]}-{self.link[1]}"
+        when = f"{self.at_s:g}" + (f"+{self.duration_s:g}" if self.duration_s is not None else "")
+        return f"{self.kind}{':' + target if target else ''}@{when}"
+
+
+def parse_fault(text: str) -> dict:
+    """``--fault`` syntax to a fault's fields (validated as a ``FaultSpec`` with the mission)."""
+    head, at, when = text.partition("@")
+    kind, _, target = head.partition(":")
+    if not at or kind not in FAULT_KINDS:
+        raise ValueError(f"fault {text!r}: expected one of {FAULT_SYNTAX}")
+    start, plus, duration = when.partition("+")
+    try:
+        fields: dict = {"kind": kind, "at_s": float(start)}
+        if plus:
+            fields["duration_s"] = float(duration)
+    except ValueError:
+        raise ValueError(f"fault {text!r}: times must be numbers of seconds ({FAULT_SYNTAX})") from None
+    if kind == "link-down":
+        a, dash, b = target.partition("-")
+        if not dash or not a or not b:
+            raise ValueError(f"fault {text!r}: a link is written A-B, e.g. link-down:auv1-auv2@60+15")
+        fields["link"] = [a, b]
+    elif target:
+        fields["agent"] = target
+    return fields
 
 
 class Mission(Strict):
@@ -276,6 +358,8 @@ class Mission(Strict):
     link: LinkSettings = LinkSettings()
     """The acoustic channel between vehicles (``link_emulator.settings``)."""
     network: NetworkSpec = NetworkSpec()
+    faults: list[FaultSpec] = []
+    """Faults injected into ``swarm run`` (``--fault`` adds more); ``FaultSpec``."""
 
     @field_validator("version", "seed", mode="before")
     @classmethod
@@ -347,6 +431,16 @@ class Mission(Strict):
                 )
         if self.reference[0].start_s > 0:
             raise ValueError("reference: the first segment must start at 0 s")
+        for index, fault in enumerate(self.faults):
+            named = [fault.agent] if fault.agent is not None else list(fault.link or ())
+            unknown = [agent for agent in named if agent not in ids]
+            if unknown:
+                raise ValueError(f"faults[{index}] ({fault.label()}): {unknown} not in the team {ids}")
+            if fault.at_s >= self.duration_s:
+                raise ValueError(
+                    f"faults[{index}] ({fault.label()}): at {fault.at_s} s, not within the "
+                    f"{self.duration_s} s mission"
+                )
         return self
 
     # ---- derived views -------------------------------------------------------------------
@@ -383,6 +477,22 @@ class Mission(Strict):
         """A_i(t) of a follower [m; NED, rad], its rate, and the formation segment index (−1 with
         no segment yet: a zero vector). Past the last segment that names it, the last value is held."""
         return formation_at(self.formation, agent_id, t)
+
+    def link_outages(self) -> list[tuple[str, str, float, float]]:
+        """(a, b, start [s], end [s]) of every ``link-down`` fault."""
+        return [
+            (f.link[0], f.link[1], f.at_s, f.at_s + f.duration_s)
+            for f in self.faults
+            if f.kind == "link-down" and f.link is not None and f.duration_s is not None
+        ]
+
+    def solver_failure_windows(self, agent_id: str) -> list[tuple[float, float]]:
+        """(start [s], end [s]) of every ``solver-fail`` fault on ``agent_id``."""
+        return [
+            (f.at_s, f.at_s + f.duration_s)
+            for f in self.faults
+            if f.kind == "solver-fail" and f.agent == agent_id and f.duration_s is not None
+        ]
 
     @property
     def n_steps(self) -> int:
@@ -464,9 +574,11 @@ def dump_mission(mission: Mission, path: Path) -> None:
     path.write_text(yaml.safe_dump(mission.model_dump(mode="json"), sort_keys=False))
 
 
-def load_mission(path: str | Path, overrides: list[str] | None = None) -> Mission:
-    """Read and validate a mission file (with optional ``KEY=VALUE`` overrides); raise
-    MissionError with a readable message."""
+def load_mission(
+    path: str | Path, overrides: list[str] | None = None, faults: list[str] | None = None
+) -> Mission:
+    """Read and validate a mission file (with optional ``KEY=VALUE`` overrides and ``--fault``
+    faults added to its own); raise MissionError with a readable message."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -480,6 +592,12 @@ def load_mission(path: str | Path, overrides: list[str] | None = None) -> Missio
         raise MissionError(f"{path}: a mission file must be a YAML mapping, got {type(data).__name__}")
     if overrides:
         data = apply_overrides(data, overrides, path)
+    if faults:
+        try:
+            added = [parse_fault(text) for text in faults]
+        except ValueError as exc:
+            raise MissionError(f"{path}: --fault: {exc}") from None
+        data = {**data, "faults": list(data.get("faults") or []) + added}
     try:
         return Mission.model_validate(data)
     except ValidationError as exc:

@@ -14,6 +14,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import dataclass
 from types import FrameType, TracebackType
 
 import zenoh
@@ -27,12 +28,21 @@ class Stopped(Exception):
     """The process was asked to stop (SIGTERM/SIGINT) or a wait ran out."""
 
 
+@dataclass(frozen=True)
+class LivelinessChange:
+    """A liveliness token appeared (``alive``) or disappeared: its process started or is gone
+    (stopped, killed, or cut off from the network)."""
+
+    key: str
+    alive: bool
+
+
 class Node:
     def __init__(self, role: str, process_id: str, keys: Keys, bus: BusConfig) -> None:
         self.role = role
         self.process_id = process_id
         self.keys = keys
-        self.inbox: queue.Queue[tuple[str, wire.RuntimeMessage]] = queue.Queue()
+        self.inbox: queue.Queue[tuple[str, wire.RuntimeMessage | LivelinessChange]] = queue.Queue()
         self.dropped: Counter[str] = Counter()
         """Invalid messages dropped, by reason."""
         self._lock = threading.Lock()
@@ -88,10 +98,22 @@ class Node:
 
         self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
 
+    def watch_liveliness(self, key_expr: str) -> None:
+        """Liveliness tokens under ``key_expr`` appearing or disappearing arrive in the inbox as
+        ``LivelinessChange`` (the ones already up first)."""
+
+        def on_change(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            self.inbox.put((key, LivelinessChange(key, sample.kind == zenoh.SampleKind.PUT)))
+
+        self._subscribers.append(
+            self.session.liveliness().declare_subscriber(key_expr, on_change, history=True)
+        )
+
     def put(self, key: str, message: wire.RuntimeMessage) -> None:
         self.session.put(key, wire.encode(message))
 
-    def next_message(self, timeout_s: float) -> tuple[str, wire.RuntimeMessage] | None:
+    def next_message(self, timeout_s: float) -> tuple[str, wire.RuntimeMessage | LivelinessChange] | None:
         """The next valid message, or None after ``timeout_s``; raises Stopped when asked to stop."""
         deadline = time.monotonic() + timeout_s
         while True:

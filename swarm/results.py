@@ -42,9 +42,9 @@ AGENT_COLUMNS: tuple[str, ...] = (
     "s_v", "s_h_min", "solve_ms", "iterations", "status", "fallback", "filter_active", "saturated",
     "mode",
     "current_est_n", "current_est_e", "current_est_d", "current_n", "current_e", "current_d",
-    "leader_msg_age_s",
+    "leader_msg_age_s", "leader",
 )  # fmt: skip
-STRING_COLUMNS: tuple[str, ...] = ("status", "mode")
+STRING_COLUMNS: tuple[str, ...] = ("status", "mode", "leader")
 # Counts and flags are written without a trailing ".0" so the files read naturally; they are
 # still parsed as floats (a count may be NaN when no solve happened).
 INTEGER_COLUMNS: tuple[str, ...] = ("step", "iterations", "fallback", "filter_active", "saturated")
@@ -309,37 +309,37 @@ def _rows_at(steps: np.ndarray, wanted: np.ndarray) -> np.ndarray:
 
 
 def team_geometry(run: Run) -> TeamGeometry:
-    """Align every agent (and the obstacles) on their common steps. After a crash the files can
-    stop at different rows; team metrics are only meaningful where every one of them has data."""
-    step_sets = [columns["step"] for columns in run.agents.values()]
-    n_obstacles = run.n_obstacles
-    if n_obstacles:
-        step_sets.append(run.obstacles["step"])
-    common = step_sets[0]
-    for steps in step_sets[1:]:
-        common = np.intersect1d(common, steps)
-    common = np.unique(common)
+    """Align every agent and the obstacles on the steps any agent recorded. An agent without a row
+    at a step (lost: killed, or its process crashed) has NaN positions there, which team metrics
+    leave out; obstacles missing from obstacles.csv are placed from the mission (the same function
+    that wrote the file)."""
+    from swarm.world import obstacles_at
+
+    steps = np.unique(np.concatenate([columns["step"] for columns in run.agents.values()]))
+    dt = run.mission.timing.control_dt_s
+    t = steps * dt
     positions: dict[str, np.ndarray] = {}
-    t = np.zeros(0)
-    for k, (agent_id, columns) in enumerate(run.agents.items()):
-        rows = _rows_at(columns["step"], common)
-        positions[agent_id] = np.column_stack([columns[c][rows] for c in POSITION_COLUMNS])
-        if k == 0:
-            t = columns["t"][rows]
-    if n_obstacles:
-        rows = _rows_at(run.obstacles["step"], common)
-        centres = np.stack(
-            [
-                np.column_stack([run.obstacles[f"o{j}_{axis}"][rows] for axis in "xyz"])
-                for j in range(n_obstacles)
-            ],
-            axis=1,
-        )
-        radii = np.column_stack([run.obstacles[f"o{j}_r"][rows] for j in range(n_obstacles)])
-    else:
-        centres = np.zeros((len(common), 0, 3))
-        radii = np.zeros((len(common), 0))
-    return TeamGeometry(common, t, positions, centres, radii)
+    for agent_id, columns in run.agents.items():
+        present = np.isin(steps, columns["step"])
+        block = np.full((len(steps), 3), np.nan)
+        rows = _rows_at(columns["step"], steps[present])
+        block[present] = np.column_stack([columns[c][rows] for c in POSITION_COLUMNS])
+        positions[agent_id] = block
+        t[present] = columns["t"][rows]
+    n_obstacles = run.n_obstacles or len(run.mission.obstacles)
+    centres = np.zeros((len(steps), n_obstacles, 3))
+    radii = np.zeros((len(steps), n_obstacles))
+    recorded = run.obstacles.get("step", np.zeros(0)) if run.n_obstacles else np.zeros(0)
+    in_file = np.isin(steps, recorded)
+    if in_file.any():
+        rows = _rows_at(recorded, steps[in_file])
+        for j in range(n_obstacles):
+            centres[in_file, j] = np.column_stack([run.obstacles[f"o{j}_{axis}"][rows] for axis in "xyz"])
+            radii[in_file, j] = run.obstacles[f"o{j}_r"][rows]
+    for k in np.nonzero(~in_file)[0]:
+        for j, obstacle in enumerate(obstacles_at(run.mission, float(t[k]))):
+            centres[k, j], radii[k, j] = obstacle.position, obstacle.radius
+    return TeamGeometry(steps, t, positions, centres, radii)
 
 
 def obstacle_clearances(geometry: TeamGeometry, r_rb: float) -> dict[str, np.ndarray]:
@@ -353,14 +353,47 @@ def obstacle_clearances(geometry: TeamGeometry, r_rb: float) -> dict[str, np.nda
 
 
 def leader_distances(run: Run, geometry: TeamGeometry) -> dict[str, np.ndarray]:
-    """Follower id → centre distance to its leader [m] (n,), chain order."""
+    """Follower id → centre distance to the leader it followed at each step [m] (n,), chain
+    order: the mission's leader, or after a reconfiguration the one its ``leader`` column names;
+    NaN while it followed no one (detached) or either vehicle has no row."""
     out: dict[str, np.ndarray] = {}
     for agent_id in run.mission.chain_order():
-        leader = run.mission.vehicle(agent_id).leader
-        if leader is not None:
-            delta = geometry.positions[agent_id] - geometry.positions[leader]
-            out[agent_id] = np.linalg.norm(delta, axis=1)
+        mission_leader = run.mission.vehicle(agent_id).leader
+        if mission_leader is None:
+            continue
+        followed = np.full(len(geometry.steps), mission_leader, dtype=object)
+        columns = run.agents[agent_id]
+        if "leader" in columns:
+            present = np.isin(geometry.steps, columns["step"])
+            followed[present] = columns["leader"][_rows_at(columns["step"], geometry.steps[present])]
+        distance = np.full(len(geometry.steps), np.nan)
+        for leader in set(followed) - {"-"}:
+            if leader in geometry.positions:
+                at = followed == leader
+                delta = geometry.positions[agent_id][at] - geometry.positions[leader][at]
+                distance[at] = np.linalg.norm(delta, axis=1)
+        out[agent_id] = distance
     return out
+
+
+def reconfigurations(run: Run) -> list[dict[str, Any]]:
+    """Every change of the leader an agent followed, from its ``leader`` column: time, agent,
+    from, to ("-": followed no one, holding)."""
+    events = []
+    for agent_id, columns in run.agents.items():
+        if "leader" not in columns or not len(columns["leader"]):
+            continue
+        leaders = columns["leader"]
+        for k in np.nonzero(leaders[1:] != leaders[:-1])[0] + 1:
+            events.append(
+                {
+                    "t": float(columns["t"][k]),
+                    "agent": agent_id,
+                    "from": str(leaders[k - 1]),
+                    "to": str(leaders[k]),
+                }
+            )
+    return sorted(events, key=lambda e: (e["t"], e["agent"]))
 
 
 @dataclass(frozen=True)
@@ -452,15 +485,24 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
+def _finite(values: np.ndarray) -> np.ndarray:
+    """The values that exist (NaN marks a vehicle without data at a step)."""
+    values = np.asarray(values, dtype=float)
+    return values[np.isfinite(values)]
+
+
 def _min(values: np.ndarray) -> float | None:
+    values = _finite(values)
     return float(np.min(values)) if values.size else None
 
 
 def _max(values: np.ndarray) -> float | None:
+    values = _finite(values)
     return float(np.max(values)) if values.size else None
 
 
 def _rms(values: np.ndarray) -> float | None:
+    values = _finite(values)
     return float(np.sqrt(np.mean(np.square(values)))) if values.size else None
 
 
@@ -512,7 +554,8 @@ def compute_summary(run: Run) -> dict[str, Any]:
     to_leader = leader_distances(run, geometry)
     if to_leader:
         link_distances = np.column_stack(list(to_leader.values()))
-        connected = np.all(link_distances <= d_c, axis=1)
+        # A link counts where both ends exist and one follows the other.
+        connected = np.all((link_distances <= d_c) | np.isnan(link_distances), axis=1)
         max_leader_distance = _max(link_distances.reshape(-1))
     else:
         connected = np.ones(n, dtype=bool)
@@ -561,6 +604,7 @@ def compute_summary(run: Run) -> dict[str, Any]:
         },
         "team": team,
         "agents": agents,
+        "reconfigurations": reconfigurations(run),
     }
     return _json_safe(summary)
 

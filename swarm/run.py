@@ -31,6 +31,7 @@ import zenoh
 
 from swarm import wire
 from swarm.bus import BusConfig, client_config, free_loopback_port, open_session, router_config
+from swarm.faults import ProcessFaults
 from swarm.keys import Keys
 from swarm.mission import Mission
 from swarm.results import SUMMARY_FILE, TimeSeriesWriter
@@ -60,6 +61,9 @@ class RunOutcome:
     exit_codes: dict[str, int | None]
     stats: dict[str, dict] = field(default_factory=dict)
     wall_s: float = 0.0
+    killed: set[str] = field(default_factory=set)
+    """Agents a ``kill`` fault ended (their exit codes are −9 on purpose)."""
+    fault_log: list[dict] = field(default_factory=list)
 
 
 def new_run_id() -> str:
@@ -141,6 +145,11 @@ def run_swarm(
     stats: dict[str, dict] = {}
     dropped = 0
     started = time.perf_counter()
+    faults = ProcessFaults(mission, children)
+
+    def live_steps() -> int:
+        """Steps every agent not killed on purpose has recorded."""
+        return min(count for agent_id, count in recorded.items() if agent_id not in faults.killed)
 
     def drain(writer: TimeSeriesWriter, timeout_s: float) -> None:
         nonlocal dropped
@@ -167,7 +176,7 @@ def run_swarm(
                 writer.add_obstacle_row(message.step, message.t, [(ob.position, ob.radius) for ob in world])
             recorded[message.sender] += 1
             if progress is not None:
-                progress(min(recorded.values()), mission.n_steps, time.perf_counter() - started)
+                progress(live_steps(), mission.n_steps, time.perf_counter() - started)
         elif isinstance(message, wire.Stats):
             role = key.split("/")[-2]
             stats[f"{role}/{message.sender}"] = message.stats
@@ -187,7 +196,10 @@ def run_swarm(
             crashed: list[str] = []
             while coordinator.poll() is None:
                 drain(writer, 0.1)
-                crashed = [n for n, p in children.items() if p.poll() not in (None, 0)]
+                faults.poll(live_steps() * mission.timing.control_dt_s)
+                crashed = [
+                    n for n, p in children.items() if p.poll() not in (None, 0) and n not in faults.killed
+                ]
                 if crashed:
                     print(
                         f"run: process(es) {crashed} exited with an error; see {out_dir}/logs/",
@@ -196,8 +208,10 @@ def run_swarm(
                     break
             deadline = time.monotonic() + DRAIN_TIMEOUT_S
             expected_stats = len(run_processes)  # the recorder reports in run.mcap, after the summary
+            faults.release()
+            expected_stats -= len(faults.killed)
             while time.monotonic() < deadline and (
-                min(recorded.values()) < mission.n_steps or len(stats) < expected_stats
+                live_steps() < mission.n_steps or len(stats) < expected_stats
             ):
                 if all(p.poll() is not None for p in run_processes.values()) and inbox.empty():
                     break
@@ -213,6 +227,8 @@ def run_swarm(
             exit_codes=_stop_all(run_processes, exit_grace_s=0.0 if crashed else EXIT_GRACE_S),
             stats=stats,
             wall_s=time.perf_counter() - started,
+            killed=set(faults.killed),
+            fault_log=faults.log,
         )
         if finalize is not None:
             finalize(outcome)

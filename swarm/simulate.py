@@ -21,19 +21,13 @@ from agents.model import INPUT_NAMES, STATE_NAMES, VehicleModel
 from agents.plant import Plant
 from link_emulator.channel import AcousticChannel
 from swarm import wire
+from swarm.coordinator import COORDINATOR_ID, Commander
 from swarm.mission import Mission, dump_mission, load_mission
 from swarm.results import TimeSeriesWriter
 from swarm.world import obstacles_at, ocean_current_for
 
-COORDINATOR_ID = "coordinator"
-
 ProgressCallback = Callable[[int, int, float], None]
 """Called after each step with (step done, total steps, wall seconds so far)."""
-
-
-def command_for(mission: Mission, step: int, t: float) -> wire.Command:
-    """What the base computer sends AUV1: its reference and the formation schedule."""
-    return wire.Command(COORDINATOR_ID, step, t, tuple(mission.reference), tuple(mission.formation))
 
 
 def telemetry_row(
@@ -48,6 +42,7 @@ def telemetry_row(
     current = plant.current.velocity_ned
     row.update(
         {
+            "leader": decision.leader,
             "s_v": decision.step.clf_slack,
             "s_h_min": decision.step.cbf_slack_min,
             "solve_ms": decision.step.solve_ms,
@@ -103,7 +98,13 @@ def simulate(
         )
         for index, agent_id in enumerate(order)
     }
-    channel = AcousticChannel(mission.link, mission.communication_range_m, mission.seed)
+    process_faults = sorted({f.kind for f in mission.faults if f.kind in ("kill", "freeze")})
+    if process_faults:
+        raise ValueError(f"{process_faults} faults act on processes: run this mission with `swarm run`")
+    channel = AcousticChannel(
+        mission.link, mission.communication_range_m, mission.seed, mission.link_outages()
+    )
+    commander = Commander(mission)
     n_steps = mission.n_steps if steps is None else min(steps, mission.n_steps)
     started = time.perf_counter()
     with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
@@ -117,8 +118,9 @@ def simulate(
             }
             channel.transmit(t, transmissions, {agent_id: states[agent_id][:3] for agent_id in order})
             inbox = channel.due(t)
-            if k == 0:
-                inbox[mission.head].append((COORDINATOR_ID, wire.encode(command_for(mission, k, t))))
+            command = commander.command(k, t)
+            if command is not None:
+                inbox[mission.head].append((COORDINATOR_ID, wire.encode(command)))
             world = obstacles_at(mission, t)
             writer.add_obstacle_row(k, t, [(ob.position, ob.radius) for ob in world])
             for agent_id in order:

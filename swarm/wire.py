@@ -16,7 +16,8 @@ Kinds:
 
 Runtime kinds (the multi-process runtime's clock and bookkeeping):
 - ``tick`` (coordinator → all): step k may start at mission time t; ``commands`` counts the
-  commands sent to the head so far (the head waits until it holds that many); ``stop`` ends the run.
+  commands sent to the head so far (the head waits until it holds that many); ``active`` lists
+  the agents still alive; ``stop`` ends the run.
 - ``truth`` (agent → emulator): the sender's true state ξ at t (simulation only: the channel
   needs true positions; no agent ever subscribes to it), and whether it transmitted at t.
 - ``delivery`` (emulator → one agent): the acoustic messages that reached ``receiver`` by t, as
@@ -109,6 +110,9 @@ class Tick:
     t: float
     commands: int = 0
     stop: bool = False
+    active: tuple[str, ...] = ()
+    """The agents the coordinator counts as alive (their liveliness token is up): a step waits
+    for these only, and a follower whose leader is not among them re-attaches up the chain."""
     kind: str = "tick"
 
 
@@ -193,7 +197,7 @@ def encode(message: RuntimeMessage) -> bytes:
             "formation": [s.model_dump() for s in message.formation],
         }
     elif isinstance(message, Tick):
-        body = {"commands": message.commands, "stop": message.stop}
+        body = {"commands": message.commands, "stop": message.stop, "active": list(message.active)}
     elif isinstance(message, Truth):
         body = {"state": list(message.state), "transmitted": message.transmitted}
     elif isinstance(message, Delivery):
@@ -305,10 +309,13 @@ def decode(payload: bytes) -> RuntimeMessage:
             raise WireError("command: empty reference")
         return Command(sender, step, t, tuple(segments.reference), tuple(segments.formation))
     if kind == "tick":
-        _fields(data, kind, {"commands", "stop"})
+        _fields(data, kind, {"commands", "stop", "active"})
         if not isinstance(data["stop"], bool):
             raise WireError("stop: expected a boolean")
-        return Tick(sender, step, t, _count(data["commands"], "commands"), data["stop"])
+        if not isinstance(data["active"], list) or len(data["active"]) > MAX_FORMATION_ENTRIES:
+            raise WireError(f"active: expected a list of at most {MAX_FORMATION_ENTRIES} ids")
+        active = tuple(_identifier(a, f"active[{i}]") for i, a in enumerate(data["active"]))
+        return Tick(sender, step, t, _count(data["commands"], "commands"), data["stop"], active)
     if kind == "truth":
         _fields(data, kind, {"state", "transmitted"})
         if not isinstance(data["transmitted"], bool):
@@ -358,10 +365,17 @@ def _stats_tree(value: Any, depth: int) -> dict[str, Any]:
     for key, item in value.items():
         if not isinstance(key, str) or len(key) > 128:
             raise WireError("stats: keys must be short strings")
-        if isinstance(item, dict):
-            tree[key] = _stats_tree(item, depth - 1)
-        elif isinstance(item, bool | int | float | str | type(None)):
-            tree[key] = item
-        else:
-            raise WireError(f"stats[{key}]: unsupported value")
+        tree[key] = _stats_value(item, key, depth)
     return tree
+
+
+def _stats_value(item: Any, key: str, depth: int) -> Any:
+    if isinstance(item, dict):
+        return _stats_tree(item, depth - 1)
+    if isinstance(item, list):
+        if len(item) > 1024:
+            raise WireError(f"stats[{key}]: a list of at most 1024 entries")
+        return [_stats_value(entry, key, depth - 1) for entry in item]
+    if isinstance(item, bool | int | float | str | type(None)):
+        return item
+    raise WireError(f"stats[{key}]: unsupported value")

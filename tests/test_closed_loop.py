@@ -12,8 +12,8 @@ import numpy as np
 from agents.agent import AuvAgent, sense_obstacles
 from agents.model import VehicleModel
 from agents.plant import Plant
+from swarm.coordinator import command_for
 from swarm.mission import Mission, mission_from_dict
-from swarm.simulate import command_for
 from swarm.world import obstacles_at, ocean_current_for
 
 OBSTACLE = (8.0, 0.0, 2.0)

@@ -23,11 +23,12 @@ from agents.agent import AuvAgent
 from link_emulator.process import EMULATOR_ID, run_link_emulator
 from swarm import wire
 from swarm.bus import client_config, free_loopback_port, open_session, router_config
+from swarm.coordinator import command_for
 from swarm.keys import Keys
 from swarm.mission import Mission, load_mission, mission_from_dict
 from swarm.results import load_run
 from swarm.run import run_swarm
-from swarm.simulate import command_for, simulate
+from swarm.simulate import simulate
 
 PAPER = Path("mission_files/paper.yaml")
 
