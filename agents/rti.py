@@ -371,7 +371,9 @@ class RtiController:
         self.spec = spec
         self.wall_time_caps = wall_time_caps
         self.layout = layout = StageWiseLayout(spec.horizon, n_slots)
-        self.problem = build_stage_problem(build_stage_functions(model, spec, dt), n_slots)
+        stage_functions = build_stage_functions(model, spec, dt)
+        self._dynamics = stage_functions.dynamics
+        self.problem = build_stage_problem(stage_functions, n_slots)
         derivatives = stage_derivatives(self.problem)
         self.compiled = False
         if compile_stages:
@@ -423,6 +425,8 @@ class RtiController:
         self._lam: np.ndarray | None = None
         self.solves = 0
         self.failures = 0
+        self.resets = 0
+        """Steps whose QP failed from the shifted plan and was solved again from a fresh rollout."""
         self.solve_times_ms: list[float] = []
 
     # ---- bounds ------------------------------------------------------------------------------
@@ -474,9 +478,25 @@ class RtiController:
         return step
 
     def _iterate(self, parameters: OcpParameters, q: np.ndarray) -> tuple[str, int, bool]:
-        """The real-time iteration(s): linearize at the current iterate, solve the QP, step."""
+        """The real-time iteration(s) from the shifted previous solution. If its QP fails, once
+        more from a fresh linearization point: the previous inputs rolled out from the measured
+        state, with zero multipliers (so the Hessian is the cost's, convex); the shifted plan
+        would otherwise stay the linearization point and keep failing."""
+        status, iterations, ok, w, lam = self._attempt(parameters, q, self._w, self._lam)
+        if not ok:
+            self._w, self._lam = self._fresh_iterate(parameters), np.zeros_like(self._lam)
+            status, retry_iterations, ok, w, lam = self._attempt(parameters, q, self._w, self._lam)
+            iterations += retry_iterations
+            self.resets += 1
+        if ok:
+            self._w, self._lam = w, lam
+        return status, iterations, ok
+
+    def _attempt(
+        self, parameters: OcpParameters, q: np.ndarray, w: np.ndarray, lam: np.ndarray
+    ) -> tuple[str, int, bool, np.ndarray, np.ndarray]:
         status, iterations = "no_iteration", 0
-        w, lam = self._w.copy(), self._lam.copy()
+        w, lam = w.copy(), lam.copy()
         w[:N_STATE] = parameters.state  # linearize at the measured ξ_0: the QP takes no step there
         qp = self._qp_io
         for _ in range(self.spec.solver_options.sqp_iterations):
@@ -496,12 +516,31 @@ class RtiController:
                 and usable_input(self.layout.inputs(w + step)[0], self.spec)
             )
             if not ok:
-                return status, iterations, False
+                return status, iterations, False, w, lam
             w = w + step
             lam = new_lam
             self._lam_x = result["lam_x"]
-        self._w, self._lam = w, lam
-        return status, iterations, True
+        return status, iterations, True, w, lam
+
+    def _fresh_iterate(self, parameters: OcpParameters) -> np.ndarray:
+        """The current plan's inputs (within their bounds) rolled out through F from the measured
+        state: a trajectory without gaps; slacks at rest (s_h = 1, the others 0)."""
+        layout = self.layout
+        w = np.zeros(layout.n_w)
+        stages = layout.stages(w)
+        inputs = np.clip(
+            layout.inputs(self._w),
+            self._lbw[N_STATE : N_STATE + N_INPUT],
+            self._ubw[N_STATE : N_STATE + N_INPUT],
+        )
+        x = np.asarray(parameters.state, dtype=float)
+        for k in range(layout.horizon):
+            stages[k, :N_STATE] = x
+            stages[k, N_STATE : N_STATE + N_INPUT] = inputs[k]
+            x = np.asarray(self._dynamics(x, inputs[k], parameters.current_ned)).ravel()
+        stages[:, N_STATE + N_INPUT + 1 : N_STATE + N_INPUT + 1 + layout.dims.n_slots] = 1.0
+        w[layout.terminal] = x
+        return w
 
     def _solve_qp(self) -> dict[str, np.ndarray]:
         self._qp_call()

@@ -24,7 +24,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
+
+from swarm.strict import Strict
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
@@ -32,11 +34,8 @@ NonNegativeFloat = Annotated[float, Field(ge=0)]
 
 Preset = Literal["ideal", "propagation", "modem", "acoustic"]
 
-_CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-# Not swarm.mission.Strict: swarm.mission imports this module, so importing it back would be a cycle.
 
-
-class GilbertElliott(BaseModel):
+class GilbertElliott(Strict):
     """Two-state (good/bad) Markov loss per directed link, stepped once per packet offered on it
     within range (Gilbert 1960; Elliott 1963). It models bursts of loss (a vehicle's hull or a
     thruster wake shadowing the link for a while) that independent losses cannot.
@@ -44,8 +43,6 @@ class GilbertElliott(BaseModel):
     The defaults are illustrative, not measured: bursts of 1/p_bad_to_good = 4 packets on average
     (0.4 s at the 10 Hz broadcast rate), the link bad p_gb/(p_gb + p_bg) ≈ 3.8 % of packets.
     """
-
-    model_config = _CONFIG
 
     p_good_to_bad: Probability = 0.01
     """Probability per packet of going from the good to the bad state [-]."""
@@ -191,11 +188,9 @@ class ResolvedLink:
         return min(1.0, self.loss_at_range * (distance_m / range_m) ** self.loss_exponent)
 
 
-class LinkSettings(BaseModel):
+class LinkSettings(Strict):
     """The acoustic link between vehicles (mission section ``link``). ``None`` on a field means
     "the preset's value" (``PRESETS``); an explicit value overrides the preset."""
-
-    model_config = _CONFIG
 
     preset: Preset = "ideal"
     """``ideal``: the paper's proximity graph (eq. 3), instant and lossless within d_c, nothing

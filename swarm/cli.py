@@ -111,6 +111,25 @@ def simulate(
 
 
 @app.command()
+def credentials(
+    mission_file: Path = typer.Argument(..., help="Mission file (YAML): its team names the agents."),
+    out: Path = typer.Option(..., "--out", "-o", help="Credentials file to write (user:password lines)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing file."),
+) -> None:
+    """Write a credentials file with a fresh random password for every process of the mission
+    (coordinator, emulator, recorder, launcher, each agent), for its ``security:`` section."""
+    from swarm.security import SecurityError, create_credentials, principals
+
+    mission = _load(mission_file)
+    try:
+        create_credentials(out, principals(mission.chain_order()), overwrite=overwrite)
+    except (SecurityError, OSError) as exc:
+        console.print(f"[bold red]error:[/] {exc}")
+        raise typer.Exit(code=2) from None
+    console.print(f"wrote {out} (mode 0600): {', '.join(principals(mission.chain_order()))}")
+
+
+@app.command()
 def bench(
     mission_file: Path = typer.Option(
         Path("mission_files/paper.yaml"), "--mission", help="Mission the solver comparison is cut from."
@@ -196,17 +215,22 @@ ConnectOption = typer.Option(
 RealtimeOption = typer.Option(False, "--realtime", help="Wall-clock control loops instead of lockstep.")
 
 
-def _process_context(mission_file: Path, run_id: str, connect: str) -> tuple[Mission, object, object]:
-    from swarm.bus import client_config
+def _process_context(
+    mission_file: Path, run_id: str, connect: str, principal: str
+) -> tuple[Mission, object, object]:
+    """The mission, the run's keys, and this process's way onto the bus: as ``principal`` (its
+    own user, with the mission's ``security:`` on)."""
     from swarm.keys import Keys
+    from swarm.security import SecurityError, secured_client_config
 
     mission = _load(mission_file)
     try:
         keys = Keys(run_id)
-    except ValueError as exc:
+        bus = secured_client_config(connect, mission.security, principal)
+    except (ValueError, SecurityError) as exc:
         console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(code=2) from None
-    return mission, keys, client_config(connect)
+    return mission, keys, bus
 
 
 @app.command()
@@ -220,7 +244,7 @@ def agent(
     """One AUV: its plant and its NMPC, on the Zenoh network."""
     from agents.process import run_agent
 
-    mission, keys, bus = _process_context(mission_file, run_id, connect)
+    mission, keys, bus = _process_context(mission_file, run_id, connect, agent_id)
     raise typer.Exit(code=run_agent(mission, agent_id, keys, bus, realtime))
 
 
@@ -232,9 +256,9 @@ def link_emulator(
     realtime: bool = RealtimeOption,
 ) -> None:
     """The acoustic channel between agents: range, delay, air time, loss."""
-    from link_emulator.process import run_link_emulator
+    from link_emulator.process import EMULATOR_ID, run_link_emulator
 
-    mission, keys, bus = _process_context(mission_file, run_id, connect)
+    mission, keys, bus = _process_context(mission_file, run_id, connect, EMULATOR_ID)
     raise typer.Exit(code=run_link_emulator(mission, keys, bus, realtime))
 
 
@@ -251,9 +275,9 @@ def coordinator(
     ),
 ) -> None:
     """The base computer: mission clock, and AUV1's reference and formation schedule."""
-    from swarm.coordinator import run_coordinator
+    from swarm.coordinator import COORDINATOR_ID, run_coordinator
 
-    mission, keys, bus = _process_context(mission_file, run_id, connect)
+    mission, keys, bus = _process_context(mission_file, run_id, connect, COORDINATOR_ID)
     wait_for = ()
     if with_recorder:
         from swarm.recorder import RECORDER_ID
@@ -277,9 +301,9 @@ def record(
     ),
 ) -> None:
     """Record a run's whole key space to DIR/run.mcap (raw messages + Foxglove scene and plots)."""
-    from swarm.recorder import run_recorder
+    from swarm.recorder import RECORDER_ID, run_recorder
 
-    mission, keys, bus = _process_context(mission_file, run_id, connect)
+    mission, keys, bus = _process_context(mission_file, run_id, connect, RECORDER_ID)
     raise typer.Exit(code=run_recorder(mission, mission_file, keys, bus, out, realtime, await_summary))
 
 

@@ -136,7 +136,13 @@ def run_coordinator(
         except Stopped as reason:
             print(f"coordinator: stopping: {reason}", file=sys.stderr)
         node.put(keys.tick, wire.Tick(COORDINATOR_ID, mission.n_steps, mission.n_steps * dt, stop=True))
-        stats = {"steps": mission.n_steps, "commands_sent": commander.sent, "lost": lost, "events": events}
+        stats = {
+            "steps": mission.n_steps,
+            "commands_sent": commander.sent,
+            "lost": lost,
+            "events": events,
+            "dropped": dict(node.dropped),
+        }
         node.put(keys.stats("coordinator", COORDINATOR_ID), wire.Stats(COORDINATOR_ID, 0, 0.0, stats))
         time.sleep(0.2)
     return 0

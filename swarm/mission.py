@@ -15,9 +15,11 @@ from typing import Annotated, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from link_emulator.settings import LinkSettings
+from swarm.security import SecuritySpec
+from swarm.strict import Strict
 
 SCHEMA_VERSION = 1
 RESERVED_IDS = frozenset(
@@ -33,10 +35,6 @@ Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
 Vec12 = Annotated[list[float], Field(min_length=12, max_length=12)]
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class AffineVector(Strict):
@@ -360,6 +358,9 @@ class Mission(Strict):
     network: NetworkSpec = NetworkSpec()
     faults: list[FaultSpec] = []
     """Faults injected into ``swarm run`` (``--fault`` adds more); ``FaultSpec``."""
+    security: SecuritySpec = SecuritySpec()
+    """Authentication, access control and TLS on the run's Zenoh network (``swarm.security``);
+    relative paths are relative to the mission file."""
 
     @field_validator("version", "seed", mode="before")
     @classmethod
@@ -574,12 +575,19 @@ def dump_mission(mission: Mission, path: Path) -> None:
     path.write_text(yaml.safe_dump(mission.model_dump(mode="json"), sort_keys=False))
 
 
-def load_mission(
-    path: str | Path, overrides: list[str] | None = None, faults: list[str] | None = None
-) -> Mission:
-    """Read and validate a mission file (with optional ``KEY=VALUE`` overrides and ``--fault``
-    faults added to its own); raise MissionError with a readable message."""
-    path = Path(path)
+def _merged(base: dict, changes: dict) -> dict:
+    """``base`` with ``changes`` over it: mappings merge key by key, anything else is replaced."""
+    out = dict(base)
+    for key, value in changes.items():
+        out[key] = (
+            _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        )
+    return out
+
+
+def _read_mission_data(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    """A mission file's mapping, with ``extends: OTHER.yaml`` (relative to the file) resolved: the
+    other file's data with this file's over it."""
     try:
         text = path.read_text()
     except OSError as exc:
@@ -590,6 +598,43 @@ def load_mission(
         raise MissionError(f"{path}: not valid YAML: {exc}") from None
     if not isinstance(data, dict):
         raise MissionError(f"{path}: a mission file must be a YAML mapping, got {type(data).__name__}")
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise MissionError(f"{path}: extends: expected the path of a mission file, got {base!r}")
+    base_path = (path.parent / base).resolve()
+    if base_path in seen or base_path == path.resolve():
+        raise MissionError(f"{path}: extends: {base} extends itself (through {[str(p) for p in seen]})")
+    return _merged(_read_mission_data(base_path, (*seen, path.resolve())), data)
+
+
+def _security_paths_resolved(data: dict, base: Path) -> dict:
+    """The security section's file paths made absolute, relative to the mission file's folder, so
+    that the run's copy of the mission (in its output folder) still finds them."""
+    security = data.get("security")
+    if not isinstance(security, dict):
+        return data
+
+    def absolute(value: object) -> object:
+        return str(base / value) if isinstance(value, str) and not Path(value).is_absolute() else value
+
+    security = dict(security)
+    if "credentials_file" in security:
+        security["credentials_file"] = absolute(security["credentials_file"])
+    if isinstance(security.get("tls"), dict):
+        security["tls"] = {k: absolute(v) if k.endswith("_file") else v for k, v in security["tls"].items()}
+    return {**data, "security": security}
+
+
+def load_mission(
+    path: str | Path, overrides: list[str] | None = None, faults: list[str] | None = None
+) -> Mission:
+    """Read and validate a mission file (with optional ``KEY=VALUE`` overrides and ``--fault``
+    faults added to its own); raise MissionError with a readable message."""
+    path = Path(path)
+    data = _read_mission_data(path)
+    data = _security_paths_resolved(data, path.resolve().parent)
     if overrides:
         data = apply_overrides(data, overrides, path)
     if faults:

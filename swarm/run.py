@@ -30,11 +30,12 @@ from pathlib import Path
 import zenoh
 
 from swarm import wire
-from swarm.bus import BusConfig, client_config, free_loopback_port, open_session, router_config
+from swarm.bus import BusConfig, free_loopback_port, open_session
 from swarm.faults import ProcessFaults
 from swarm.keys import Keys
 from swarm.mission import Mission
 from swarm.results import SUMMARY_FILE, TimeSeriesWriter
+from swarm.security import LAUNCHER, secured_client_config, secured_router_config
 from swarm.simulate import write_run_mission
 from swarm.world import obstacles_at
 
@@ -122,14 +123,15 @@ def run_swarm(
     mission_path = out_dir / "mission.yaml"
     run_id = run_id or new_run_id()
     keys = Keys(run_id)
+    security = mission.security
+    order = mission.chain_order()
     if router is None:
         port = free_loopback_port()
         endpoint = f"tcp/127.0.0.1:{port}"
-        bus: BusConfig = router_config(port)
+        bus: BusConfig = secured_router_config(port, security, keys, order, mission.head)
     else:
         endpoint = router
-        bus = client_config(router)
-    order = mission.chain_order()
+        bus = secured_client_config(router, security, LAUNCHER)
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
     session: zenoh.Session = open_session(bus)
     subscribers = [

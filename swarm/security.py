@@ -29,8 +29,9 @@ from typing import NamedTuple
 
 from pydantic import model_validator
 
+from swarm.bus import LOOPBACK, BusConfig
 from swarm.keys import Keys
-from swarm.mission import Strict
+from swarm.strict import Strict
 
 COORDINATOR = "coordinator"
 EMULATOR = "emulator"
@@ -76,10 +77,20 @@ class SecuritySpec(Strict):
     """Encrypt the links (``tls/`` endpoints instead of ``tcp/``); ``None``: plain TCP."""
 
     @model_validator(mode="after")
-    def _credentials_when_enabled(self) -> SecuritySpec:
+    def _consistent(self) -> SecuritySpec:
         if self.enabled and self.credentials_file is None:
             raise ValueError("security.enabled needs security.credentials_file (swarm credentials makes one)")
+        if self.tls is not None and not self.enabled:
+            raise ValueError(
+                "security.tls is set but security.enabled is false: the links would be plain TCP"
+            )
         return self
+
+    def credentials_path(self) -> Path:
+        """The credentials file (absolute), for a spec that is enabled."""
+        if self.credentials_file is None:
+            raise SecurityError("security is not enabled: there is no credentials file")
+        return Path(self.credentials_file).resolve()
 
 
 # ---- principals and credentials ----------------------------------------------------------------
@@ -272,6 +283,11 @@ def access_control(keys: Keys, agent_ids: Sequence[str], head: str) -> dict:
 
 
 # ---- Zenoh config entries ----------------------------------------------------------------------
+def _file(path: Path) -> str:
+    """An absolute path, so that processes started elsewhere read the same file."""
+    return str(Path(path).resolve())
+
+
 def tls_endpoint(endpoint: str, spec: SecuritySpec) -> str:
     """``tcp/HOST:PORT`` as ``tls/HOST:PORT`` when the spec asks for TLS; otherwise unchanged."""
     if spec.enabled and spec.tls is not None and endpoint.startswith("tcp/"):
@@ -289,20 +305,20 @@ def router_config_entries(
     """
     if not spec.enabled:
         return {}
-    assert spec.credentials_file is not None  # the validator guarantees it
-    credentials = read_credentials(spec.credentials_file)
+    path = spec.credentials_path()
+    credentials = read_credentials(path)
     missing = [user for user in principals(agent_ids) if user not in credentials]
     if missing:
-        raise SecurityError(f"{spec.credentials_file}: no password for {missing}")
+        raise SecurityError(f"{path}: no password for {missing}")
     entries: dict[str, object] = {
-        "transport/auth/usrpwd/dictionary_file": str(Path(spec.credentials_file).resolve()),
+        "transport/auth/usrpwd/dictionary_file": str(path),
         "access_control": access_control(keys, agent_ids, head),
     }
     if spec.tls is not None:
-        entries["transport/link/tls/listen_certificate"] = str(spec.tls.cert_file)
-        entries["transport/link/tls/listen_private_key"] = str(spec.tls.key_file)
+        entries["transport/link/tls/listen_certificate"] = _file(spec.tls.cert_file)
+        entries["transport/link/tls/listen_private_key"] = _file(spec.tls.key_file)
         if spec.tls.mutual:
-            entries["transport/link/tls/root_ca_certificate"] = str(spec.tls.ca_file)
+            entries["transport/link/tls/root_ca_certificate"] = _file(spec.tls.ca_file)
             entries["transport/link/tls/enable_mtls"] = True
     return entries
 
@@ -311,18 +327,34 @@ def client_config_entries(spec: SecuritySpec, user: str) -> dict[str, object]:
     """Config entries (JSON5 path → value) for a client logging in as ``user``; empty if off."""
     if not spec.enabled:
         return {}
-    assert spec.credentials_file is not None
-    credentials = read_credentials(spec.credentials_file)
+    path = spec.credentials_path()
+    credentials = read_credentials(path)
     if user not in credentials:
-        raise SecurityError(f"{spec.credentials_file}: no password for {user!r}")
+        raise SecurityError(f"{path}: no password for {user!r}")
     entries: dict[str, object] = {
         "transport/auth/usrpwd/user": user,
         "transport/auth/usrpwd/password": credentials[user],
     }
     if spec.tls is not None:
-        entries["transport/link/tls/root_ca_certificate"] = str(spec.tls.ca_file)
+        entries["transport/link/tls/root_ca_certificate"] = _file(spec.tls.ca_file)
         if spec.tls.mutual:
             entries["transport/link/tls/enable_mtls"] = True
-            entries["transport/link/tls/connect_certificate"] = str(spec.tls.cert_file)
-            entries["transport/link/tls/connect_private_key"] = str(spec.tls.key_file)
+            entries["transport/link/tls/connect_certificate"] = _file(spec.tls.cert_file)
+            entries["transport/link/tls/connect_private_key"] = _file(spec.tls.key_file)
     return entries
+
+
+def secured_client_config(endpoint: str, spec: SecuritySpec, user: str) -> BusConfig:
+    """A client session's configuration to ``endpoint`` as ``user``: plain, or with the spec's
+    credentials and TLS."""
+    return BusConfig(
+        mode="client", connect=[tls_endpoint(endpoint, spec)], extra=client_config_entries(spec, user)
+    )
+
+
+def secured_router_config(
+    port: int, spec: SecuritySpec, keys: Keys, agent_ids: Sequence[str], head: str
+) -> BusConfig:
+    """The launcher's router on 127.0.0.1:``port``, enforcing the rules when the spec says so."""
+    listen = tls_endpoint(f"tcp/{LOOPBACK}:{port}", spec)
+    return BusConfig(mode="router", listen=[listen], extra=router_config_entries(spec, keys, agent_ids, head))

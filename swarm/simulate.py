@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from agents.agent import AuvAgent, Decision, sense_obstacles
 from agents.model import INPUT_NAMES, STATE_NAMES, VehicleModel
@@ -140,9 +141,13 @@ def simulate(
 
 def write_run_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
     """The run's own copy of its mission: the file as written (comments kept) when it is the
-    mission that ran, the effective mission otherwise (overrides applied)."""
+    mission that ran and stands alone, the effective mission otherwise (overrides applied, the
+    file it ``extends`` merged in)."""
     target = out_dir / "mission.yaml"
-    if mission_path is not None and load_mission(mission_path) == mission:
+    standalone = mission_path is not None and "extends" not in (
+        yaml.safe_load(mission_path.read_text()) or {}
+    )
+    if mission_path is not None and standalone and load_mission(mission_path) == mission:
         shutil.copyfile(mission_path, target)
     else:
         dump_mission(mission, target)

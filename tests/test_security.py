@@ -275,6 +275,9 @@ def test_intruder_with_auv3_credentials_cannot_eavesdrop(bus: SecureBus) -> None
     time.sleep(SETTLE_S)
 
     for inbox in stolen:
+        # The refused subscriptions see only what the session's one lawful subscription brings
+        # in (a session hands each sample it receives to all of its matching subscribers).
+        assert {key for key, _ in inbox.drain()} <= {keys.rx("auv3")}
         assert not {b"secret delivery", b"secret command"} & inbox.payloads()
     assert own.payloads() == {b"for auv3", b"control"}
 
@@ -353,6 +356,16 @@ def test_security_spec() -> None:
     tls = TlsSpec(ca_file=Path("ca.pem"), cert_file=Path("r.pem"), key_file=Path("r.key"))
     spec = SecuritySpec(enabled=True, credentials_file=Path("c.txt"), tls=tls)
     assert tls_endpoint("tcp/127.0.0.1:7447", spec) == "tls/127.0.0.1:7447"
+    with pytest.raises(pydantic.ValidationError, match="plain TCP"):
+        SecuritySpec(tls=tls)  # TLS without authentication would silently not happen
+    loaded = SecuritySpec.model_validate(
+        {
+            "enabled": True,
+            "credentials_file": "c.txt",
+            "tls": {"ca_file": "ca.pem", "cert_file": "r.pem", "key_file": "r.key", "mutual": True},
+        }
+    )
+    assert loaded.tls is not None and loaded.tls.mutual and loaded.credentials_file == Path("c.txt")
 
 
 def test_access_control_shape() -> None:
