@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.controller import INJECTED_FAILURE
 from swarm.mission import FaultSpec, Mission
 
 PROCESS_FAULTS = ("kill", "freeze")
@@ -113,7 +114,7 @@ def _seen(
     if fault.kind == "solver-fail":
         columns = agents.get(fault.agent, {})
         status = columns.get("status", np.array([]))
-        failed = status == "injected_failure"
+        failed = np.char.endswith(status.astype(str), INJECTED_FAILURE) if len(status) else np.zeros(0, bool)
         times = columns.get("t", np.array([]))[failed]
         return {
             "steps_failed": int(np.count_nonzero(failed)),

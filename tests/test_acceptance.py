@@ -91,3 +91,35 @@ def test_sitl_line_runs_in_real_time(tmp_path: Path) -> None:
         assert agent["solver"]["solves"] + agent["solver"]["deadline_misses"] == 1400
         assert agent["solver"]["solves"] > 0
     assert summary["team"]["min_inter_agent_distance_m"] >= 2 * summary["team"]["r_rb_m"]
+
+
+FAULT_EVIDENCE = {
+    "agent2_killed": lambda seen: seen["coordinator_lost_at_s"] is not None and seen["launcher"],
+    "agent2_frozen": lambda seen: [e["event"] for e in seen["launcher"]] == ["injected", "continued"],
+    "link_outage": lambda seen: all(count and count > 0 for count in seen.values()),
+    "coordinator_loss": lambda seen: seen["commands_stopped_at_s"] == 50.0,
+    "solver_failure": lambda seen: seen["steps_failed"] == 20,
+}
+
+
+@pytest.mark.parametrize("name", sorted(FAULT_EVIDENCE))
+def test_fault_scenarios_run_without_crash_or_collision(tmp_path: Path, name: str) -> None:
+    """Every scenario of mission_files/faults/ (issue 6): no crash, no collision, and the summary
+    says which faults were seen and which reconfigurations were made."""
+    run_dir = tmp_path / name
+    finish(swarm("run", f"mission_files/faults/{name}.yaml", "--out", str(run_dir), "--no-record"))
+    summary = json.loads((run_dir / "summary.json").read_text())
+    team = summary["team"]
+    assert team["min_obstacle_clearance_m"] >= 0.0
+    assert team["min_inter_agent_distance_m"] >= 2 * team["r_rb_m"]
+    assert summary["faults"] and all(FAULT_EVIDENCE[name](fault["seen"]) for fault in summary["faults"])
+    killed = {fault["agent"] for fault in summary["faults"] if fault["kind"] == "kill"}
+    for agent_id, code in summary["exit_codes"].items():
+        assert code == (-9 if agent_id in killed else 0), summary["exit_codes"]
+    if name == "agent2_killed":
+        assert [(e["agent"], e["from"], e["to"]) for e in summary["reconfigurations"]] == [
+            ("auv3", "auv2", "auv1")
+        ]
+        assert [lost["agent"] for lost in summary["lost_agents"]] == ["auv2"]
+    else:
+        assert summary["reconfigurations"] == []

@@ -138,6 +138,7 @@ def test_ideal_delivers_instantly_within_range_and_nothing_beyond() -> None:
     assert summary["a->b"]["delivered"] == 1 and summary["a->b"]["max_delay_s"] == 0.0  # exactly at d_c
     assert summary["a->c"] == {
         "sent": 1, "delivered": 0, "dropped_range": 1, "dropped_loss": 0, "dropped_queue": 0,
+        "dropped_outage": 0,
         "mean_delay_s": 0.0, "max_delay_s": 0.0, "mean_distance_m": 0.0, "mean_payload_bytes": 0.0,
     }  # fmt: skip
     assert summary["a->b"]["mean_distance_m"] == D_C and summary["a->b"]["mean_payload_bytes"] == len(

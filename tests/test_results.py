@@ -98,6 +98,7 @@ def agent_row(step: int, t: float, position: np.ndarray) -> dict:
         saturated=1 if step < 8 else 0,
         mode="hold" if step >= N_STEPS - 3 else "track",
         leader_msg_age_s=math.nan,
+        leader="-",
     )
     return row
 
@@ -115,6 +116,7 @@ def write_tiny_run(run_dir: Path, mission: dict | None = None) -> None:
             writer.add_agent_row("auv1", agent_row(step, t, p1))
             follower = agent_row(step, t, p2)
             follower["leader_msg_age_s"] = 0.0
+            follower["leader"] = "auv1"
             writer.add_agent_row("auv2", follower)
             writer.add_obstacle_row(step, t, [(OBSTACLE.copy(), OBSTACLE_RADIUS)])
 
@@ -222,8 +224,14 @@ def test_agents_cut_off_at_different_steps_are_aligned(tiny_run: Path) -> None:
     path.write_text("".join(lines[: 1 + 60]))  # header + steps 0-59
     run = load_run(tiny_run)
     summary = compute_summary(run)
-    assert summary["team"]["steps"] == 60
-    assert summary["team"]["duration_s"] == 29.5
+    # Team metrics run over every step any agent recorded; where auv2 has no row it is left out
+    # (its pair distance and link are NaN there, not zero).
+    assert summary["team"]["steps"] == N_STEPS
+    assert summary["team"]["duration_s"] == 40.0
+    # The pair is more than d_c apart on steps 41-60; auv2's rows stop at 59, so 19 of them count
+    # against connectivity and the steps without auv2 do not.
+    assert summary["team"]["connectivity_fraction"] == pytest.approx(62 / 81, abs=1e-15)
+    assert summary["team"]["max_leader_distance_m"] == pytest.approx(math.sqrt(625.16), abs=1e-12)
     assert summary["agents"]["auv1"]["solver"]["solves"] == N_STEPS
     assert summary["agents"]["auv2"]["solver"]["solves"] == 60
 
@@ -329,7 +337,8 @@ def test_solver_and_mode_statistics(tiny_run: Path) -> None:
 def test_summary_json_is_plain_and_nan_free(tiny_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run = load_run(tiny_run)
     summary = compute_summary(run)
-    assert set(summary) == {"mission", "team", "agents"}
+    assert set(summary) == {"mission", "team", "agents", "reconfigurations"}
+    assert summary["reconfigurations"] == []
     assert summary["mission"]["chain"] == ["auv1", "auv2"]
 
     # A run with no timing at all: NaN statistics become null, not NaN.
