@@ -13,6 +13,7 @@ An agent never reads another agent's truth state: only messages.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Collection, Iterable
 from dataclasses import dataclass, field
 
@@ -136,6 +137,8 @@ class AuvAgent:
         self._last_plan: tuple[float, np.ndarray] | None = None
         """(time [s], planned positions [m; NED] (N+1, 3)) of the last controller step."""
         self.messages_ignored = 0
+        self.briefing_ms = float("nan")
+        """Wall time of the converged solve before the mission clock started (``brief``) [ms]."""
 
     def prepare(self) -> None:
         """Build the solver, the filter and the estimator (seconds of CasADi work). Done on first
@@ -286,25 +289,61 @@ class AuvAgent:
                 self.knowledge.leader = msg
 
     # ---- the step ----------------------------------------------------------------------------
-    def act(self, step: int, t: float, state: np.ndarray, obstacles: list[SensedObstacle]) -> Decision:
-        """Algorithm 1, one pass. ``state`` is ξ_fb; ``obstacles`` what the sensors report now."""
-        xi_fb = np.asarray(state, dtype=float)
-        current = self._estimate_current(xi_fb)
+    def brief(self, state: np.ndarray, obstacles: list[SensedObstacle]) -> None:
+        """Before the mission clock starts: the controller's first, converged solve, from what the
+        vehicle is told before launch (its mission file): the head its reference, a follower its
+        leader's starting pose and its formation vector at t = 0. What it learns this way is
+        forgotten again: in the mission it knows only what it receives."""
+        briefing = Knowledge()
+        if self.is_head:
+            briefing.command = Command(
+                "briefing", 0, 0.0, tuple(self.mission.reference), tuple(self.mission.formation)
+            )
+        else:
+            leader = self.mission.vehicle(str(self.mission_leader))
+            formation = {}
+            for agent_id in (self.id, *self.below):
+                a, rate, _ = formation_at(self.mission.formation, agent_id, 0.0)
+                formation[agent_id] = FormationEntry(tuple(a.tolist()), tuple(rate.tolist()), 0.0)
+            leader_state = tuple(float(v) for v in (*leader.initial_pose, *leader.initial_velocity))
+            briefing.leader = Broadcast(leader.id, 0, 0.0, leader_state, formation)
+        told, self.knowledge = self.knowledge, briefing
+        try:
+            xi_fb = np.asarray(state, dtype=float)
+            parameters, *_ = self._ocp_parameters(0.0, xi_fb, obstacles, self.estimator.estimate_ned.copy())
+            started = time.perf_counter()
+            self.controller.prepare(parameters)
+            self.briefing_ms = (time.perf_counter() - started) * 1e3
+        finally:
+            self.knowledge = told
+
+    def _ocp_parameters(
+        self, t: float, xi_fb: np.ndarray, obstacles: list[SensedObstacle], current: np.ndarray
+    ) -> tuple[OcpParameters, np.ndarray, str, float, AuvAgent._Spheres]:
+        """Algorithm 1's Commands() and the sensed world, as the OCP's parameters; also the
+        target, the mode, the leader message's age and the CBF spheres."""
         target, leader_positions, mode, leader_age = self._commands(t, xi_fb)
         spheres = self._spheres(t, xi_fb, obstacles)
         parameters = OcpParameters(
             state=xi_fb,
             target=target,
             current_ned=current,
-            leader_positions=leader_positions,
+            leader_positions=np.zeros((self.horizon + 1, 3))
+            if leader_positions is None
+            else leader_positions,
             range_active=1.0 if (leader_positions is not None and mode == "track") else 0.0,
             range_m=self.mission.communication_range_m,
             sphere_centres=spheres.centres,
             sphere_radii=spheres.radii,
             sphere_active=spheres.active,
         )
-        if parameters.leader_positions is None:
-            parameters.leader_positions = np.zeros((self.horizon + 1, 3))
+        return parameters, target, mode, leader_age, spheres
+
+    def act(self, step: int, t: float, state: np.ndarray, obstacles: list[SensedObstacle]) -> Decision:
+        """Algorithm 1, one pass. ``state`` is ξ_fb; ``obstacles`` what the sensors report now."""
+        xi_fb = np.asarray(state, dtype=float)
+        current = self._estimate_current(xi_fb)
+        parameters, target, mode, leader_age, spheres = self._ocp_parameters(t, xi_fb, obstacles, current)
         injected = any(start - 1e-9 <= t < end - 1e-9 for start, end in self.solver_failure_windows)
         plan = self.controller.make_step(parameters, initial=step == 0, injected_failure=injected)
         tau = plan.tau

@@ -95,6 +95,22 @@ class NmpcController:
         }
         return ca.nlpsol("ocp", "ipopt", nlp, options)
 
+    def prepare(self, parameters: OcpParameters) -> None:
+        """A converged solve before the mission clock starts: the first step's warm start."""
+        w0 = self._cold_start(parameters)
+        solver = self._solvers[self.spec.solver_options.initial_solve_time_s]
+        result = solver(
+            x0=w0,
+            p=parameters.flatten(),
+            lbx=self.ocp.lbw,
+            ubx=self.ocp.ubw,
+            lbg=self.ocp.lbg,
+            ubg=self.ocp.ubg,
+        )
+        w = np.asarray(result["x"]).ravel()
+        ok = str(solver.stats().get("return_status")) in SUCCESS_STATUSES and np.all(np.isfinite(w))
+        self._w = w if ok else w0
+
     # ---- Algorithm 1 -----------------------------------------------------------------------
     def make_step(
         self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
@@ -197,6 +213,8 @@ class Controller(Protocol):
     solves: int
     failures: int
     solve_times_ms: list[float]
+
+    def prepare(self, parameters: OcpParameters) -> None: ...
 
     def make_step(
         self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False

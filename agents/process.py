@@ -51,6 +51,12 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         mission.timing.plant_dt_s,
         ocean_current_for(mission, order.index(agent_id)),
     )
+    # The converged first solve happens here, before the process reports ready: the mission
+    # clock has not started yet.
+    agent.brief(
+        plant.state.copy(),
+        sense_obstacles(obstacles_at(mission, 0.0), plant.state[:3], mission.sensing_range_m),
+    )
     deadline_misses = 0
     with Node("agent", agent_id, keys, bus) as node:
         node.subscribe(keys.tick)
@@ -158,6 +164,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
             "messages_ignored": agent.messages_ignored,
             "dropped": dict(node.dropped),
             "solver_failures": agent.controller.failures,
+            "briefing_ms": agent.briefing_ms,
             "reconfigurations": agent.reconfigurations,
             "steps": next_step,
         }

@@ -580,6 +580,10 @@ class RtiController:
         qp["lbx"][:N_STATE] = qp["ubx"][:N_STATE] = parameters.state - w[:N_STATE]
 
     # ---- the first iterate -------------------------------------------------------------------
+    def prepare(self, parameters: OcpParameters) -> None:
+        """The converged solve, before the mission clock starts: the first iteration's iterate."""
+        self._converged_solve(parameters, stage_parameters(parameters, self.layout.dims.n_slots))
+
     def _converged_solve(self, parameters: OcpParameters, q: np.ndarray) -> tuple[str, int, bool]:
         """IPOPT to convergence on the stage-wise NLP: the iteration's first iterate, primal and
         dual, from the vehicle at rest at its measured state."""

@@ -61,3 +61,8 @@ formation:
 communication_range_m: 20
 link:
   preset: propagation
+
+# The fast solver path: in real time a controller step must fit in the 0.1 s period with three
+# vehicles sharing two cores, which the baseline IPOPT (~140 ms a solve) does not (README).
+controller:
+  solver: rti

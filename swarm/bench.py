@@ -6,8 +6,8 @@ Two measurements, both printed as tables and returned as one JSON-ready dict:
   ``duration_s`` seconds: the start transient, the formation change at 30 s and the obstacle on
   the leader's path at 40 s) run with each solver path, one after the other in this process. For
   each path: the controller step time (parameter packing, solve and extraction, from the
-  controller's own clock; the converged solve at t = 0, which happens before the mission clock
-  starts, is reported apart), fallbacks, steps without a command, tracking RMS and obstacle
+  controller's own clock, every step; the converged solve before the mission clock starts is
+  reported apart), fallbacks, steps without a command, tracking RMS and obstacle
   clearance; and ``ratio_median`` = baseline median / fast median.
 - **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs;
   for each n, the real-time factor (simulated seconds per wall-clock second of the mission loop,
@@ -57,11 +57,9 @@ def path_figures(run_dir: Path) -> dict[str, Any]:
     """One solver path's figures, from its run directory."""
     run = load_run(run_dir)
     summary = compute_summary(run)
-    step_ms, initial_ms, failures, missing = [], [], 0, 0
+    step_ms, failures, missing = [], 0, 0
     for columns in run.agents.values():
-        solve_ms = columns["solve_ms"]
-        initial_ms.append(float(solve_ms[0]))
-        step_ms.append(solve_ms[1:])
+        step_ms.append(columns["solve_ms"])
         failures += int(np.count_nonzero(columns["fallback"] == 1))
         tau = np.column_stack([columns[f"tau_{axis}"] for axis in ("X", "Y", "Z", "K", "M", "N")])
         missing += int(np.count_nonzero(~np.isfinite(tau).all(axis=1)))
@@ -70,7 +68,6 @@ def path_figures(run_dir: Path) -> dict[str, Any]:
     squares = [value**2 for value in rms.values() if value is not None]
     return {
         "step_ms": _percentiles(np.concatenate(step_ms)),
-        "initial_solve_ms": max(initial_ms),
         "steps": int(sum(len(columns["solve_ms"]) for columns in run.agents.values())),
         "failures": failures,
         "steps_without_command": missing,
@@ -102,7 +99,10 @@ def compare_solvers(
                 progress(solver, step, total)
 
         result = simulate(variant, run_dir, progress=report)
-        figures[solver] = path_figures(run_dir) | {"wall_s": result.wall_s}
+        figures[solver] = path_figures(run_dir) | {
+            "wall_s": result.wall_s,
+            "initial_solve_ms": max(result.briefing_ms.values()),
+        }
     out: dict[str, Any] = {"mission": mission.name, "duration_s": mission.duration_s, "paths": figures}
     if "baseline" in figures and len(figures) > 1:
         base = figures["baseline"]["step_ms"]["median"]

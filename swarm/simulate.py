@@ -11,7 +11,7 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +72,8 @@ class SimulationResult:
     wall_s: float
     links: dict[str, dict[str, float | int]]
     """Per-link counters of the channel ("sender->receiver" → sent, delivered, drops, delays)."""
+    briefing_ms: dict[str, float] = field(default_factory=dict)
+    """Agent id → wall time of its converged solve before the mission clock started [ms]."""
 
 
 def simulate(
@@ -107,6 +109,11 @@ def simulate(
     )
     commander = Commander(mission)
     n_steps = mission.n_steps if steps is None else min(steps, mission.n_steps)
+    for agent_id in order:
+        initial = plants[agent_id].state.copy()
+        agents[agent_id].brief(
+            initial, sense_obstacles(obstacles_at(mission, 0.0), initial[:3], mission.sensing_range_m)
+        )
     started = time.perf_counter()
     with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
         for k in range(n_steps):
@@ -136,7 +143,8 @@ def simulate(
                 )
             if progress is not None:
                 progress(k + 1, n_steps, time.perf_counter() - started)
-    return SimulationResult(out_dir, n_steps, time.perf_counter() - started, channel.link_summary())
+    briefing = {agent_id: agents[agent_id].briefing_ms for agent_id in order}
+    return SimulationResult(out_dir, n_steps, time.perf_counter() - started, channel.link_summary(), briefing)
 
 
 def write_run_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
