@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run run-current test acceptance lint clean
+.PHONY: run run-current test acceptance bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,9 @@ test: $(STAMP)
 
 acceptance: $(STAMP)
 	$(BIN)/python -m pytest -m acceptance -q -s
+
+bench: $(STAMP)
+	$(BIN)/swarm bench --out runs/bench
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -52,6 +52,36 @@ class ControlStep:
     fallback: bool
 
 
+class PlanLayout(Protocol):
+    """Where a solver path keeps the plan in its decision vector."""
+
+    def states(self, w: np.ndarray) -> np.ndarray: ...
+    def inputs(self, w: np.ndarray) -> np.ndarray: ...
+    def clf_slacks(self, w: np.ndarray) -> np.ndarray: ...
+    def cbf_slacks(self, w: np.ndarray) -> np.ndarray: ...
+
+
+def control_step(
+    layout: PlanLayout, w: np.ndarray, parameters: OcpParameters, status: str, iterations: int, fallback: bool
+) -> ControlStep:
+    """The step's record from the plan ``w`` it uses (the new solution, or the fallback)."""
+    states = layout.states(w)
+    inputs = layout.inputs(w)
+    active = parameters.sphere_active > 0.5
+    s_h = layout.cbf_slacks(w)
+    return ControlStep(
+        tau=inputs[0].copy(),
+        planned_states=states.copy(),
+        planned_inputs=inputs.copy(),
+        clf_slack=float(layout.clf_slacks(w)[0]),
+        cbf_slack_min=float(s_h[active, 0].min()) if active.any() else 1.0,
+        status=status,
+        solve_ms=0.0,
+        iterations=iterations,
+        fallback=fallback,
+    )
+
+
 class NmpcController:
     """``make_step(parameters)`` solves OCP_1/OCP_i and returns the first input (Algorithm 1)."""
 
@@ -157,31 +187,11 @@ class NmpcController:
             self.failures += 1
             used = self._w
             status = f"fallback:{status}"
-        step = self._extract(used, parameters, status, iterations, fallback=not ok)
+        step = control_step(self.layout, used, parameters, status, iterations, fallback=not ok)
         self._shift()
         step.solve_ms = (time.perf_counter() - started) * 1e3
         self.solve_times_ms.append(step.solve_ms)
         return step
-
-    def _extract(
-        self, w: np.ndarray, parameters: OcpParameters, status: str, iterations: int, fallback: bool
-    ) -> ControlStep:
-        layout = self.layout
-        states = layout.states(w)
-        inputs = layout.inputs(w)
-        active = parameters.sphere_active > 0.5
-        s_h = layout.cbf_slacks(w)
-        return ControlStep(
-            tau=inputs[0].copy(),
-            planned_states=states.copy(),
-            planned_inputs=inputs.copy(),
-            clf_slack=float(layout.clf_slacks(w)[0]),
-            cbf_slack_min=float(s_h[active, 0].min()) if active.any() else 1.0,
-            status=status,
-            solve_ms=0.0,
-            iterations=iterations,
-            fallback=fallback,
-        )
 
     def _shift(self) -> None:
         """Shift the plan one step: Algorithm 1's Shift(ξ*, τ*), the next warm start."""

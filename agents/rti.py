@@ -45,7 +45,7 @@ import casadi as ca
 import numpy as np
 
 from agents.codegen import CompilationError, compiled
-from agents.controller import INJECTED_FAILURE, SUCCESS_STATUSES, ControlStep, usable_input
+from agents.controller import INJECTED_FAILURE, SUCCESS_STATUSES, ControlStep, control_step, usable_input
 from agents.model import N_CURRENT, N_INPUT, N_STATE, VehicleModel
 from agents.ocp import OcpParameters, StageFunctions, build_stage_functions
 from swarm.mission import ControllerSpec
@@ -471,7 +471,7 @@ class RtiController:
         if not ok:
             self.failures += 1
             status = f"fallback:{status}"
-        step = self._extract(self._w, parameters, status, iterations, fallback=not ok)
+        step = control_step(self.layout, self._w, parameters, status, iterations, fallback=not ok)
         self._shift()
         step.solve_ms = (time.perf_counter() - started) * 1e3
         self.solve_times_ms.append(step.solve_ms)
@@ -651,24 +651,6 @@ class RtiController:
         return ca.nlpsol("rti_initial", "ipopt", nlp, options)
 
     # ---- plan bookkeeping --------------------------------------------------------------------
-    def _extract(
-        self, w: np.ndarray, parameters: OcpParameters, status: str, iterations: int, fallback: bool
-    ) -> ControlStep:
-        layout = self.layout
-        active = parameters.sphere_active > 0.5
-        s_h = layout.cbf_slacks(w)
-        return ControlStep(
-            tau=layout.inputs(w)[0].copy(),
-            planned_states=layout.states(w).copy(),
-            planned_inputs=layout.inputs(w).copy(),
-            clf_slack=float(layout.clf_slacks(w)[0]),
-            cbf_slack_min=float(s_h[active, 0].min()) if active.any() else 1.0,
-            status=status,
-            solve_ms=0.0,
-            iterations=iterations,
-            fallback=fallback,
-        )
-
     def _shift(self) -> None:
         """Shift primal and dual iterates one stage: the next step's linearization point."""
         self._w = self._shift_stages(self._w, terminal_state=True)

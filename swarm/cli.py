@@ -385,6 +385,12 @@ def run(
         help="Key prefix swarm/<run-id>/ (default: a fresh random id); give one to let "
         "processes started elsewhere (swarm agent --run-id ...) join this run.",
     ),
+    credentials: Path | None = typer.Option(
+        None,
+        "--credentials",
+        help="Turn on authentication and access control with this credentials file (swarm "
+        "credentials writes one); the same as security.enabled and security.credentials_file.",
+    ),
     fault: list[str] | None = typer.Option(
         None,
         "--fault",
@@ -398,6 +404,12 @@ def run(
     from swarm.results import write_summary
     from swarm.run import run_swarm
 
+    if credentials is not None:
+        overrides = [
+            *(overrides or []),
+            "security.enabled=true",
+            f"security.credentials_file={credentials.resolve()}",
+        ]
     mission = _load(mission_file, overrides, fault)
     if run_id is not None:
         from swarm.keys import Keys
