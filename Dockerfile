@@ -16,7 +16,7 @@ ENV PYTHONUNBUFFERED=1 \
 WORKDIR /opt/dnmpc-swarm
 
 # Every dependency has a manylinux wheel for CPython 3.11 (casadi bundles IPOPT, MUMPS and its
-# BLAS; eclipse-zenoh is a Rust wheel), so nothing is compiled and no apt package is needed.
+# BLAS; eclipse-zenoh is a Rust wheel), so the install compiles nothing.
 # The package only: no dev extras (pytest, ruff, hypothesis, pandas stay out of the image).
 COPY pyproject.toml README.md ./
 COPY swarm ./swarm
@@ -28,11 +28,13 @@ RUN pip install . && rm -rf build ./*.egg-info
 # without a mount (docker-compose.yml mounts the host's ./mission_files at /missions).
 COPY mission_files ./mission_files
 
-# The solver is built at run time (CasADi → IPOPT, in memory); there is no compiled solver
-# cache yet. When a compiled solver path exists (controller.solver other than `baseline`), a RUN
-# step here should generate and compile it (for the shipped missions' settings) into a cache
-# directory in the image, at image build time, so that a container never compiles at start-up:
-# a slim image has no compiler, and the vehicles must not wait for one.
+# The fast solver path's stage functions, compiled now for the shipped missions into a cache in
+# the image, so that a container never compiles at start-up (the compiler is removed again: a
+# mission with other settings then evaluates its stage functions uncompiled, more slowly).
+ENV SWARM_CACHE_DIR=/opt/dnmpc-swarm/cache
+RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev \
+    && swarm compile mission_files/*.yaml mission_files/faults/*.yaml \
+    && apt-get purge -y gcc libc6-dev && apt-get autoremove -y && rm -rf /var/lib/apt/lists/*
 
 ENTRYPOINT ["swarm"]
 CMD ["--help"]

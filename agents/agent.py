@@ -25,7 +25,7 @@ from agents.model import N_STATE, VehicleModel, body_to_ned, wrap_angle
 from agents.ocp import OcpParameters
 from agents.plant import ThrusterAllocation
 from agents.safety_filter import SafetyFilter
-from swarm.mission import Mission, formation_at, reference_at
+from swarm.mission import ControllerSpec, Mission, formation_at, reference_at
 from swarm.wire import Broadcast, Command, FormationEntry, Message, pack_plan
 
 
@@ -94,6 +94,11 @@ class Knowledge:
     """Pose [m; NED, rad] held while the leader is unknown or lost."""
 
 
+def cbf_slots(spec: ControllerSpec) -> tuple[int, int]:
+    """CBF sphere slots of the OCP: (sensed obstacles, heard vehicles)."""
+    return spec.max_obstacles, spec.max_heard_vehicles if spec.avoid_vehicles else 0
+
+
 class AuvAgent:
     def __init__(
         self,
@@ -124,8 +129,7 @@ class AuvAgent:
         self.dt = mission.timing.control_dt_s
         self.horizon = self.spec.horizon
         model = model or VehicleModel()
-        self.n_obstacle_slots = self.spec.max_obstacles
-        self.n_vehicle_slots = self.spec.max_heard_vehicles if self.spec.avoid_vehicles else 0
+        self.n_obstacle_slots, self.n_vehicle_slots = cbf_slots(self.spec)
         n_slots = self.n_obstacle_slots + self.n_vehicle_slots
         self._build = (model, n_slots, cbf_slack_nonnegative, realtime)
         self._controller: Controller | None = None

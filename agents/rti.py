@@ -669,6 +669,17 @@ class RtiController:
         return np.concatenate([stages.ravel(), terminal])
 
 
+def compile_stage_library(
+    model: VehicleModel, spec: ControllerSpec, dt: float, n_slots: int
+) -> tuple[str, bool]:
+    """Build (or find in the cache) the compiled stage derivatives these settings use; returns
+    the function's name and whether it was compiled now. ``swarm compile`` calls it, e.g. when an
+    image is built, so that a vehicle never waits for a compiler."""
+    derivatives = stage_derivatives(build_stage_problem(build_stage_functions(model, spec, dt), n_slots))
+    _, built = compiled(derivatives)
+    return derivatives.name(), built
+
+
 def convexify(hessians: np.ndarray, floor: float) -> np.ndarray:
     """Each symmetric block with its eigenvalues floored at ``floor``, shape (N, n, n)."""
     values, vectors = np.linalg.eigh(hessians)

@@ -110,6 +110,33 @@ def simulate(
     _finish_run(out, {"wall_s": result.wall_s, "links": result.links}, plots=plots)
 
 
+@app.command("compile")
+def compile_solvers(
+    mission_files: list[Path] = typer.Argument(..., help="Mission files whose fast-path solvers to build."),
+) -> None:
+    """Compile the fast solver path's stage functions for these missions into the cache
+    ($SWARM_CACHE_DIR, else ~/.cache/dnmpc-swarm), so that no run waits for the C compiler."""
+    from agents.agent import cbf_slots
+    from agents.codegen import CompilationError, cache_dir
+    from agents.model import VehicleModel
+    from agents.rti import compile_stage_library
+
+    model = VehicleModel()
+    for path in mission_files:
+        mission = _load(path)
+        n_slots = sum(cbf_slots(mission.controller))
+        try:
+            name, built = compile_stage_library(
+                model, mission.controller, mission.timing.control_dt_s, n_slots
+            )
+        except CompilationError as exc:
+            console.print(f"[bold red]error:[/] {path}: {exc}")
+            raise typer.Exit(code=1) from None
+        console.print(
+            f"{path}: {name} {'compiled' if built else 'already in'} {cache_dir()}", highlight=False
+        )
+
+
 @app.command()
 def credentials(
     mission_file: Path = typer.Argument(..., help="Mission file (YAML): its team names the agents."),

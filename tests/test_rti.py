@@ -181,3 +181,20 @@ def test_compiled_function_is_cached_and_equal(tmp_path) -> None:
 def test_unknown_solver_is_rejected_with_the_choices() -> None:
     with pytest.raises(ValueError, match="baseline.*rti"):
         ControllerSpec(solver="fast")
+
+
+def test_swarm_compile_fills_the_cache_once(tmp_path, monkeypatch) -> None:
+    from typer.testing import CliRunner
+
+    from swarm.cli import app
+
+    monkeypatch.setenv("SWARM_CACHE_DIR", str(tmp_path / "cache"))
+    runner = CliRunner()
+    first = runner.invoke(app, ["compile", "mission_files/paper.yaml"])
+    assert first.exit_code == 0, first.output
+    assert "compiled" in first.output
+    assert len(list((tmp_path / "cache").glob("auv_stage_qp_s6_*.so"))) == 1
+    again = runner.invoke(app, ["compile", "mission_files/faults/link_outage.yaml"])
+    assert again.exit_code == 0 and "already in" in again.output
+    bad = runner.invoke(app, ["compile", "mission_files/nope.yaml"])
+    assert bad.exit_code == 2
