@@ -229,8 +229,13 @@ def validate(mission_file: Path = typer.Argument(..., help="Mission file (YAML).
     chain = " → ".join(mission.chain_order())
     console.print(
         f"{mission_file}: valid (schema v{mission.version}); chain {chain}; {mission.duration_s} s; "
-        f"{len(mission.obstacles)} obstacle(s); d_c = {mission.communication_range_m} m"
+        f"{len(mission.obstacles)} obstacle(s); d_c = {mission.communication_range_m} m; "
+        f"solver {mission.controller.solver}"
     )
+    if mission.faults:
+        console.print(f"faults: {', '.join(fault.label() for fault in mission.faults)}", highlight=False)
+    if mission.security.enabled:
+        console.print(f"security: on, credentials {mission.security.credentials_file}", highlight=False)
 
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
