@@ -58,6 +58,10 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                     active.discard(source)
             elif isinstance(message, wire.Tick) and key == keys.tick:
                 ticks.append(message)
+                if message.active:
+                    # At once, not when the tick's turn comes: a repeated tick of the step being
+                    # waited for tells that a vehicle in it is lost.
+                    active.intersection_update(message.active)
             elif isinstance(message, wire.Broadcast) and key == keys.tx(source):
                 if source not in agents or message.sender != source:
                     node.count_dropped("broadcast from an unknown or forged sender")
@@ -75,6 +79,7 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
 
         active = set(agents)
         lost: set[str] = set()
+        last_step = -1
 
         def complete(step: int) -> bool:
             # Every live agent's true state, and the transmission of every agent whose state says
@@ -91,6 +96,9 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 tick = ticks.pop(0)
                 if tick.stop:
                     break
+                if tick.step <= last_step:
+                    continue  # a repeated tick (the coordinator re-sends one when it loses a vehicle)
+                last_step = tick.step
                 if tick.active:
                     active = set(tick.active) & set(agents) - lost
                 if not realtime:

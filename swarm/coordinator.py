@@ -74,8 +74,9 @@ def run_coordinator(
 ) -> int:
     """``wait_for``: further liveliness keys to wait for before the clock starts (the recorder's).
 
-    An agent whose liveliness token disappears is lost: later ticks leave it out of ``active``
-    and the clock stops waiting for it."""
+    An agent whose liveliness token disappears, or that reports no step done for
+    ``network.agent_silence_s``, is lost: later ticks leave it out of ``active`` and the clock
+    stops waiting for it."""
     agents = mission.chain_order()
     dt = mission.timing.control_dt_s
     commander = Commander(mission)
@@ -84,19 +85,52 @@ def run_coordinator(
     events: list[dict] = []
     with Node("coordinator", COORDINATOR_ID, keys, bus) as node:
         node.subscribe(keys.done())
+        node.subscribe(keys.truth())
         node.announce()
         done: dict[int, set[str]] = {}
+
+        last_heard = {agent_id: time.monotonic() for agent_id in agents}
+        """Wall-clock time (monotonic) of each agent's last ``done``."""
+        last_step = {agent_id: -1 for agent_id in agents}
+        started_step: dict[int, set[str]] = {}
+        """Step → agents whose true state of that step came (they started it)."""
+        silence_s = mission.network.agent_silence_s
+
+        def lose(agent_id: str, step: int, t: float, reason: str) -> None:
+            if agent_id in alive:
+                alive.discard(agent_id)
+                lost.append({"agent": agent_id, "step": step, "t": t, "reason": reason})
+                print(f"coordinator: {agent_id} lost at t = {t:.1f} s ({reason})", file=sys.stderr)
 
         def handle(got: tuple[str, object], step: int, t: float) -> None:
             key, message = got
             if isinstance(message, LivelinessChange):
-                agent_id = Keys.last_chunk(key)
-                if not message.alive and agent_id in alive:
-                    alive.discard(agent_id)
-                    lost.append({"agent": agent_id, "step": step, "t": t})
-                    print(f"coordinator: {agent_id} lost at t = {t:.1f} s", file=sys.stderr)
+                if not message.alive:
+                    lose(Keys.last_chunk(key), step, t, "liveliness token gone")
             elif isinstance(message, wire.Done) and message.sender in agents:
                 done.setdefault(message.step, set()).add(message.sender)
+                last_heard[message.sender] = time.monotonic()
+                last_step[message.sender] = max(last_step[message.sender], message.step)
+            elif isinstance(message, wire.Truth) and message.sender in agents:
+                started_step.setdefault(message.step, set()).add(message.sender)
+                last_heard[message.sender] = time.monotonic()
+
+        def silent(step: int) -> list[str]:
+            """Agents alive by their token but silent too long: lockstep, for ``silence_s`` of
+            wall time; real time, for that long of mission time. In lockstep an agent that has
+            started the step (its true state came) waits for the others' broadcasts, so it only
+            counts once another agent has finished the step."""
+            now = time.monotonic()
+            if realtime:
+                return [a for a in alive if (step - last_step[a]) * dt > silence_s]
+            finished = done.get(step, set())
+            return [
+                a
+                for a in alive
+                if a not in finished
+                and now - last_heard[a] > silence_s
+                and (a not in started_step.get(step, set()) or bool(finished & alive))
+            ]
 
         try:
             expected = {keys.alive("agent", a) for a in agents} | {keys.alive("emulator", EMULATOR_ID)}
@@ -104,6 +138,7 @@ def run_coordinator(
             node.wait_for_tokens(expected, STARTUP_TIMEOUT_S)
             node.watch_liveliness(keys.alive("agent"))
             started = time.monotonic()
+            last_heard.update({agent_id: started for agent_id in agents})
             for k in range(mission.n_steps):
                 t = k * dt
                 command = commander.command(k, t)
@@ -114,23 +149,41 @@ def run_coordinator(
                     print(f"coordinator: commands stop at t = {t:.1f} s (drop-coordinator)", file=sys.stderr)
                 active = tuple(a for a in agents if a in alive)
                 node.put(keys.tick, wire.Tick(COORDINATOR_ID, k, t, commander.sent, active=active))
+                # An agent's silence in a lockstep step is counted from the step's tick: waiting
+                # for the tick is not silence.
+                ticked = time.monotonic()
+                last_heard.update({a: max(last_heard[a], ticked) for a in alive})
                 if realtime:
                     wake = started + (k + 1) * dt
                     while time.monotonic() < wake:
                         got = node.next_message(max(0.0, wake - time.monotonic()))
                         if got is not None:
                             handle(got, k, t)
+                    for agent_id in silent(k):
+                        lose(agent_id, k, t, f"no step done for {silence_s:g} s")
                     continue
                 deadline = time.monotonic() + STEP_TIMEOUT_S
                 while not alive <= done.get(k, set()):
                     got = node.next_message(0.2)
-                    if got is not None:
+                    before = len(alive)
+                    while got is not None:  # everything that has come, before judging silence
                         handle(got, k, t)
-                    elif time.monotonic() > deadline:
+                        got = node.next_message(0.0)
+                    for agent_id in silent(k):
+                        lose(agent_id, k, t, f"silent for {silence_s:g} s")
+                    if len(alive) < before:
+                        # The step's tick again, with the smaller team: the emulator may be waiting
+                        # for the lost one's state (agents take a repeated tick as stale). The
+                        # others were waiting for it too: their silence starts again now.
+                        active = tuple(a for a in agents if a in alive)
+                        node.put(keys.tick, wire.Tick(COORDINATOR_ID, k, t, commander.sent, active=active))
+                        last_heard.update({a: time.monotonic() for a in alive})
+                    if time.monotonic() > deadline:
                         raise Stopped(
                             f"coordinator: step {k} not done by {sorted(alive - done.get(k, set()))}"
                         )
                 done.pop(k, None)
+                started_step.pop(k, None)
                 if on_step is not None:
                     on_step(k)
         except Stopped as reason:

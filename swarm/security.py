@@ -180,7 +180,7 @@ def grants(keys: Keys, agent_ids: Sequence[str], head: str) -> dict[str, Grant]:
     table = {
         COORDINATOR: Grant(
             (keys.tick, keys.command(head), keys.stats("coordinator", COORDINATOR)),
-            (keys.done(),),
+            (keys.done(), keys.truth()),  # truth: which agents started a step (hung-agent detection)
             keys.alive("coordinator", COORDINATOR),
         ),
         EMULATOR: Grant(
@@ -193,7 +193,7 @@ def grants(keys: Keys, agent_ids: Sequence[str], head: str) -> dict[str, Grant]:
             (keys.all,),
             keys.alive("recorder", RECORDER),
         ),
-        LAUNCHER: Grant(  # its session is the router today: these apply only if it ever joins as a client
+        LAUNCHER: Grant(  # when it hosts the router its session bypasses the rules; these apply with --router
             (summary_key(keys),),
             (keys.telemetry(), f"{keys.prefix}/stats/**"),
             keys.alive("launcher", LAUNCHER),

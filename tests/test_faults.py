@@ -409,3 +409,24 @@ def test_intruders_change_nothing_when_the_router_enforces_the_rules(tmp_path: P
             np.testing.assert_array_equal(result.agents[agent_id][column], reference.agents[agent_id][column])
     # Nothing forged got as far as being dropped by a receiver either: the router kept it out.
     assert attacked.stats["emulator/emulator"].get("dropped", {}) == {}
+
+
+def test_hung_vehicle_is_lost_after_its_silence_and_the_run_goes_on(tmp_path: Path) -> None:
+    """auv2's process is stopped (SIGSTOP) for longer than network.agent_silence_s: its token
+    stays up, but the coordinator counts it lost for its silence; the rest of the chain goes on."""
+    mission, path = short_chain(
+        tmp_path, [{"kind": "freeze", "agent": "auv2", "at_s": 1.5, "duration_s": 5.0}]
+    )
+    data = mission.model_dump(mode="json")
+    data["network"]["agent_silence_s"] = 2.0
+    mission = mission_from_dict(data)
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    outcome = run_swarm(mission, path, tmp_path / "run", record=False)
+    assert all(outcome.steps_recorded[a] == mission.n_steps for a in ("auv1", "auv3", "auv4")), (
+        outcome.steps_recorded
+    )
+    lost = outcome.stats["coordinator/coordinator"]["lost"]
+    assert [(entry["agent"], entry["reason"].split()[0]) for entry in lost] == [("auv2", "silent")]
+    summary = compute_summary(load_run(tmp_path / "run"))
+    assert ("auv3", "auv2", "auv1") in [(e["agent"], e["from"], e["to"]) for e in summary["reconfigurations"]]
+    assert summary["team"]["min_inter_agent_distance_m"] >= 2 * mission.controller.safety_radius_m
