@@ -357,7 +357,11 @@ def _sparsity(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray) -> t
 
 class RtiController:
     """``make_step(parameters)``: one real-time iteration of OCP_1/OCP_i (Algorithm 1 with the
-    fast path). Same interface and statistics as ``agents.controller.NmpcController``."""
+    fast path). Same interface and statistics as ``agents.controller.NmpcController``.
+
+    A step is one QP (``solver_options.sqp_iterations``), bounded by HPIPM's iteration cap
+    (``qp_max_iterations``), so ``wall_time_caps`` changes nothing here; it is taken for the
+    common interface."""
 
     def __init__(
         self,
