@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from agents.model import N_INPUT, N_STATE, VehicleModel
-from agents.ocp import OcpParameters, TranscribedOcp, transcribe
+from agents.ocp import OcpParameters, TranscribedOcp, input_bound, transcribe
 from swarm.mission import ControllerSpec
 
 SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
@@ -26,7 +26,7 @@ INJECTED_FAILURE = "injected_failure"
 def usable_input(tau: np.ndarray, spec: ControllerSpec) -> bool:
     """A solver's first input may be applied: finite and within the input bounds (to rounding).
     Anything else is a failed step, whatever status the solver gave."""
-    bound = np.array([spec.force_limit_n] * 3 + [spec.torque_limit_nm] * 3)
+    bound = input_bound(spec)
     return bool(np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= bound * (1 + 1e-6) + 1e-9))
 
 
@@ -128,7 +128,15 @@ class NmpcController:
     def prepare(self, parameters: OcpParameters) -> None:
         """A converged solve before the mission clock starts: the first step's warm start."""
         w0 = self._cold_start(parameters)
-        solver = self._solvers[self.spec.solver_options.initial_solve_time_s]
+        w, _, _, ok = self._solve(w0, parameters, self.spec.solver_options.initial_solve_time_s)
+        self._w = w if ok else w0
+
+    def _solve(
+        self, w0: np.ndarray, parameters: OcpParameters, cap_s: float
+    ) -> tuple[np.ndarray, str, int, bool]:
+        """IPOPT from ``w0`` under the wall-time cap ``cap_s`` (real time only): the solution, its
+        status and iterations, and whether its first input may be applied."""
+        solver = self._solvers[cap_s]
         result = solver(
             x0=w0,
             p=parameters.flatten(),
@@ -137,9 +145,15 @@ class NmpcController:
             lbg=self.ocp.lbg,
             ubg=self.ocp.ubg,
         )
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
         w = np.asarray(result["x"]).ravel()
-        ok = str(solver.stats().get("return_status")) in SUCCESS_STATUSES and np.all(np.isfinite(w))
-        self._w = w if ok else w0
+        ok = (
+            status in SUCCESS_STATUSES
+            and bool(np.all(np.isfinite(w)))
+            and usable_input(self.layout.inputs(w)[0], self.spec)
+        )
+        return w, status, int(stats.get("iter_count", -1)), ok
 
     # ---- Algorithm 1 -----------------------------------------------------------------------
     def make_step(
@@ -148,7 +162,6 @@ class NmpcController:
         """``injected_failure``: the solve is skipped and counted as failed (a ``solver-fail``
         fault), so the step takes the fallback."""
         started = time.perf_counter()
-        p = parameters.flatten()
         if self._w is None:
             self._w = self._cold_start(parameters)
             initial = True
@@ -157,27 +170,13 @@ class NmpcController:
             if initial
             else self.spec.solver_options.max_solve_time_s
         )
-        solver = self._solvers[cap]
         # The measured state is pinned by an equality constraint; put it into the guess too.
         w0 = self._w.copy()
         w0[:N_STATE] = parameters.state
-        kwargs = {
-            "x0": w0,
-            "p": p,
-            "lbx": self.ocp.lbw,
-            "ubx": self.ocp.ubw,
-            "lbg": self.ocp.lbg,
-            "ubg": self.ocp.ubg,
-        }
         if injected_failure:
-            w, status, iterations = np.full(self.layout.n_w, np.nan), INJECTED_FAILURE, 0
+            w, status, iterations, ok = w0, INJECTED_FAILURE, 0, False
         else:
-            result = solver(**kwargs)
-            stats = solver.stats()
-            status = str(stats.get("return_status", "unknown"))
-            iterations = int(stats.get("iter_count", -1))
-            w = np.asarray(result["x"]).ravel()
-        ok = status in SUCCESS_STATUSES and usable_input(self.layout.inputs(w)[0], self.spec)
+            w, status, iterations, ok = self._solve(w0, parameters, cap)
         self.solves += 1
         if ok:
             self._w = w

@@ -194,6 +194,23 @@ class TranscribedOcp:
     n_param: int
 
 
+def input_bound(spec: ControllerSpec) -> np.ndarray:
+    """|τ| ≤ this, per axis [N, N·m; body], shape (6,)."""
+    return np.array([spec.force_limit_n] * 3 + [spec.torque_limit_nm] * 3)
+
+
+def state_bounds(spec: ControllerSpec, attitude_and_rates: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """ξ ∈ X as lower and upper bounds, shape (12,) each (±inf where unbounded): roll and pitch,
+    linear speeds, angular rates. ``attitude_and_rates=False`` leaves out the roll, pitch and rate
+    bounds (the fast path writes those as soft constraints)."""
+    x_lb, x_ub = np.full(N_STATE, -INF), np.full(N_STATE, INF)
+    x_lb[6:9], x_ub[6:9] = -spec.linear_speed_limit_m_s, spec.linear_speed_limit_m_s
+    if attitude_and_rates:
+        x_lb[3:5], x_ub[3:5] = -spec.attitude_limit_rad, spec.attitude_limit_rad
+        x_lb[9:12], x_ub[9:12] = -spec.angular_speed_limit_rad_s, spec.angular_speed_limit_rad_s
+    return x_lb, x_ub
+
+
 def transcribe(
     model: VehicleModel,
     spec: ControllerSpec,
@@ -267,12 +284,8 @@ def transcribe(
     lbg = np.concatenate([np.zeros(n_eq), np.zeros(n), np.zeros(len(g_cbf)), np.full(n, -INF)])
     ubg = np.concatenate([np.zeros(n_eq), np.full(n, INF), np.full(len(g_cbf), INF), np.zeros(n)])
 
-    x_lb = np.full(N_STATE, -INF)
-    x_ub = np.full(N_STATE, INF)
-    x_lb[3:5], x_ub[3:5] = -spec.attitude_limit_rad, spec.attitude_limit_rad
-    x_lb[6:9], x_ub[6:9] = -spec.linear_speed_limit_m_s, spec.linear_speed_limit_m_s
-    x_lb[9:12], x_ub[9:12] = -spec.angular_speed_limit_rad_s, spec.angular_speed_limit_rad_s
-    u_bound = np.array([spec.force_limit_n] * 3 + [spec.torque_limit_nm] * 3)
+    x_lb, x_ub = state_bounds(spec)
+    u_bound = input_bound(spec)
     lbw = np.concatenate(
         [
             np.tile(x_lb, n + 1),

@@ -47,7 +47,7 @@ import numpy as np
 from agents.codegen import CompilationError, compiled
 from agents.controller import INJECTED_FAILURE, SUCCESS_STATUSES, ControlStep, control_step, usable_input
 from agents.model import N_CURRENT, N_INPUT, N_STATE, VehicleModel
-from agents.ocp import OcpParameters, StageFunctions, build_stage_functions
+from agents.ocp import OcpParameters, StageFunctions, build_stage_functions, input_bound, state_bounds
 from swarm.mission import ControllerSpec
 
 log = logging.getLogger(__name__)
@@ -290,10 +290,15 @@ class StageWiseLayout:
         """Planned inputs [N, N·m; body], shape (N, 6)."""
         return self.stages(w)[:, N_STATE : N_STATE + N_INPUT]
 
+    @property
+    def cbf_slack_columns(self) -> slice:
+        """Where s_h sits in a stage's y."""
+        start = N_STATE + N_INPUT + 1
+        return slice(start, start + self.dims.n_slots)
+
     def cbf_slacks(self, w: np.ndarray) -> np.ndarray:
         """s_h, shape (n_slots, N)."""
-        start = N_STATE + N_INPUT + 1
-        return self.stages(w)[:, start : start + self.dims.n_slots].T
+        return self.stages(w)[:, self.cbf_slack_columns].T
 
     def clf_slacks(self, w: np.ndarray) -> np.ndarray:
         return self.stages(w)[:, N_STATE + N_INPUT]
@@ -390,8 +395,8 @@ class RtiController:
         self._stages = InPlaceCall(derivatives.map(spec.horizon))
         self._stage_in = self._stages.io["stage_in"].reshape(spec.horizon, dims.n_in)
         self._stage_out = self._stages.io["stage_out"].reshape(spec.horizon, dims.n_out)
-        self._stage_in[:, dims.n_in - N_SETTINGS :] = settings_vector(spec)
         self.settings = settings_vector(spec)
+        self._stage_in[:, dims.n_in - N_SETTINGS :] = self.settings
 
         options = spec.solver_options
         self._qp = ca.conic(
@@ -436,9 +441,8 @@ class RtiController:
     # ---- bounds ------------------------------------------------------------------------------
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         spec, layout = self.spec, self.layout
-        x_lb, x_ub = np.full(N_STATE, -np.inf), np.full(N_STATE, np.inf)
-        x_lb[6:9], x_ub[6:9] = -spec.linear_speed_limit_m_s, spec.linear_speed_limit_m_s
-        u_bound = np.array([spec.force_limit_n] * 3 + [spec.torque_limit_nm] * 3)
+        x_lb, x_ub = state_bounds(spec, attitude_and_rates=False)
+        u_bound = input_bound(spec)
         n_slack = layout.dims.n_z - N_INPUT
         stage_lb = np.concatenate([x_lb, -u_bound, np.zeros(n_slack)])
         stage_ub = np.concatenate([x_ub, u_bound, np.full(n_slack, np.inf)])
@@ -512,17 +516,16 @@ class RtiController:
             stats = self._qp_call.stats()
             status = str(stats.get("return_status", "unknown"))
             iterations += int(stats.get("iter_count", 0))
-            step, new_lam = result["x"], result["lam_a"]
+            stepped, new_lam = w + result["x"], result["lam_a"]
             ok = (
                 bool(stats.get("success", False))
                 and np.isfinite(new_lam).all()
-                and np.isfinite(step).all()
-                and usable_input(self.layout.inputs(w + step)[0], self.spec)
+                and np.isfinite(stepped).all()
+                and usable_input(self.layout.inputs(stepped)[0], self.spec)
             )
             if not ok:
                 return status, iterations, False, w, lam
-            w = w + step
-            lam = new_lam
+            w, lam = stepped, new_lam
             self._lam_x = result["lam_x"]
         return status, iterations, True, w, lam
 
@@ -532,17 +535,14 @@ class RtiController:
         layout = self.layout
         w = np.zeros(layout.n_w)
         stages = layout.stages(w)
-        inputs = np.clip(
-            layout.inputs(self._w),
-            self._lbw[N_STATE : N_STATE + N_INPUT],
-            self._ubw[N_STATE : N_STATE + N_INPUT],
-        )
+        bound = input_bound(self.spec)
+        inputs = np.clip(layout.inputs(self._w), -bound, bound)
         x = np.asarray(parameters.state, dtype=float)
         for k in range(layout.horizon):
             stages[k, :N_STATE] = x
             stages[k, N_STATE : N_STATE + N_INPUT] = inputs[k]
             x = np.asarray(self._dynamics(x, inputs[k], parameters.current_ned)).ravel()
-        stages[:, N_STATE + N_INPUT + 1 : N_STATE + N_INPUT + 1 + layout.dims.n_slots] = 1.0
+        stages[:, layout.cbf_slack_columns] = 1.0
         w[layout.terminal] = x
         return w
 
@@ -597,7 +597,7 @@ class RtiController:
         w0 = np.zeros(layout.n_w)
         stages = layout.stages(w0)
         stages[:, :N_STATE] = parameters.state
-        stages[:, N_STATE + N_INPUT + 1 : N_STATE + N_INPUT + 1 + layout.dims.n_slots] = 1.0
+        stages[:, layout.cbf_slack_columns] = 1.0
         w0[layout.terminal] = parameters.state
         lbw, ubw = self._lbw.copy(), self._ubw.copy()
         lbw[:N_STATE] = ubw[:N_STATE] = parameters.state
