@@ -177,6 +177,12 @@ class AuvAgent:
     def is_head(self) -> bool:
         return self.mission_leader is None
 
+    @property
+    def followed(self) -> str:
+        """The ``leader`` column: the vehicle followed (or, holding detached, the nearest live
+        one up the chain); "-" for the head or with no live vehicle above."""
+        return self.leader_id or "-"
+
     # ---- the team ----------------------------------------------------------------------------
     def update_team(self, active: Collection[str], t: float, state: np.ndarray) -> None:
         """Take the set of vehicles still alive. A follower whose leader is lost re-attaches to the
@@ -375,7 +381,7 @@ class AuvAgent:
             filter_active=filter_active,
             current_estimate_ned=current.copy(),
             leader_message_age_s=leader_age,
-            leader=self.leader_id or "-",
+            leader=self.followed,
         )
 
     def idle_decision(self, state: np.ndarray, status: str) -> Decision:
@@ -400,7 +406,7 @@ class AuvAgent:
             False,
             np.zeros(3),
             float("nan"),
-            self.leader_id or "-",
+            self.followed,
         )
 
     def _estimate_current(self, xi_fb: np.ndarray) -> np.ndarray:

@@ -54,7 +54,6 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 if not message.alive:
                     # A vehicle gone mid-step: its step will never complete; stop waiting for it
                     # now rather than at the coordinator's next tick.
-                    lost.add(source)
                     active.discard(source)
             elif isinstance(message, wire.Tick) and key == keys.tick:
                 ticks.append(message)
@@ -78,7 +77,8 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
             return True
 
         active = set(agents)
-        lost: set[str] = set()
+        """The agents whose step the emulator waits for: narrowed, never widened, by a lost
+        liveliness token and by each tick's ``active`` as they arrive."""
         last_step = -1
 
         def complete(step: int) -> bool:
@@ -99,8 +99,6 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 if tick.step <= last_step:
                     continue  # a repeated tick (the coordinator re-sends one when it loses a vehicle)
                 last_step = tick.step
-                if tick.active:
-                    active = set(tick.active) & set(agents) - lost
                 if not realtime:
                     while not complete(tick.step):
                         if not pump(STEP_TIMEOUT_S):

@@ -36,13 +36,18 @@ def _load(mission_path: Path, overrides: list[str] | None = None, faults: list[s
         raise typer.Exit(code=2) from None
 
 
-def _write_run_summary(out: Path, extra: dict | None = None) -> tuple[object, dict]:
+def _write_run_summary(
+    out: Path, extra: dict | None = None, from_run: Callable[[object], dict] | None = None
+) -> tuple[object, dict]:
+    """summary.json of the run in ``out``, with ``extra`` and what ``from_run(run)`` adds."""
     from swarm.results import compute_summary, load_run, write_summary
 
     run = load_run(out)
     summary = compute_summary(run)
     if extra:
         summary.update(extra)
+    if from_run is not None:
+        summary.update(from_run(run))
     write_summary(out, summary)
     return run, summary
 
@@ -96,11 +101,9 @@ def simulate(
     from swarm.simulate import simulate as run_simulation
 
     mission = _load(mission_file, overrides)
-    process_faults = sorted({f.label() for f in mission.faults if f.kind in ("kill", "freeze")})
-    if process_faults:
-        console.print(
-            f"[bold red]error:[/] {mission_file}: faults {process_faults} act on processes; use swarm run"
-        )
+    if mission.process_faults():
+        labels = [f.label() for f in mission.process_faults()]
+        console.print(f"[bold red]error:[/] {mission_file}: faults {labels} act on processes; use swarm run")
         raise typer.Exit(code=2)
     total = mission.n_steps if steps is None else min(steps, mission.n_steps)
     dt = mission.timing.control_dt_s
@@ -433,7 +436,6 @@ def run(
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,
     and the recorder (DIR/run.mcap)."""
     from swarm.faults import fault_report
-    from swarm.results import write_summary
     from swarm.run import run_swarm
 
     if credentials is not None:
@@ -468,11 +470,12 @@ def run(
                 "links": emulator_stats.get("links", {}),
                 "process_stats": outcome.stats,
             }
-            run, summary = _write_run_summary(out, extra)
-            summary["faults"] = fault_report(mission, outcome.stats, outcome.fault_log, run.agents)
-            summary["lost_agents"] = outcome.stats.get("coordinator/coordinator", {}).get("lost", [])
-            write_summary(out, summary)
-            written.append((run, summary))
+            extra["lost_agents"] = outcome.stats.get("coordinator/coordinator", {}).get("lost", [])
+
+            def faults_seen(run) -> dict:  # noqa: ANN001 - swarm.results.Run
+                return {"faults": fault_report(mission, outcome.stats, outcome.fault_log, run.agents)}
+
+            written.append(_write_run_summary(out, extra, faults_seen))
 
         outcome = run_swarm(
             mission,
@@ -493,11 +496,10 @@ def run(
         for name, code in outcome.exit_codes.items()
         if code not in (0, None) and name not in outcome.killed
     }
-    live = [count for agent_id, count in outcome.steps_recorded.items() if agent_id not in outcome.killed]
     _finish_run(out, plots=plots, written=written[0] if written else None)
     if not no_record:
         console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
-    if failed or min(live) < mission.n_steps:
+    if failed or outcome.live_steps < mission.n_steps:
         console.print(
             f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {failed}"
         )

@@ -36,13 +36,16 @@ class Commander:
         drops = [f.at_s for f in mission.faults if f.kind == "drop-coordinator"]
         self.silent_from_s = min(drops) if drops else None
         self.sent = 0
-
-    def silent(self, t: float) -> bool:
-        return self.silent_from_s is not None and t >= self.silent_from_s - 1e-9
+        self.stopped: dict | None = None
+        """Step and time [s] the commands stopped (a ``drop-coordinator`` fault), once they have."""
 
     def command(self, step: int, t: float) -> wire.Command | None:
         """The command to send at this step, if one is due."""
-        if step % self.period_steps or self.silent(t):
+        if self.silent_from_s is not None and t >= self.silent_from_s - 1e-9:
+            if self.stopped is None:
+                self.stopped = {"kind": "drop-coordinator", "step": step, "t": t}
+            return None
+        if step % self.period_steps:
             return None
         self.sent += 1
         return command_for(self.mission, step, t, horizon_s=self.mission.network.command_horizon_s)
@@ -82,7 +85,6 @@ def run_coordinator(
     commander = Commander(mission)
     alive = set(agents)
     lost: list[dict] = []
-    events: list[dict] = []
     with Node("coordinator", COORDINATOR_ID, keys, bus) as node:
         node.subscribe(keys.done())
         node.subscribe(keys.truth())
@@ -90,7 +92,7 @@ def run_coordinator(
         done: dict[int, set[str]] = {}
 
         last_heard = {agent_id: time.monotonic() for agent_id in agents}
-        """Wall-clock time (monotonic) of each agent's last ``done``."""
+        """Wall-clock time (monotonic) of each agent's last ``done`` or true state."""
         last_step = {agent_id: -1 for agent_id in agents}
         started_step: dict[int, set[str]] = {}
         """Step → agents whose true state of that step came (they started it)."""
@@ -132,6 +134,10 @@ def run_coordinator(
                 and (a not in started_step.get(step, set()) or bool(finished & alive))
             ]
 
+        def tick(k: int, t: float) -> None:
+            active = tuple(a for a in agents if a in alive)
+            node.put(keys.tick, wire.Tick(COORDINATOR_ID, k, t, commander.sent, active=active))
+
         try:
             expected = {keys.alive("agent", a) for a in agents} | {keys.alive("emulator", EMULATOR_ID)}
             expected |= set(wait_for)
@@ -144,11 +150,9 @@ def run_coordinator(
                 command = commander.command(k, t)
                 if command is not None:
                     node.put(keys.command(mission.head), command)
-                if commander.silent(t) and not any(e["kind"] == "drop-coordinator" for e in events):
-                    events.append({"kind": "drop-coordinator", "step": k, "t": t})
+                elif commander.stopped is not None and commander.stopped["step"] == k:
                     print(f"coordinator: commands stop at t = {t:.1f} s (drop-coordinator)", file=sys.stderr)
-                active = tuple(a for a in agents if a in alive)
-                node.put(keys.tick, wire.Tick(COORDINATOR_ID, k, t, commander.sent, active=active))
+                tick(k, t)
                 # An agent's silence in a lockstep step is counted from the step's tick: waiting
                 # for the tick is not silence.
                 ticked = time.monotonic()
@@ -175,8 +179,7 @@ def run_coordinator(
                         # The step's tick again, with the smaller team: the emulator may be waiting
                         # for the lost one's state (agents take a repeated tick as stale). The
                         # others were waiting for it too: their silence starts again now.
-                        active = tuple(a for a in agents if a in alive)
-                        node.put(keys.tick, wire.Tick(COORDINATOR_ID, k, t, commander.sent, active=active))
+                        tick(k, t)
                         last_heard.update({a: time.monotonic() for a in alive})
                     if time.monotonic() > deadline:
                         raise Stopped(
@@ -193,7 +196,7 @@ def run_coordinator(
             "steps": mission.n_steps,
             "commands_sent": commander.sent,
             "lost": lost,
-            "events": events,
+            "events": [commander.stopped] if commander.stopped else [],
             "dropped": dict(node.dropped),
         }
         node.put(keys.stats("coordinator", COORDINATOR_ID), wire.Stats(COORDINATOR_ID, 0, 0.0, stats))

@@ -24,9 +24,7 @@ from typing import Any
 import numpy as np
 
 from agents.controller import INJECTED_FAILURE
-from swarm.mission import FaultSpec, Mission
-
-PROCESS_FAULTS = ("kill", "freeze")
+from swarm.mission import PROCESS_FAULT_KINDS, FaultSpec, Mission
 
 
 class ProcessFaults:
@@ -34,7 +32,7 @@ class ProcessFaults:
     wall time later, for ``freeze`` (in lockstep the mission clock waits for a frozen vehicle)."""
 
     def __init__(self, mission: Mission, children: dict[str, subprocess.Popen]) -> None:
-        self.pending = sorted((f for f in mission.faults if f.kind in PROCESS_FAULTS), key=lambda f: f.at_s)
+        self.pending = sorted(mission.process_faults(), key=lambda f: f.at_s)
         self.children = children
         self.killed: set[str] = set()
         self.frozen: dict[str, float] = {}
@@ -102,7 +100,7 @@ def _seen(
     injected: list[dict[str, Any]],
     agents: dict,
 ) -> dict[str, Any]:
-    if fault.kind in PROCESS_FAULTS:
+    if fault.kind in PROCESS_FAULT_KINDS:
         events = [e for e in injected if e["agent"] == fault.agent]
         seen: dict[str, Any] = {"launcher": events}
         if fault.kind == "kill":

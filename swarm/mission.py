@@ -262,6 +262,8 @@ class NetworkSpec(Strict):
 
 
 FAULT_KINDS = ("kill", "freeze", "link-down", "solver-fail", "drop-coordinator")
+PROCESS_FAULT_KINDS = ("kill", "freeze")
+"""Faults that act on a vehicle's process, so only ``swarm run`` can inject them."""
 FAULT_SYNTAX = (
     "kill:AGENT@T, freeze:AGENT@T+D, link-down:A-B@T+D, solver-fail:AGENT@T+D, drop-coordinator@T "
     "(T, D in seconds of mission time)"
@@ -482,6 +484,10 @@ class Mission(Strict):
         """A_i(t) of a follower [m; NED, rad], its rate, and the formation segment index (−1 with
         no segment yet: a zero vector). Past the last segment that names it, the last value is held."""
         return formation_at(self.formation, agent_id, t)
+
+    def process_faults(self) -> list[FaultSpec]:
+        """The faults only ``swarm run`` can inject (``PROCESS_FAULT_KINDS``)."""
+        return [f for f in self.faults if f.kind in PROCESS_FAULT_KINDS]
 
     def link_outages(self) -> list[tuple[str, str, float, float]]:
         """(a, b, start [s], end [s]) of every ``link-down`` fault."""

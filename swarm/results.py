@@ -308,6 +308,15 @@ def _rows_at(steps: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     return order[np.searchsorted(steps[order], wanted)]
 
 
+def _aligned(columns: dict[str, np.ndarray], name: str, steps: np.ndarray, missing: Any) -> np.ndarray:
+    """Column ``name`` of one agent at ``steps``, ``missing`` where the agent has no row."""
+    values = columns[name]
+    out = np.full(len(steps), missing, dtype=values.dtype if values.dtype.kind in "fc" else object)
+    present = np.isin(steps, columns["step"])
+    out[present] = values[_rows_at(columns["step"], steps[present])]
+    return out
+
+
 def team_geometry(run: Run) -> TeamGeometry:
     """Align every agent and the obstacles on the steps any agent recorded. An agent without a row
     at a step (lost: killed, or its process crashed) has NaN positions there, which team metrics
@@ -320,12 +329,9 @@ def team_geometry(run: Run) -> TeamGeometry:
     t = steps * dt
     positions: dict[str, np.ndarray] = {}
     for agent_id, columns in run.agents.items():
-        present = np.isin(steps, columns["step"])
-        block = np.full((len(steps), 3), np.nan)
-        rows = _rows_at(columns["step"], steps[present])
-        block[present] = np.column_stack([columns[c][rows] for c in POSITION_COLUMNS])
-        positions[agent_id] = block
-        t[present] = columns["t"][rows]
+        positions[agent_id] = np.column_stack([_aligned(columns, c, steps, np.nan) for c in POSITION_COLUMNS])
+        recorded_t = _aligned(columns, "t", steps, np.nan)
+        t = np.where(np.isnan(recorded_t), t, recorded_t)
     n_obstacles = run.n_obstacles or len(run.mission.obstacles)
     centres = np.zeros((len(steps), n_obstacles, 3))
     radii = np.zeros((len(steps), n_obstacles))
@@ -361,11 +367,11 @@ def leader_distances(run: Run, geometry: TeamGeometry) -> dict[str, np.ndarray]:
         mission_leader = run.mission.vehicle(agent_id).leader
         if mission_leader is None:
             continue
-        followed = np.full(len(geometry.steps), mission_leader, dtype=object)
         columns = run.agents[agent_id]
         if "leader" in columns:
-            present = np.isin(geometry.steps, columns["step"])
-            followed[present] = columns["leader"][_rows_at(columns["step"], geometry.steps[present])]
+            followed = _aligned(columns, "leader", geometry.steps, mission_leader)
+        else:
+            followed = np.full(len(geometry.steps), mission_leader, dtype=object)
         distance = np.full(len(geometry.steps), np.nan)
         for leader in set(followed) - {"-"}:
             if leader in geometry.positions:

@@ -66,6 +66,16 @@ class RunOutcome:
     """Agents a ``kill`` fault ended (their exit codes are −9 on purpose)."""
     fault_log: list[dict] = field(default_factory=list)
 
+    @property
+    def live_steps(self) -> int:
+        """Steps every agent not killed on purpose recorded."""
+        return live_steps(self.steps_recorded, self.killed)
+
+
+def live_steps(steps_recorded: dict[str, int], killed: set[str]) -> int:
+    """The fewest steps recorded by an agent that a ``kill`` fault did not end."""
+    return min(count for agent_id, count in steps_recorded.items() if agent_id not in killed)
+
 
 def new_run_id() -> str:
     return uuid.uuid4().hex[:12]
@@ -149,10 +159,6 @@ def run_swarm(
     started = time.perf_counter()
     faults = ProcessFaults(mission, children)
 
-    def live_steps() -> int:
-        """Steps every agent not killed on purpose has recorded."""
-        return min(count for agent_id, count in recorded.items() if agent_id not in faults.killed)
-
     def drain(writer: TimeSeriesWriter, timeout_s: float) -> None:
         nonlocal dropped
         try:
@@ -178,7 +184,7 @@ def run_swarm(
                 writer.add_obstacle_row(message.step, message.t, [(ob.position, ob.radius) for ob in world])
             recorded[message.sender] += 1
             if progress is not None:
-                progress(live_steps(), mission.n_steps, time.perf_counter() - started)
+                progress(live_steps(recorded, faults.killed), mission.n_steps, time.perf_counter() - started)
         elif isinstance(message, wire.Stats):
             role = key.split("/")[-2]
             stats[f"{role}/{message.sender}"] = message.stats
@@ -198,7 +204,7 @@ def run_swarm(
             crashed: list[str] = []
             while coordinator.poll() is None:
                 drain(writer, 0.1)
-                faults.poll(live_steps() * mission.timing.control_dt_s)
+                faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
                 crashed = [
                     n for n, p in children.items() if p.poll() not in (None, 0) and n not in faults.killed
                 ]
@@ -213,7 +219,7 @@ def run_swarm(
             faults.release()
             expected_stats -= len(faults.killed)
             while time.monotonic() < deadline and (
-                live_steps() < mission.n_steps or len(stats) < expected_stats
+                live_steps(recorded, faults.killed) < mission.n_steps or len(stats) < expected_stats
             ):
                 if all(p.poll() is not None for p in run_processes.values()) and inbox.empty():
                     break

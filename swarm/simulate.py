@@ -101,9 +101,9 @@ def simulate(
         )
         for index, agent_id in enumerate(order)
     }
-    process_faults = sorted({f.kind for f in mission.faults if f.kind in ("kill", "freeze")})
-    if process_faults:
-        raise ValueError(f"{process_faults} faults act on processes: run this mission with `swarm run`")
+    if mission.process_faults():
+        labels = [f.label() for f in mission.process_faults()]
+        raise ValueError(f"faults {labels} act on processes: run this mission with `swarm run`")
     channel = AcousticChannel(
         mission.link, mission.communication_range_m, mission.seed, mission.link_outages()
     )
