@@ -11,6 +11,7 @@ Every key starts with ``swarm/<run_id>/`` so that two runs on one machine never 
     swarm/<run>/telemetry/<id>          agent → launcher       Telemetry: one time-series row
     swarm/<run>/stats/<role>/<id>       Stats: a process's counters when it ends
     swarm/<run>/alive/<role>/<id>       liveliness token of every process
+    swarm/<run>/recorder/summary        launcher → recorder    summary.json, to attach to run.mcap
 
 An agent subscribes only to its own ``acoustic/rx``, its ``cmd`` and the clock: the emulator is
 the only path between agents.
@@ -65,6 +66,12 @@ class Keys:
 
     def stats(self, role: str = "*", process_id: str = "*") -> str:
         return f"{self.prefix}/stats/{role}/{process_id}"
+
+    @property
+    def recorder_summary(self) -> str:
+        """Where the launcher hands the finished summary.json to the recorder (raw JSON bytes;
+        empty: no summary is coming)."""
+        return f"{self.prefix}/recorder/summary"
 
     def alive(self, role: str = "*", process_id: str = "*") -> str:
         return f"{self.prefix}/alive/{role}/{process_id}"

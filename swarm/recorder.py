@@ -99,12 +99,6 @@ NED_TO_ENU = {"x": math.sqrt(0.5), "y": math.sqrt(0.5), "z": 0.0, "w": 0.0}
 y_N = x_E, z_U = −z_D."""
 
 
-def summary_key(keys: Keys) -> str:
-    """Where the launcher hands the finished summary.json to the recorder (raw JSON bytes; empty:
-    no summary is coming)."""
-    return f"{keys.prefix}/recorder/summary"
-
-
 # ---- Foxglove JSON schemas ---------------------------------------------------------------------
 # Written from Foxglove's published schema definitions (foxglove.SceneUpdate, foxglove.FrameTransform
 # and the types they use): the same titles, field names, types and required fields.
@@ -783,7 +777,7 @@ def run_recorder(
     run_info = {"mode": "realtime" if realtime else "lockstep", "started_ns": str(time.time_ns())}
     with Node("recorder", RECORDER_ID, keys, bus) as node:
         recording = McapRecording(Path(out_dir) / RECORDING_FILE, mission, mission_text, keys, run_info)
-        handover = summary_key(keys)
+        handover = keys.recorder_summary
         summary_done = False
         subscriber = node.session.declare_subscriber(
             keys.all, lambda s: samples.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns()))

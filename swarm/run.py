@@ -261,10 +261,8 @@ def run_swarm(
 
 def _hand_over_summary(session: zenoh.Session, keys: Keys, summary_path: Path | None) -> None:
     """Give the recorder summary.json, byte for byte, to attach to run.mcap (empty: none is coming)."""
-    from swarm.recorder import summary_key
-
     payload = summary_path.read_bytes() if summary_path is not None and summary_path.exists() else b""
-    session.put(summary_key(keys), payload)
+    session.put(keys.recorder_summary, payload)
 
 
 def _stop_all(children: dict[str, subprocess.Popen], exit_grace_s: float = 0.0) -> dict[str, int | None]:

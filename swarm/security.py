@@ -194,7 +194,7 @@ def grants(keys: Keys, agent_ids: Sequence[str], head: str) -> dict[str, Grant]:
             keys.alive("recorder", RECORDER),
         ),
         LAUNCHER: Grant(  # when it hosts the router its session bypasses the rules; these apply with --router
-            (summary_key(keys),),
+            (keys.recorder_summary,),
             (keys.telemetry(), f"{keys.prefix}/stats/**"),
             keys.alive("launcher", LAUNCHER),
         ),
@@ -206,12 +206,6 @@ def grants(keys: Keys, agent_ids: Sequence[str], head: str) -> dict[str, Grant]:
             keys.alive("agent", a),
         )
     return table
-
-
-def summary_key(keys: Keys) -> str:
-    """Where the launcher hands the run summary to the recorder (``swarm.recorder.summary_key``,
-    repeated here so that this module does not import the recorder)."""
-    return f"{keys.prefix}/recorder/summary"
 
 
 def _rule(rule_id: str, messages: Sequence[str], flow: str, key_exprs: Iterable[str]) -> dict:

@@ -24,16 +24,17 @@ import zenoh
 from swarm.bus import BusConfig, free_loopback_port, open_session
 from swarm.keys import Keys
 from swarm.security import (
+    LAUNCHER,
     SecurityError,
     SecuritySpec,
     TlsSpec,
     access_control,
     client_config_entries,
     create_credentials,
+    grants,
     principals,
     read_credentials,
     router_config_entries,
-    summary_key,
     tls_endpoint,
 )
 
@@ -157,7 +158,7 @@ def test_legitimate_flows_reach_their_subscribers(bus: SecureBus) -> None:
     deliver(emulator, keys.rx("auv2"), b"delivery", deliveries)
     deliver(coordinator, keys.tick, b"tick", tick)
     deliver(auv2, keys.telemetry("auv2"), b"telemetry", launcher_telemetry)
-    deliver(bus.router, summary_key(keys), b"summary", everything)  # the launcher's hand-over
+    deliver(bus.router, keys.recorder_summary, b"summary", everything)  # the launcher's hand-over
     assert {b"command", b"broadcast", b"delivery", b"tick", b"telemetry"} <= everything.payloads()
 
 
@@ -397,10 +398,11 @@ def test_access_control_shape() -> None:
         access_control(keys, ["auv1", "recorder"], "auv1")
 
 
-def test_summary_key_is_the_recorders() -> None:
-    from swarm.recorder import summary_key as recorder_summary_key
-
-    assert summary_key(Keys("r")) == recorder_summary_key(Keys("r"))
+def test_the_launcher_may_hand_the_summary_to_the_recorder() -> None:
+    keys = Keys("r")
+    table = grants(keys, AGENTS, HEAD)
+    assert keys.recorder_summary in table[LAUNCHER].publish
+    assert all(keys.recorder_summary not in table[p].publish for p in table if p != LAUNCHER)
 
 
 # ---- TLS ---------------------------------------------------------------------------------------
