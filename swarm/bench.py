@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.model import INPUT_NAMES
 from swarm.mission import Mission, dump_mission, load_mission, mission_from_dict
 from swarm.results import compute_summary, load_run
 
@@ -57,13 +58,13 @@ def path_figures(run_dir: Path) -> dict[str, Any]:
     """One solver path's figures, from its run directory."""
     run = load_run(run_dir)
     summary = compute_summary(run)
-    step_ms, failures, missing = [], 0, 0
+    step_ms, missing = [], 0
     for columns in run.agents.values():
         step_ms.append(columns["solve_ms"])
-        failures += int(np.count_nonzero(columns["fallback"] == 1))
-        tau = np.column_stack([columns[f"tau_{axis}"] for axis in ("X", "Y", "Z", "K", "M", "N")])
+        tau = np.column_stack([columns[f"tau_{axis}"] for axis in INPUT_NAMES])
         missing += int(np.count_nonzero(~np.isfinite(tau).all(axis=1)))
     agents = summary["agents"]
+    failures = sum(agent["solver"]["failures"] for agent in agents.values())
     rms = {agent_id: agents[agent_id]["rms_tracking_error_m"] for agent_id in agents}
     squares = [value**2 for value in rms.values() if value is not None]
     return {
