@@ -137,14 +137,17 @@ class NmpcController:
         """IPOPT from ``w0`` under the wall-time cap ``cap_s`` (real time only): the solution, its
         status and iterations, and whether its first input may be applied."""
         solver = self._solvers[cap_s]
-        result = solver(
-            x0=w0,
-            p=parameters.flatten(),
-            lbx=self.ocp.lbw,
-            ubx=self.ocp.ubw,
-            lbg=self.ocp.lbg,
-            ubg=self.ocp.ubg,
-        )
+        try:
+            result = solver(
+                x0=w0,
+                p=parameters.flatten(),
+                lbx=self.ocp.lbw,
+                ubx=self.ocp.ubw,
+                lbg=self.ocp.lbg,
+                ubg=self.ocp.ubg,
+            )
+        except RuntimeError as error:  # CasADi refuses what it finds ill-posed by raising
+            return w0, f"error:{str(error).splitlines()[-1][:120]}", 0, False
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         w = np.asarray(result["x"]).ravel()

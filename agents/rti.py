@@ -474,7 +474,15 @@ class RtiController:
         elif injected_failure:
             status, iterations, ok = INJECTED_FAILURE, 0, False
         else:
-            status, iterations, ok = self._iterate(parameters, q)
+            try:
+                status, iterations, ok = self._iterate(parameters, q)
+            except (RuntimeError, np.linalg.LinAlgError) as error:
+                # CasADi refuses QP data it finds ill-posed (a NaN bound) by raising; the vehicle
+                # must still get a command, and the next step must start from a sane plan.
+                log.warning("rti step %d: %s", self.solves, str(error).splitlines()[-1][:200])
+                status, iterations, ok = f"error:{type(error).__name__}", 0, False
+                self._w, self._lam = self._fresh_iterate(parameters), np.zeros_like(self._lam)
+                self.resets += 1
         self.solves += 1
         if not ok:
             self.failures += 1
@@ -520,7 +528,7 @@ class RtiController:
             ok = (
                 bool(stats.get("success", False))
                 and np.isfinite(new_lam).all()
-                and np.isfinite(stepped).all()
+                and plan_is_plausible(self.layout.states(stepped), self.spec)
                 and usable_input(self.layout.inputs(stepped)[0], self.spec)
             )
             if not ok:
@@ -538,12 +546,21 @@ class RtiController:
         bound = input_bound(self.spec)
         inputs = np.clip(layout.inputs(self._w), -bound, bound)
         x = np.asarray(parameters.state, dtype=float)
-        for k in range(layout.horizon):
-            stages[k, :N_STATE] = x
-            stages[k, N_STATE : N_STATE + N_INPUT] = inputs[k]
-            x = np.asarray(self._dynamics(x, inputs[k], parameters.current_ned)).ravel()
+        if not np.isfinite(inputs).all():
+            inputs = np.zeros_like(inputs)
+        for attempt in ("plan", "coast"):
+            x = np.asarray(parameters.state, dtype=float)
+            for k in range(layout.horizon):
+                stages[k, :N_STATE] = x
+                stages[k, N_STATE : N_STATE + N_INPUT] = inputs[k]
+                x = np.asarray(self._dynamics(x, inputs[k], parameters.current_ned)).ravel()
+            w[layout.terminal] = x
+            if attempt == "coast" or plan_is_plausible(layout.states(w), self.spec):
+                break
+            # The plan's inputs drive the model where RK4 at the control step is no longer
+            # faithful (fast rotation); with no thrust the drag brings the vehicle to rest.
+            inputs = np.zeros_like(inputs)
         stages[:, layout.cbf_slack_columns] = 1.0
-        w[layout.terminal] = x
         return w
 
     def _solve_qp(self) -> dict[str, np.ndarray]:
@@ -682,6 +699,25 @@ def compile_stage_library(
     derivatives = stage_derivatives(build_stage_problem(build_stage_functions(model, spec, dt), n_slots))
     _, built = compiled(derivatives)
     return derivatives.name(), built
+
+
+PLAUSIBLE_ATTITUDE_RAD = 1.4
+"""No plan is taken whose roll or pitch exceeds this [rad] (the Euler kinematics are singular
+at π/2)."""
+PLAUSIBLE_RATE_FACTOR = 2.0
+"""… or whose angular rates exceed this many times their (soft) bound: beyond, the model's RK4
+at the control step diverges (quadratic drag), and linearizing there gives overflowing data."""
+
+
+def plan_is_plausible(states: np.ndarray, spec: ControllerSpec) -> bool:
+    """A planned state sequence (N+1, 12) [NED world pose, body velocities] that is finite and
+    physically possible for the vehicle: a QP step beyond this is refused as a failed step."""
+    if not np.isfinite(states).all():
+        return False
+    attitude_limit = min(PLAUSIBLE_ATTITUDE_RAD, 1.5 * spec.attitude_limit_rad)
+    rate_limit = PLAUSIBLE_RATE_FACTOR * spec.angular_speed_limit_rad_s
+    attitude_ok = np.abs(states[:, 3:5]).max() <= attitude_limit
+    return bool(attitude_ok and np.abs(states[:, 9:12]).max() <= rate_limit)
 
 
 def convexify(hessians: np.ndarray, floor: float) -> np.ndarray:

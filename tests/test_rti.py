@@ -134,6 +134,26 @@ def test_one_qp_step_moves_toward_the_optimum(model: VehicleModel) -> None:
     assert np.abs(step.planned_inputs - reference).max() < np.abs(shifted - reference).max()
 
 
+def test_a_diverged_plan_gives_a_fallback_and_a_sane_next_plan(model: VehicleModel) -> None:
+    """CI's real-time run under load: a plan with a yaw rate far past its soft bound made the
+    stage data overflow and CasADi raise on a NaN bound, killing the vehicle's process. Such a
+    step must take the fallback, and the next plan must be finite and plausible."""
+    parameters = INSTANCES["obstacle ahead"]()
+    controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+    controller.make_step(parameters)
+    stages = controller.layout.stages(controller._w)
+    stages[12:, 11] = 40.0  # [rad/s; body] yaw rate: RK4 at dt = 0.1 s diverges from here
+    stages[14:, 7] = 1e12
+    step = controller.make_step(parameters)
+    assert np.isfinite(step.tau).all() and np.abs(step.tau).max() <= 50.0
+    for _ in range(3):
+        step = controller.make_step(parameters)
+        assert np.isfinite(step.tau).all()
+    states = controller.layout.states(controller._w)
+    assert np.isfinite(states).all() and np.abs(states[:, 9:12]).max() <= 3.0
+    assert not step.fallback, step.status
+
+
 def test_fast_path_keeps_vehicle_out_of_obstacle() -> None:
     clearance, final_x, failures = fly(head_on_mission(solver="rti"))
     assert clearance >= 0.0, f"clearance {clearance:.3f} m"
