@@ -211,11 +211,7 @@ def stage_derivatives(problem: StageProblem) -> ca.Function:
     in  = [ξ_k, z_k, λ_k (gap multipliers), μ_k (constraint multipliers), q_k, settings]
     out = [F, vec(∂F/∂y), ℓ, ∇ℓ, c, vec(∂c/∂y), vec(∇²_yy (ℓ + λᵀF + μᵀc))], vec column-major."""
     dims = problem.dims
-    y = ca.vertcat(problem.x, problem.z)
-    lam = ca.SX.sym("lam", N_STATE)
-    mu = ca.SX.sym("mu", dims.n_c)
-    lagrangian = problem.cost + ca.dot(lam, problem.x_next) + ca.dot(mu, problem.constraints)
-    hessian, _ = ca.hessian(lagrangian, y)
+    y, lam, mu, hessian = stage_hessian(problem)
     outputs = ca.vertcat(
         problem.x_next,
         ca.vec(ca.densify(ca.jacobian(problem.x_next, y))),
@@ -415,6 +411,10 @@ class RtiController:
                     "iter_max": options.qp_max_iterations,
                     "mode": options.qp_mode,
                     "warm_start": 2 if options.qp_warm_start else 0,
+                    "res_g_max": options.qp_stationarity_tolerance,
+                    "res_b_max": options.qp_feasibility_tolerance,
+                    "res_d_max": options.qp_feasibility_tolerance,
+                    "res_m_max": options.qp_feasibility_tolerance,
                 },
             },
         )
@@ -424,6 +424,7 @@ class RtiController:
         self._qp_call = InPlaceCall(nonzero_function(self._qp, ("x", "lam_a", "lam_x")))
         self._qp_io = self._qp_call.io
         floor = spec.solver_options.hessian_floor
+        self._convexify = BlockConvexifier(stage_hessian_pattern(self.problem), floor)
         self._h_values = np.concatenate(
             [np.zeros(spec.horizon * dims.n_y**2), (floor * np.eye(N_STATE)).ravel()]
         )
@@ -582,7 +583,7 @@ class RtiController:
         out = self._stage_out
         sl = layout.out
         x_next, jac_next, grad, c, jac_c = (out[:, sl[i]] for i in (0, 1, 3, 4, 5))
-        hessians = convexify(out[:, sl[6]].reshape(n, n_y, n_y), self.spec.solver_options.hessian_floor)
+        hessians = self._convexify(out[:, sl[6]].reshape(n, n_y, n_y))
 
         qp = self._qp_io
         self._h_values[: hessians.size] = hessians.ravel()
@@ -718,6 +719,45 @@ def plan_is_plausible(states: np.ndarray, spec: ControllerSpec) -> bool:
     rate_limit = PLAUSIBLE_RATE_FACTOR * spec.angular_speed_limit_rad_s
     attitude_ok = np.abs(states[:, 3:5]).max() <= attitude_limit
     return bool(attitude_ok and np.abs(states[:, 9:12]).max() <= rate_limit)
+
+
+def stage_hessian(problem: StageProblem) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """y_k, the multipliers λ_k (gap) and μ_k (constraints), and ∇²_yy (ℓ + λᵀF + μᵀc)."""
+    y = ca.vertcat(problem.x, problem.z)
+    lam = ca.SX.sym("lam", N_STATE)
+    mu = ca.SX.sym("mu", problem.dims.n_c)
+    lagrangian = problem.cost + ca.dot(lam, problem.x_next) + ca.dot(mu, problem.constraints)
+    hessian, _ = ca.hessian(lagrangian, y)
+    return y, lam, mu, hessian
+
+
+def stage_hessian_pattern(problem: StageProblem) -> np.ndarray:
+    """The structural nonzeros of a stage's Hessian of the Lagrangian, (n_y, n_y) booleans."""
+    return np.array(stage_hessian(problem)[3].sparsity(), dtype=bool)
+
+
+class BlockConvexifier:
+    """``convexify`` of the stage blocks, done on the part of each block that is coupled.
+
+    A variable whose Hessian row has no structural off-diagonal entry (s_v: a square cost; s_c
+    and the state-bound slack: linear) is its own 1×1 block; the eigenvalue floor of the whole
+    block is the floor of those diagonal entries together with the eigenvalue floor of the
+    coupled rest, so only that rest (24 of 27 rows here) is decomposed."""
+
+    def __init__(self, pattern: np.ndarray, floor: float) -> None:
+        off_diagonal = pattern & ~np.eye(len(pattern), dtype=bool)
+        coupled = off_diagonal.any(axis=1)
+        self.coupled = np.flatnonzero(coupled)
+        self.separate = np.flatnonzero(~coupled)
+        self.floor = floor
+
+    def __call__(self, hessians: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(hessians)
+        core = (slice(None), self.coupled[:, None], self.coupled)
+        out[core] = convexify(hessians[core], self.floor)
+        diagonal = (slice(None), self.separate, self.separate)
+        out[diagonal] = np.maximum(hessians[diagonal], self.floor)
+        return out
 
 
 def convexify(hessians: np.ndarray, floor: float) -> np.ndarray:

@@ -16,8 +16,16 @@ import pytest
 from agents.codegen import compiled, library_key
 from agents.controller import NmpcController
 from agents.model import N_STATE, VehicleModel
-from agents.ocp import OcpParameters
-from agents.rti import RtiController, StageWiseLayout, convexify, stage_parameters
+from agents.ocp import OcpParameters, build_stage_functions
+from agents.rti import (
+    BlockConvexifier,
+    RtiController,
+    StageWiseLayout,
+    build_stage_problem,
+    convexify,
+    stage_hessian_pattern,
+    stage_parameters,
+)
 from swarm.mission import ControllerSpec, SolverOptions
 from tests.test_closed_loop import OBSTACLE, OBSTACLE_RADIUS, fly, head_on_mission
 
@@ -169,6 +177,19 @@ def test_convexify_floors_eigenvalues_and_keeps_definite_blocks() -> None:
     assert np.linalg.eigvalsh(out).min() >= 1e-3 - 1e-9
     definite = np.einsum("kij,klj->kil", a, a) + np.eye(6)
     np.testing.assert_allclose(convexify(definite.copy(), 1e-3), definite, atol=1e-9)
+
+
+def test_block_convexifier_equals_the_whole_block_floor(model: VehicleModel) -> None:
+    """Decomposing only the coupled rows gives the same matrix as the whole block's floor, on
+    random symmetric blocks with the stage Hessian's structure."""
+    problem = build_stage_problem(build_stage_functions(model, ControllerSpec(solver="rti"), DT), 6)
+    pattern = stage_hessian_pattern(problem)
+    convexifier = BlockConvexifier(pattern, 1e-3)
+    assert 0 < len(convexifier.separate) < len(pattern)
+    rng = np.random.default_rng(3)
+    blocks = rng.normal(size=(20, *pattern.shape)) * pattern
+    blocks = 0.5 * (blocks + blocks.transpose(0, 2, 1))
+    np.testing.assert_allclose(convexifier(blocks), convexify(blocks, 1e-3), atol=1e-10)
 
 
 def test_stage_parameters_columns_follow_the_horizon() -> None:
