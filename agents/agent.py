@@ -21,7 +21,7 @@ import numpy as np
 
 from agents.controller import Controller, ControlStep, make_controller
 from agents.estimator import CurrentEstimator
-from agents.model import N_STATE, VehicleModel, body_to_ned, wrap_angle
+from agents.model import N_STATE, VehicleModel, body_to_ned, body_to_ned_all, wrap_angle
 from agents.ocp import OcpParameters
 from agents.plant import ThrusterAllocation
 from agents.safety_filter import SafetyFilter
@@ -475,8 +475,8 @@ class AuvAgent:
         target[:, :6] = poses
         target[:, 3:5] = np.clip(target[:, 3:5], -limit, limit)
         target[:, 5] = self._unwrap_yaw(target[:, 5], xi_fb[5])
-        for m in range(len(poses)):
-            target[m, 6:9] = body_to_ned(target[m, 3:6]).T @ rates[m, :3]
+        # v_body = R(Θ)ᵀ·v_ned for every target, at once.
+        target[:, 6:9] = np.einsum("mji,mj->mi", body_to_ned_all(target[:, 3:6]), rates[:, :3])
         target[:, 9:12] = rates[:, 3:6]
         return target
 

@@ -20,7 +20,7 @@ Current v_c = [v_N, v_E, v_D]: irrotational water velocity [m/s; NED world].
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import casadi as ca
 import numpy as np
@@ -250,6 +250,19 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
 def body_to_ned(attitude: np.ndarray) -> np.ndarray:
     """R(Θ) as a numpy array, for numeric code (same formula, evaluated by CasADi)."""
     return np.asarray(_ROTATION_FN(attitude)).reshape(3, 3)
+
+
+def body_to_ned_all(attitudes: np.ndarray) -> np.ndarray:
+    """R(Θ_m) for each row Θ_m [rad; φ, θ, ψ] of ``attitudes`` (M, 3), shape (M, 3, 3), in one
+    call of CasADi (a call per row costs more than the rotation)."""
+    attitudes = np.asarray(attitudes, dtype=float)
+    blocks = np.asarray(_rotation_map(len(attitudes))(attitudes.T))  # (3, 3·M): R_m side by side
+    return blocks.reshape(3, len(attitudes), 3).transpose(1, 0, 2)
+
+
+@lru_cache(maxsize=8)
+def _rotation_map(count: int) -> ca.Function:
+    return _ROTATION_FN.map(count)
 
 
 _att = ca.SX.sym("att", 3)

@@ -112,7 +112,9 @@ class Plant:
             )
         self._substeps = substeps
         self._plant_dt = control_dt / substeps
-        self._step = model.discrete_step(self._plant_dt, 1)
+        # One call integrates the whole control period: x accumulates over the substeps, each
+        # with its own current (CasADi's mapaccum: the same RK4 step, chained).
+        self._period = model.discrete_step(self._plant_dt, 1).mapaccum("plant_period", substeps)
         self.state = np.asarray(initial_state, dtype=float).reshape(N_STATE).copy()
         self.current = current
         self.allocation = allocation or ThrusterAllocation()
@@ -123,9 +125,11 @@ class Plant:
         """Apply τ [N, N·m; body] for one control period; return the new truth state ξ."""
         tau, self.saturated = self.allocation.saturate(tau_command)
         self.applied_tau = tau
-        x = self.state
-        for _ in range(self._substeps):
-            x = np.asarray(self._step(x, tau, self.current.velocity_ned)).reshape(N_STATE)
+        currents = np.empty((3, self._substeps))
+        for i in range(self._substeps):
+            currents[:, i] = self.current.velocity_ned
             self.current.advance(self._plant_dt)
-        self.state = x
-        return x.copy()
+        taus = np.repeat(np.asarray(tau, dtype=float).reshape(6, 1), self._substeps, axis=1)
+        states = np.asarray(self._period(self.state, taus, currents))
+        self.state = states[:, -1].copy()
+        return self.state.copy()
