@@ -46,6 +46,7 @@ import numpy as np
 
 from agents.codegen import CompilationError, compiled
 from agents.controller import INJECTED_FAILURE, SUCCESS_STATUSES, ControlStep, control_step, usable_input
+from agents.hpipm import HpipmUnavailable, OcpQpDimensions, OcpQpSolver
 from agents.model import N_CURRENT, N_INPUT, N_STATE, VehicleModel
 from agents.ocp import OcpParameters, StageFunctions, build_stage_functions, input_bound, state_bounds
 from swarm.mission import ControllerSpec
@@ -53,6 +54,9 @@ from swarm.mission import ControllerSpec
 log = logging.getLogger(__name__)
 
 QP_INFINITY = 1.0e4
+GAP_MULTIPLIER_SIGN = 1.0
+"""HPIPM's π_k against CasADi's multiplier of the gap row F(ξ_k, τ_k) − ξ_{k+1} (checked in
+tests/test_rti.py against the conic)."""
 """HPIPM's stand-in for an absent bound (CasADi's default 1e8 runs HPIPM into its iteration
 limit; shared/notes/solver-measurements.md)."""
 N_SETTINGS = 2 * N_STATE + N_INPUT + 9
@@ -395,7 +399,55 @@ class RtiController:
         self._stage_in[:, dims.n_in - N_SETTINGS :] = self.settings
 
         options = spec.solver_options
-        self._qp = ca.conic(
+        self._lbw, self._ubw = self._variable_bounds()
+        floor = spec.solver_options.hessian_floor
+        self._convexify = BlockConvexifier(stage_hessian_pattern(self.problem), floor)
+        self._speed_box = np.flatnonzero(np.isfinite(self._lbw[:N_STATE]))
+        self._direct: OcpQpSolver | None = None
+        if options.qp_interface == "direct":
+            try:
+                self._direct = self._direct_solver(floor)
+            except HpipmUnavailable as error:
+                log.warning("HPIPM not callable directly (%s); using CasADi's conic", error)
+        if self._direct is None:
+            self._build_conic(floor)
+        self._lam_x = np.zeros(layout.n_w)
+        self._initial_solver: ca.Function | None = None
+        self._w: np.ndarray | None = None
+        self._lam: np.ndarray | None = None
+        self.solves = 0
+        self.failures = 0
+        self.resets = 0
+        """Steps whose QP failed from the shifted plan and was solved again from a fresh rollout."""
+        self.solve_times_ms: list[float] = []
+
+    def _direct_solver(self, floor: float) -> OcpQpSolver:
+        spec, dims = self.spec, self.layout.dims
+        options = spec.solver_options
+        solver = OcpQpSolver(
+            OcpQpDimensions(
+                horizon=spec.horizon,
+                nx=N_STATE,
+                nu=dims.n_z,
+                ng=dims.n_c,
+                idxbx=(tuple(range(N_STATE)),) + (tuple(self._speed_box.tolist()),) * spec.horizon,
+                idxbu=tuple(range(dims.n_z)),
+            ),
+            mode=options.qp_mode,
+            iter_max=options.qp_max_iterations,
+            tol_stat=options.qp_stationarity_tolerance,
+            tol_eq=options.qp_feasibility_tolerance,
+            tol_ineq=options.qp_feasibility_tolerance,
+            tol_comp=options.qp_feasibility_tolerance,
+        )
+        solver.data["Q"][spec.horizon] = floor * np.eye(N_STATE)  # ξ_N: no cost of its own
+        return solver
+
+    def _build_conic(self, floor: float) -> None:
+        """HPIPM through CasADi's ``conic`` (``qp_interface: casadi``)."""
+        spec, layout = self.spec, self.layout
+        dims, options = layout.dims, spec.solver_options
+        conic = ca.conic(
             "rti_qp",
             "hpipm",
             {"h": layout.h_sparsity, "a": layout.a_sparsity},
@@ -418,26 +470,14 @@ class RtiController:
                 },
             },
         )
-        self._lbw, self._ubw = self._variable_bounds()
         # Through an MX function of the QP's nonzeros: a buffered call of the conic itself would
         # reuse the H, g and A of its first call (CasADi 3.8.2).
-        self._qp_call = InPlaceCall(nonzero_function(self._qp, ("x", "lam_a", "lam_x")))
+        self._qp_call = InPlaceCall(nonzero_function(conic, ("x", "lam_a", "lam_x")))
         self._qp_io = self._qp_call.io
-        floor = spec.solver_options.hessian_floor
-        self._convexify = BlockConvexifier(stage_hessian_pattern(self.problem), floor)
         self._h_values = np.concatenate(
             [np.zeros(spec.horizon * dims.n_y**2), (floor * np.eye(N_STATE)).ravel()]
         )
         self._minus_identity = np.full((spec.horizon, N_STATE), -1.0)
-        self._lam_x = np.zeros(layout.n_w)
-        self._initial_solver: ca.Function | None = None
-        self._w: np.ndarray | None = None
-        self._lam: np.ndarray | None = None
-        self.solves = 0
-        self.failures = 0
-        self.resets = 0
-        """Steps whose QP failed from the shifted plan and was solved again from a fresh rollout."""
-        self.solve_times_ms: list[float] = []
 
     # ---- bounds ------------------------------------------------------------------------------
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -515,19 +555,16 @@ class RtiController:
         status, iterations = "no_iteration", 0
         w, lam = w.copy(), lam.copy()
         w[:N_STATE] = parameters.state  # linearize at the measured ξ_0: the QP takes no step there
-        qp = self._qp_io
         for _ in range(self.spec.solver_options.sqp_iterations):
             self._fill_qp(w, lam, parameters, q)
-            if self.spec.solver_options.qp_warm_start:
-                qp["lam_a0"][:] = lam
-                qp["lam_x0"][:] = self._lam_x
-            result = self._solve_qp()
-            stats = self._qp_call.stats()
-            status = str(stats.get("return_status", "unknown"))
-            iterations += int(stats.get("iter_count", 0))
+            if self.spec.solver_options.qp_warm_start:  # CasADi's interface only (validated)
+                self._qp_io["lam_a0"][:] = lam
+                self._qp_io["lam_x0"][:] = self._lam_x
+            result, solved, status, qp_iterations = self._solve_qp()
+            iterations += qp_iterations
             stepped, new_lam = w + result["x"], result["lam_a"]
             ok = (
-                bool(stats.get("success", False))
+                solved
                 and np.isfinite(new_lam).all()
                 and plan_is_plausible(self.layout.states(stepped), self.spec)
                 and usable_input(self.layout.inputs(stepped)[0], self.spec)
@@ -564,9 +601,80 @@ class RtiController:
         stages[:, layout.cbf_slack_columns] = 1.0
         return w
 
-    def _solve_qp(self) -> dict[str, np.ndarray]:
+    def _solve_qp(self) -> tuple[dict[str, np.ndarray], bool, str, int]:
+        """The QP's step, multipliers (CasADi's convention), success, status and iterations."""
+        if self._direct is not None:
+            return self._solve_direct()
         self._qp_call()
-        return {name: self._qp_io[name].copy() for name in ("x", "lam_a", "lam_x")}
+        stats = self._qp_call.stats()
+        result = {name: self._qp_io[name].copy() for name in ("x", "lam_a", "lam_x")}
+        status = str(stats.get("return_status", "unknown"))
+        return result, bool(stats.get("success", False)), status, int(stats.get("iter_count", 0))
+
+    def _fill_direct(
+        self,
+        w: np.ndarray,
+        parameters: OcpParameters,
+        jac_next: np.ndarray,
+        grad: np.ndarray,
+        c: np.ndarray,
+        jac_c: np.ndarray,
+        hessians: np.ndarray,
+        gap: np.ndarray,
+        lbc: np.ndarray,
+        ubc: np.ndarray,
+    ) -> None:
+        """The same QP in HPIPM's own form (``agents.hpipm``): x_k = Δξ_k, u_k = Δz_k."""
+        layout, solver = self.layout, self._direct
+        n, n_y, n_c = layout.horizon, layout.dims.n_y, layout.dims.n_c
+        data = solver.data
+        jac_next = jac_next.reshape(n, n_y, N_STATE)  # column-major ∂F/∂y: [k, column, row]
+        data["A"][:] = jac_next[:, :N_STATE]
+        data["B"][:] = jac_next[:, N_STATE:]
+        data["b"][:] = gap
+        data["Q"][:n] = hessians[:, :N_STATE, :N_STATE]
+        data["S"][:] = hessians[:, :N_STATE, N_STATE:]
+        data["R"][:] = hessians[:, N_STATE:, N_STATE:]
+        data["q"][:n] = grad[:, :N_STATE]
+        data["r"][:] = grad[:, N_STATE:]
+        jac_c = jac_c.reshape(n, n_y, n_c)
+        data["C"][:] = jac_c[:, :N_STATE]
+        data["D"][:] = jac_c[:, N_STATE:]
+        lower, upper = lbc - c, ubc - c
+        finite_lower, finite_upper = np.isfinite(lower), np.isfinite(upper)
+        data["lg"][:] = np.where(finite_lower, lower, 0.0)
+        data["ug"][:] = np.where(finite_upper, upper, 0.0)
+        data["lg_mask"][:] = finite_lower
+        data["ug_mask"][:] = finite_upper
+        stages = layout.stages(w)
+        z = stages[:, N_STATE:]
+        lower_z, upper_z = self._lbw[N_STATE:n_y] - z, self._ubw[N_STATE:n_y] - z
+        finite_upper_z = np.isfinite(upper_z)
+        data["lbu"][:] = lower_z
+        data["ubu"][:] = np.where(finite_upper_z, upper_z, 0.0)
+        data["ubu_mask"][:] = finite_upper_z
+        solver.lbx[0][:] = solver.ubx[0][:] = parameters.state - w[:N_STATE]
+        states = layout.states(w)
+        boxed = self._speed_box
+        for k in range(1, n + 1):
+            solver.lbx[k][:] = self._lbw[boxed] - states[k, boxed]
+            solver.ubx[k][:] = self._ubw[boxed] - states[k, boxed]
+
+    def _solve_direct(self) -> tuple[dict[str, np.ndarray], bool, str, int]:
+        layout, solver = self.layout, self._direct
+        ok = solver.solve()
+        sol = solver.solution
+        n = layout.horizon
+        step = np.empty(layout.n_w)
+        stages = layout.stages(step)
+        stages[:, :N_STATE] = sol["x"][:n]
+        stages[:, N_STATE:] = sol["u"]
+        step[layout.terminal] = sol["x"][n]
+        lam = np.empty(layout.n_rows)
+        lam[layout.gap_rows] = GAP_MULTIPLIER_SIGN * sol["pi"].ravel()
+        lam[layout.constraint_rows] = (sol["lam_ug"] - sol["lam_lg"]).ravel()
+        result = {"x": step, "lam_a": lam, "lam_x": np.zeros(layout.n_w)}
+        return result, ok, solver.status_name, solver.iterations
 
     def _fill_qp(self, w: np.ndarray, lam: np.ndarray, parameters: OcpParameters, q: np.ndarray) -> None:
         """Write the QP at the iterate (w, lam) into the solver's input buffers (Δ form: the
@@ -585,16 +693,19 @@ class RtiController:
         x_next, jac_next, grad, c, jac_c = (out[:, sl[i]] for i in (0, 1, 3, 4, 5))
         hessians = self._convexify(out[:, sl[6]].reshape(n, n_y, n_y))
 
+        gap = x_next - layout.states(w)[1:]
+        lbc, ubc = self._constraint_bounds(parameters)
+        if self._direct is not None:
+            self._fill_direct(w, parameters, jac_next, grad, c, jac_c, hessians, gap, lbc, ubc)
+            return
         qp = self._qp_io
         self._h_values[: hessians.size] = hessians.ravel()
         qp["h"][:] = self._h_values[layout.h_order]
         a_values = np.hstack([jac_next, self._minus_identity, jac_c]).ravel()
         qp["a"][:] = a_values[layout.a_order]
         qp["g"][: n * n_y] = grad.ravel()
-        gap = (x_next - layout.states(w)[1:]).ravel()
-        qp["lba"][layout.gap_rows] = -gap
-        qp["uba"][layout.gap_rows] = -gap
-        lbc, ubc = self._constraint_bounds(parameters)
+        qp["lba"][layout.gap_rows] = -gap.ravel()
+        qp["uba"][layout.gap_rows] = -gap.ravel()
         qp["lba"][layout.constraint_rows] = (lbc - c).ravel()
         qp["uba"][layout.constraint_rows] = (ubc - c).ravel()
         np.subtract(self._lbw, w, out=qp["lbx"])
@@ -754,7 +865,20 @@ class BlockConvexifier:
     def __call__(self, hessians: np.ndarray) -> np.ndarray:
         out = np.zeros_like(hessians)
         core = (slice(None), self.coupled[:, None], self.coupled)
-        out[core] = convexify(hessians[core], self.floor)
+        blocks = hessians[core]
+        # A block whose eigenvalues all exceed the floor is its own floor; a Cholesky
+        # factorization of it minus floor·I tells so at a tenth of a decomposition's cost
+        # (about three blocks in four, on the paper mission).
+        shifted = blocks - self.floor * np.eye(len(self.coupled))
+        indefinite = []
+        for k, block in enumerate(shifted):
+            try:
+                np.linalg.cholesky(block)
+            except np.linalg.LinAlgError:
+                indefinite.append(k)
+        if indefinite:
+            blocks[indefinite] = convexify(blocks[indefinite], self.floor)
+        out[core] = blocks
         diagonal = (slice(None), self.separate, self.separate)
         out[diagonal] = np.maximum(hessians[diagonal], self.floor)
         return out

@@ -129,6 +129,38 @@ def test_iterated_qp_steps_reach_baseline_optimum(model: VehicleModel, name: str
     assert np.abs(step.planned_inputs[0] - reference[0]).max() < 0.05
 
 
+@pytest.mark.parametrize("name", list(INSTANCES))
+def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, name: str) -> None:
+    """One QP, built at the same iterate, solved by HPIPM through CasADi's conic and directly:
+    the same step and the same multipliers (CasADi's sign convention), at tight tolerances."""
+    parameters = INSTANCES[name]()
+    earlier = INSTANCES[name]()
+    earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
+    tight = {"qp_stationarity_tolerance": 1e-8, "qp_feasibility_tolerance": 1e-9}
+    results = {}
+    for interface in ("casadi", "direct"):
+        options = SolverOptions(qp_interface=interface, **tight)
+        controller = RtiController(model, ControllerSpec(solver="rti", solver_options=options), DT, N_SLOTS)
+        controller.make_step(earlier)
+        w, lam = controller._w.copy(), controller._lam.copy()
+        w[:N_STATE] = parameters.state
+        controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
+        results[interface] = controller._solve_qp()
+        assert (controller._direct is not None) == (interface == "direct")
+    (via_casadi, ok_casadi, _, _), (direct, ok_direct, status, _) = results["casadi"], results["direct"]
+    assert ok_casadi and ok_direct, status
+    step_scale = max(1.0, np.abs(via_casadi["x"]).max())
+    np.testing.assert_allclose(direct["x"], via_casadi["x"], atol=1e-5 * step_scale)
+    scale = max(1.0, np.abs(via_casadi["lam_a"]).max())
+    np.testing.assert_allclose(direct["lam_a"], via_casadi["lam_a"], atol=1e-4 * scale)
+
+
+def test_warm_start_needs_casadis_interface() -> None:
+    with pytest.raises(ValueError, match="qp_interface: casadi"):
+        SolverOptions(qp_warm_start=True)
+    assert SolverOptions(qp_warm_start=True, qp_interface="casadi").qp_warm_start
+
+
 def test_one_qp_step_moves_toward_the_optimum(model: VehicleModel) -> None:
     """A single real-time iteration from a shifted plan is closer to the optimum than the plan."""
     parameters = INSTANCES["obstacle ahead"]()
@@ -189,7 +221,9 @@ def test_block_convexifier_equals_the_whole_block_floor(model: VehicleModel) -> 
     rng = np.random.default_rng(3)
     blocks = rng.normal(size=(20, *pattern.shape)) * pattern
     blocks = 0.5 * (blocks + blocks.transpose(0, 2, 1))
-    np.testing.assert_allclose(convexifier(blocks), convexify(blocks, 1e-3), atol=1e-10)
+    coupled = convexifier.coupled
+    blocks[:10, coupled, coupled] += 50.0  # these coupled parts are definite already
+    np.testing.assert_allclose(convexifier(blocks), convexify(blocks, 1e-3), atol=1e-9)
 
 
 def test_stage_parameters_columns_follow_the_horizon() -> None:

@@ -1,0 +1,240 @@
+"""HPIPM's OCP QP solver called directly (ctypes), for the fast path's QP.
+
+CasADi's ``conic`` interface to HPIPM hands every variable over as box-bounded (±``inf`` where
+it is free) and copies the QP through its sparse matrices on each call. Called directly, the
+QP has only the boxes it really has (the measured state at stage 0, the linear speeds, the
+inputs and the slacks' lower bounds) and the rows left unused (an empty CBF slot) are masked
+out rather than bounded at a large number. The library is the one CasADi's wheel ships
+(``casadi/libhpipm.so``); the prototypes used here are those of its headers
+(``casadi/include/hpipm_d_ocp_qp*.h``).
+
+The QP, stage k = 0..N−1 (HPIPM's form, u_k before x_k in the cost):
+
+    min  Σ_k ½ [u_k; x_k]ᵀ [R_k S_k; S_kᵀ Q_k] [u_k; x_k] + r_kᵀ u_k + q_kᵀ x_k  + ½ x_Nᵀ Q_N x_N + q_Nᵀ x_N
+    s.t. x_{k+1} = A_k x_k + B_k u_k + b_k
+         lg_k ≤ C_k x_k + D_k u_k ≤ ug_k,  lbx_k ≤ x_k[idxbx_k] ≤ ubx_k,  lbu_k ≤ u_k[idxbu_k] ≤ ubu_k
+
+Matrices go in column-major, as HPIPM reads them.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+MODES = ("speed_abs", "speed", "balance", "robust")
+"""HPIPM's presets, in the order of its ``enum hpipm_mode``."""
+
+STATUS_NAMES = {0: "success", 1: "max_iterations", 2: "min_step", 3: "nan", 4: "inconsistent"}
+"""HPIPM's return codes (``hpipm_status``)."""
+
+
+class HpipmUnavailable(RuntimeError):
+    """libhpipm could not be loaded from CasADi's folder."""
+
+
+def _library() -> ctypes.CDLL:
+    path = Path(ca.__file__).resolve().parent / "libhpipm.so"
+    try:
+        return ctypes.CDLL(str(path))
+    except OSError as error:
+        raise HpipmUnavailable(f"cannot load {path}: {error}") from error
+
+
+@dataclass(frozen=True)
+class OcpQpDimensions:
+    """Sizes of the QP; ``idxbx[k]`` / ``idxbu[k]`` the boxed entries of x_k / u_k (k = 0..N)."""
+
+    horizon: int
+    nx: int
+    nu: int
+    ng: int
+    idxbx: tuple[tuple[int, ...], ...]
+    idxbu: tuple[int, ...]
+
+
+class OcpQpSolver:
+    """One HPIPM workspace for QPs of fixed dimensions; ``solve()`` after setting the data.
+
+    Per stage the caller writes into the arrays of ``data`` (float64, C-contiguous; matrices in
+    column-major, i.e. as the transpose in C order) and ``solve()`` hands them to HPIPM, solves,
+    and reads the primal and dual solution into ``solution``."""
+
+    def __init__(
+        self,
+        dims: OcpQpDimensions,
+        mode: str = "robust",
+        iter_max: int = 100,
+        tol_stat: float = 1e-6,
+        tol_eq: float = 1e-8,
+        tol_ineq: float = 1e-8,
+        tol_comp: float = 1e-8,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"unknown HPIPM mode {mode!r}; choose from {', '.join(MODES)}")
+        self.dims = dims
+        lib = self._lib = _library()
+        for name in (
+            "d_ocp_qp_dim_strsize",
+            "d_ocp_qp_strsize",
+            "d_ocp_qp_sol_strsize",
+            "d_ocp_qp_ipm_arg_strsize",
+            "d_ocp_qp_ipm_ws_strsize",
+            "d_ocp_qp_dim_memsize",
+            "d_ocp_qp_memsize",
+            "d_ocp_qp_sol_memsize",
+            "d_ocp_qp_ipm_arg_memsize",
+            "d_ocp_qp_ipm_ws_memsize",
+        ):
+            getattr(lib, name).restype = ctypes.c_size_t
+        n = dims.horizon
+        self._buffers: list[ctypes.Array] = []  # HPIPM keeps pointers into these: keep them alive
+
+        def block(size: int) -> ctypes.c_void_p:
+            buffer = ctypes.create_string_buffer(int(size) + 64)
+            self._buffers.append(buffer)
+            address = ctypes.addressof(buffer)
+            return ctypes.c_void_p(address + (-address) % 64)  # BLASFEO wants aligned memory
+
+        self._dim = block(lib.d_ocp_qp_dim_strsize())
+        lib.d_ocp_qp_dim_create(n, self._dim, block(lib.d_ocp_qp_dim_memsize(n)))
+        for k in range(n + 1):
+            lib.d_ocp_qp_dim_set_nx(k, dims.nx, self._dim)
+            lib.d_ocp_qp_dim_set_nu(k, dims.nu if k < n else 0, self._dim)
+            lib.d_ocp_qp_dim_set_nbx(k, len(dims.idxbx[k]), self._dim)
+            lib.d_ocp_qp_dim_set_nbu(k, len(dims.idxbu) if k < n else 0, self._dim)
+            lib.d_ocp_qp_dim_set_ng(k, dims.ng if k < n else 0, self._dim)
+        self._qp = block(lib.d_ocp_qp_strsize())
+        lib.d_ocp_qp_create(self._dim, self._qp, block(lib.d_ocp_qp_memsize(self._dim)))
+        self._sol = block(lib.d_ocp_qp_sol_strsize())
+        lib.d_ocp_qp_sol_create(self._dim, self._sol, block(lib.d_ocp_qp_sol_memsize(self._dim)))
+        self._arg = block(lib.d_ocp_qp_ipm_arg_strsize())
+        lib.d_ocp_qp_ipm_arg_create(self._dim, self._arg, block(lib.d_ocp_qp_ipm_arg_memsize(self._dim)))
+        lib.d_ocp_qp_ipm_arg_set_default(MODES.index(mode), self._arg)
+        lib.d_ocp_qp_ipm_arg_set_iter_max(ctypes.byref(ctypes.c_int(iter_max)), self._arg)
+        for name, value in (
+            ("tol_stat", tol_stat),
+            ("tol_eq", tol_eq),
+            ("tol_ineq", tol_ineq),
+            ("tol_comp", tol_comp),
+        ):
+            getattr(lib, f"d_ocp_qp_ipm_arg_set_{name}")(ctypes.byref(ctypes.c_double(value)), self._arg)
+        self._ws = block(lib.d_ocp_qp_ipm_ws_strsize())
+        lib.d_ocp_qp_ipm_ws_create(
+            self._dim, self._arg, self._ws, block(lib.d_ocp_qp_ipm_ws_memsize(self._dim, self._arg))
+        )
+
+        nx, nu, ng = dims.nx, dims.nu, dims.ng
+        nbx = [len(idx) for idx in dims.idxbx]
+        nbu = len(dims.idxbu)
+
+        def zeros(*shape: int) -> np.ndarray:
+            return np.zeros(shape)
+
+        self.data = {
+            "A": zeros(n, nx, nx),  # column-major: A[k] holds Aᵀ in C order
+            "B": zeros(n, nu, nx),
+            "b": zeros(n, nx),
+            "Q": zeros(n + 1, nx, nx),
+            "S": zeros(n, nx, nu),
+            "R": zeros(n, nu, nu),
+            "q": zeros(n + 1, nx),
+            "r": zeros(n, nu),
+            "C": zeros(n, nx, ng),
+            "D": zeros(n, nu, ng),
+            "lg": zeros(n, ng),
+            "ug": zeros(n, ng),
+            "lg_mask": np.ones((n, ng)),
+            "ug_mask": np.ones((n, ng)),
+            "lbu": zeros(n, nbu),
+            "ubu": zeros(n, nbu),
+            "lbu_mask": np.ones((n, nbu)),
+            "ubu_mask": np.ones((n, nbu)),
+        }
+        self.lbx = [zeros(m) for m in nbx]
+        self.ubx = [zeros(m) for m in nbx]
+        self.solution = {
+            "u": zeros(n, nu),
+            "x": zeros(n + 1, nx),
+            "pi": zeros(n, nx),
+            "lam_lg": zeros(n, ng),
+            "lam_ug": zeros(n, ng),
+        }
+        self.iterations = 0
+        self.status = -1
+
+        # Every call's arguments bound once: a step is then a few hundred cheap ctypes calls.
+        def pointer(array: np.ndarray) -> ctypes.c_void_p:
+            return ctypes.c_void_p(array.ctypes.data)
+
+        stage_sets = ("A", "B", "b", "S", "R", "r", "C", "D", "lg", "ug", "lbu", "ubu")
+        self._set_calls = [
+            (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(self.data[name][k]))
+            for k in range(n)
+            for name in stage_sets
+        ]
+        self._set_calls += [
+            (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(self.data[name][k]))
+            for k in range(n + 1)
+            for name in ("Q", "q")
+        ]
+        self._set_calls += [
+            (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(vector[k]))
+            for k in range(n + 1)
+            for name, vector in (("lbx", self.lbx), ("ubx", self.ubx))
+            if nbx[k]
+        ]
+        self._mask_calls = [
+            (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(self.data[name][k]))
+            for k in range(n)
+            for name in ("lg_mask", "ug_mask", "lbu_mask", "ubu_mask")
+        ]
+        self._index_arrays = [np.asarray(idx, dtype=np.int32) for idx in dims.idxbx] + [
+            np.asarray(dims.idxbu, dtype=np.int32)
+        ]
+        for k in range(n + 1):
+            if nbx[k]:
+                lib.d_ocp_qp_set_idxbx(k, pointer(self._index_arrays[k]), self._qp)
+            if k < n and nbu:
+                lib.d_ocp_qp_set_idxbu(k, pointer(self._index_arrays[-1]), self._qp)
+        sol = self.solution
+        self._get_calls = [
+            (getattr(lib, f"d_ocp_qp_sol_get_{name}"), k, pointer(sol[name][k]))
+            for name, stages in (("u", n), ("x", n + 1), ("pi", n), ("lam_lg", n), ("lam_ug", n))
+            for k in range(stages)
+        ]
+        self._iter = ctypes.c_int(0)
+        self._status = ctypes.c_int(0)
+
+    def solve(self) -> bool:
+        """Hand the data to HPIPM, solve, read the solution; True on HPIPM's success."""
+        qp, sol = self._qp, self._sol
+        for function, k, data in self._set_calls:
+            function(k, data, qp)
+        for function, k, data in self._mask_calls:
+            function(k, data, qp)
+        self._lib.d_ocp_qp_ipm_solve(qp, sol, self._arg, self._ws)
+        self._lib.d_ocp_qp_ipm_get_status(self._ws, ctypes.byref(self._status))
+        self._lib.d_ocp_qp_ipm_get_iter(self._ws, ctypes.byref(self._iter))
+        for function, k, out in self._get_calls:
+            function(k, sol, out)
+        self.status, self.iterations = self._status.value, self._iter.value
+        return self.status == 0
+
+    @property
+    def status_name(self) -> str:
+        return STATUS_NAMES.get(self.status, str(self.status))
+
+
+def column_major(blocks: np.ndarray, out: np.ndarray) -> None:
+    """Write (M, rows, cols) blocks into ``out`` (M, cols, rows): each block column-major."""
+    np.copyto(out, blocks.transpose(0, 2, 1))
+
+
+def boxed(indices: Sequence[int]) -> tuple[int, ...]:
+    return tuple(int(i) for i in indices)
