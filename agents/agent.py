@@ -457,7 +457,7 @@ class AuvAgent:
             leader_positions, velocities = _follow_plan(leader_msg, times)
         leader_attitude = np.tile(leader_state[3:6], (self.horizon + 1, 1))
         leader_attitude[:, 2] += elapsed * leader_state[11]
-        formation = np.array([entry.value(tk) for tk in times])
+        formation = entry.values(times)
         poses = np.hstack([leader_positions, leader_attitude]) + formation
         rates = np.hstack(
             [np.tile(leader_velocity_ned, (self.horizon + 1, 1)), np.zeros((self.horizon + 1, 3))]

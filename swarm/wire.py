@@ -66,6 +66,10 @@ class FormationEntry:
         dt = t - self.t_eval
         return [a + r * dt for a, r in zip(self.a, self.rate, strict=True)]
 
+    def values(self, times: np.ndarray) -> np.ndarray:
+        """``value`` at each of ``times`` [s], shape (len(times), 6)."""
+        return np.asarray(self.a) + np.outer(np.asarray(times) - self.t_eval, self.rate)
+
 
 @dataclass(frozen=True)
 class Broadcast:
@@ -214,19 +218,34 @@ def encode(message: RuntimeMessage) -> bytes:
     return msgpack.packb({**header, **body}, use_bin_type=True)
 
 
-def _float(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise WireError(f"{name}: expected a number, got {type(value).__name__}")
+_NUMBER_TYPES = (float, int)
+"""Exact types a number may have on the wire; ``bool`` (a subclass of int) is not one."""
+
+
+def _float(value: Any, name: str, entry: str | None = None) -> float:
+    """``entry``: the formation entry the number belongs to (named as formation[entry].name)."""
+    if type(value) not in _NUMBER_TYPES:
+        raise WireError(f"{_name(name, entry)}: expected a number, got {type(value).__name__}")
     value = float(value)
     if not math.isfinite(value):
-        raise WireError(f"{name}: not finite")
+        raise WireError(f"{_name(name, entry)}: not finite")
     return value
 
 
-def _floats(value: Any, length: int, name: str) -> tuple[float, ...]:
+def _name(name: str, entry: str | None) -> str:
+    return name if entry is None else f"formation[{entry}].{name}"
+
+
+def _floats(value: Any, length: int, name: str, entry: str | None = None) -> tuple[float, ...]:
     if not isinstance(value, list | tuple) or len(value) != length:
-        raise WireError(f"{name}: expected {length} numbers")
-    return tuple(_float(v, f"{name}[{i}]") for i, v in enumerate(value))
+        raise WireError(f"{_name(name, entry)}: expected {length} numbers")
+    # The common case checked in bulk (a vehicle decodes thousands of numbers a step in a large
+    # team); any failure is found again element by element, for the message naming it.
+    if all(type(v) in _NUMBER_TYPES for v in value):
+        floats = tuple(map(float, value))
+        if all(map(math.isfinite, floats)):
+            return floats
+    return tuple(_float(v, f"{name}[{i}]", entry) for i, v in enumerate(value))
 
 
 def _identifier(value: Any, name: str) -> str:
@@ -285,13 +304,14 @@ def decode(payload: bytes) -> RuntimeMessage:
             raise WireError("formation: expected a map of at most 64 entries")
         formation = {}
         for key, entry in formation_raw.items():
-            name = f"formation[{_identifier(key, 'formation key')}]"
+            # Names for the error messages are built only on an error: a broadcast in a long
+            # chain relays dozens of entries, and every vehicle in range decodes it.
+            _identifier(key, "formation key")
             if not isinstance(entry, list | tuple) or len(entry) != 3:
-                raise WireError(f"{name}: expected [a, rate, t_eval]")
+                raise WireError(f"formation[{key}]: expected [a, rate, t_eval]")
+            a, rate, t_eval = entry
             formation[key] = FormationEntry(
-                _floats(entry[0], 6, f"{name}.a"),
-                _floats(entry[1], 6, f"{name}.rate"),
-                _float(entry[2], f"{name}.t"),
+                _floats(a, 6, "a", key), _floats(rate, 6, "rate", key), _float(t_eval, "t", key)
             )
         return Broadcast(sender, step, t, _floats(data["state"], 12, "state"), formation, plan, plan_dt)
     if kind == "command":
