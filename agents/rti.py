@@ -869,19 +869,36 @@ class BlockConvexifier:
         # A block whose eigenvalues all exceed the floor is its own floor; a Cholesky
         # factorization of it minus floor·I tells so at a tenth of a decomposition's cost
         # (about three blocks in four, on the paper mission).
-        shifted = blocks - self.floor * np.eye(len(self.coupled))
-        indefinite = []
-        for k, block in enumerate(shifted):
-            try:
-                np.linalg.cholesky(block)
-            except np.linalg.LinAlgError:
-                indefinite.append(k)
+        indefinite = not_definite(blocks - self.floor * np.eye(len(self.coupled)))
         if indefinite:
             blocks[indefinite] = convexify(blocks[indefinite], self.floor)
         out[core] = blocks
         diagonal = (slice(None), self.separate, self.separate)
         out[diagonal] = np.maximum(hessians[diagonal], self.floor)
         return out
+
+
+def not_definite(blocks: np.ndarray) -> list[int]:
+    """Indices of the symmetric blocks (M, n, n) that have no Cholesky factor."""
+    if _batched_cholesky is not None:
+        # numpy's batched factorization, which marks a failed block with NaN instead of
+        # raising for the whole stack: one call instead of one per block.
+        with np.errstate(invalid="ignore"):
+            factors = _batched_cholesky(blocks, signature="d->d")
+        return np.flatnonzero(np.isnan(factors).any(axis=(1, 2))).tolist()
+    indefinite = []
+    for k, block in enumerate(blocks):
+        try:
+            np.linalg.cholesky(block)
+        except np.linalg.LinAlgError:
+            indefinite.append(k)
+    return indefinite
+
+
+try:  # numpy's internal gufunc behind np.linalg.cholesky; the loop above where it is missing
+    from numpy.linalg._umath_linalg import cholesky_lo as _batched_cholesky
+except ImportError:  # pragma: no cover - depends on the numpy build
+    _batched_cholesky = None
 
 
 def convexify(hessians: np.ndarray, floor: float) -> np.ndarray:

@@ -226,6 +226,18 @@ def test_block_convexifier_equals_the_whole_block_floor(model: VehicleModel) -> 
     np.testing.assert_allclose(convexifier(blocks), convexify(blocks, 1e-3), atol=1e-9)
 
 
+def test_not_definite_finds_the_same_blocks_batched_and_one_by_one(monkeypatch) -> None:
+    import agents.rti as rti
+
+    rng = np.random.default_rng(5)
+    blocks = rng.normal(size=(12, 8, 8))
+    blocks = blocks @ blocks.transpose(0, 2, 1)
+    blocks[[1, 4, 9]] -= 40.0 * np.eye(8)
+    batched = rti.not_definite(blocks)
+    monkeypatch.setattr(rti, "_batched_cholesky", None)
+    assert rti.not_definite(blocks) == batched == [1, 4, 9]
+
+
 def test_stage_parameters_columns_follow_the_horizon() -> None:
     parameters = instance(0.0, rest(0.0), obstacle=(2.2, 0.3, 2.0))
     parameters.sphere_centres[0, :, 0] = np.arange(HORIZON + 1)
