@@ -20,7 +20,6 @@ Matrices go in column-major, as HPIPM reads them.
 from __future__ import annotations
 
 import ctypes
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -230,11 +229,3 @@ class OcpQpSolver:
     def status_name(self) -> str:
         return STATUS_NAMES.get(self.status, str(self.status))
 
-
-def column_major(blocks: np.ndarray, out: np.ndarray) -> None:
-    """Write (M, rows, cols) blocks into ``out`` (M, cols, rows): each block column-major."""
-    np.copyto(out, blocks.transpose(0, 2, 1))
-
-
-def boxed(indices: Sequence[int]) -> tuple[int, ...]:
-    return tuple(int(i) for i in indices)
