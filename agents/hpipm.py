@@ -188,7 +188,8 @@ class OcpQpSolver:
             for name, vector in (("lbx", self.lbx), ("ubx", self.ubx))
             if nbx[k]
         ]
-        self._mask_calls = [
+        # The masks after the bounds they mask.
+        self._set_calls += [
             (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(self.data[name][k]))
             for k in range(n)
             for name in ("lg_mask", "ug_mask", "lbu_mask", "ubu_mask")
@@ -214,8 +215,6 @@ class OcpQpSolver:
         """Hand the data to HPIPM, solve, read the solution; True on HPIPM's success."""
         qp, sol = self._qp, self._sol
         for function, k, data in self._set_calls:
-            function(k, data, qp)
-        for function, k, data in self._mask_calls:
             function(k, data, qp)
         self._lib.d_ocp_qp_ipm_solve(qp, sol, self._arg, self._ws)
         self._lib.d_ocp_qp_ipm_get_status(self._ws, ctypes.byref(self._status))

@@ -54,9 +54,6 @@ from swarm.mission import ControllerSpec
 log = logging.getLogger(__name__)
 
 QP_INFINITY = 1.0e4
-GAP_MULTIPLIER_SIGN = 1.0
-"""HPIPM's π_k against CasADi's multiplier of the gap row F(ξ_k, τ_k) − ξ_{k+1} (checked in
-tests/test_rti.py against the conic)."""
 """HPIPM's stand-in for an absent bound (CasADi's default 1e8 runs HPIPM into its iteration
 limit; shared/notes/solver-measurements.md)."""
 N_SETTINGS = 2 * N_STATE + N_INPUT + 9
@@ -400,7 +397,7 @@ class RtiController:
 
         options = spec.solver_options
         self._lbw, self._ubw = self._variable_bounds()
-        floor = spec.solver_options.hessian_floor
+        floor = options.hessian_floor
         self._convexify = BlockConvexifier(stage_hessian_pattern(self.problem), floor)
         self._speed_box = np.flatnonzero(np.isfinite(self._lbw[:N_STATE]))
         self._direct: OcpQpSolver | None = None
@@ -671,7 +668,9 @@ class RtiController:
         stages[:, N_STATE:] = sol["u"]
         step[layout.terminal] = sol["x"][n]
         lam = np.empty(layout.n_rows)
-        lam[layout.gap_rows] = GAP_MULTIPLIER_SIGN * sol["pi"].ravel()
+        # HPIPM's π_k is CasADi's multiplier of the gap row F(ξ_k, τ_k) − ξ_{k+1}, sign included
+        # (tests/test_rti.py checks both conventions against each other).
+        lam[layout.gap_rows] = sol["pi"].ravel()
         lam[layout.constraint_rows] = (sol["lam_ug"] - sol["lam_lg"]).ravel()
         result = {"x": step, "lam_a": lam, "lam_x": np.zeros(layout.n_w)}
         return result, ok, solver.status_name, solver.iterations

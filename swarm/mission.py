@@ -162,15 +162,15 @@ class SolverOptions(Strict):
     """``rti``: start HPIPM from the previous step's multipliers."""
     hessian_floor: PositiveFloat = 1.0e-4
     """``rti``: smallest eigenvalue each stage's Hessian block is given (its convexification)."""
+    qp_interface: Literal["casadi", "direct"] = "direct"
+    """``rti``: how HPIPM is called. ``direct``: HPIPM's own OCP QP interface
+    (``agents.hpipm``), with only the real boxes and the unused rows masked out. ``casadi``:
+    through CasADi's ``conic`` (every variable box-bounded at ±1e4 where it is free)."""
     qp_stationarity_tolerance: PositiveFloat = 1.0e-2
     """``rti``: HPIPM's exit tolerance on the QP's stationarity residual (``tol_stat``).
     One real-time iteration's QP rests on a linearization that is itself one step old; solving
     it tighter than this buys nothing (measured in ``swarm bench``: 18 → 9 interior-point
     iterations a step against HPIPM's robust default of 1e-6, tracking RMS 0.6 % lower)."""
-    qp_interface: Literal["casadi", "direct"] = "direct"
-    """``rti``: how HPIPM is called. ``direct``: HPIPM's own OCP QP interface
-    (``agents.hpipm``), with only the real boxes and the unused rows masked out. ``casadi``:
-    through CasADi's ``conic`` (every variable box-bounded at ±1e4 where it is free)."""
     qp_feasibility_tolerance: PositiveFloat = 1.0e-3
     """``rti``: HPIPM's exit tolerance on the equality, inequality and complementarity
     residuals (``tol_eq``, ``tol_ineq``, ``tol_comp``) [the QP's own units: m, rad, N]."""

@@ -63,8 +63,7 @@ class FormationEntry:
     """Mission time at which ``a`` holds [s]."""
 
     def value(self, t: float) -> list[float]:
-        dt = t - self.t_eval
-        return [a + r * dt for a, r in zip(self.a, self.rate, strict=True)]
+        return self.values(np.array([t]))[0].tolist()
 
     def values(self, times: np.ndarray) -> np.ndarray:
         """``value`` at each of ``times`` [s], shape (len(times), 6)."""
