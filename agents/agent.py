@@ -517,21 +517,21 @@ class AuvAgent:
             velocities[slot] = ob.velocity
             radii[slot] = r_rb + ob.radius
             active[slot] = 1.0
-        if self.n_vehicle_slots:
-            heard = []
+        heard = list(self.knowledge.heard.values())
+        if self.n_vehicle_slots and heard:
+            # Every vehicle heard, in one array expression: in a large team a vehicle hears
+            # dozens. Each moves on at its last reported velocity for at most the prediction limit.
             limit = self.spec.vehicle_prediction_limit_s
-            for msg in self.knowledge.heard.values():
-                state = np.asarray(msg.state)
-                velocity = body_to_ned(state[3:6]) @ state[6:9]
-                elapsed = np.minimum(t - msg.t + steps, limit)
-                path = state[:3] + np.outer(elapsed, velocity)
-                moving = velocity if (t - msg.t) < limit else np.zeros(3)
-                heard.append((float(np.linalg.norm(path[0] - xi_fb[:3])), path, moving))
-            heard.sort(key=lambda item: item[0])
-            for i, (_, path, velocity) in enumerate(heard[: self.n_vehicle_slots]):
+            states = np.array([msg.state for msg in heard])
+            velocities_ned = np.einsum("mij,mj->mi", body_to_ned_all(states[:, 3:6]), states[:, 6:9])
+            ages = t - np.array([msg.t for msg in heard])
+            elapsed = np.minimum(ages[:, None] + steps, limit)
+            paths = states[:, None, :3] + elapsed[:, :, None] * velocities_ned[:, None, :]
+            nearest = np.argsort(np.linalg.norm(paths[:, 0] - xi_fb[:3], axis=1), kind="stable")
+            for i, m in enumerate(nearest[: self.n_vehicle_slots]):
                 slot = self.n_obstacle_slots + i
-                centres[slot] = path
-                velocities[slot] = velocity
+                centres[slot] = paths[m]
+                velocities[slot] = velocities_ned[m] if ages[m] < limit else 0.0
                 radii[slot] = 2 * r_rb
                 active[slot] = 1.0
         return self._Spheres(centres, velocities, radii, active)

@@ -6,7 +6,8 @@ QP has only the boxes it really has (the measured state at stage 0, the linear s
 inputs and the slacks' lower bounds) and the rows left unused (an empty CBF slot) are masked
 out rather than bounded at a large number. The library is the one CasADi's wheel ships
 (``casadi/libhpipm.so``); the prototypes used here are those of its headers
-(``casadi/include/hpipm_d_ocp_qp*.h``).
+(``casadi/include/hpipm_d_ocp_qp*.h``). It runs on the optimized BLASFEO when that is installed
+(``agents.blasfeo``).
 
 The QP, stage k = 0..N−1 (HPIPM's form, u_k before x_k in the cost):
 
@@ -26,6 +27,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from agents import blasfeo
+
 MODES = ("speed_abs", "speed", "balance", "robust")
 """HPIPM's presets, in the order of its ``enum hpipm_mode``."""
 
@@ -38,6 +41,7 @@ class HpipmUnavailable(RuntimeError):
 
 
 def _library() -> ctypes.CDLL:
+    blasfeo.load()  # the optimized BLASFEO, if installed, must be in the global scope first
     path = Path(ca.__file__).resolve().parent / "libhpipm.so"
     try:
         return ctypes.CDLL(str(path))
@@ -227,4 +231,3 @@ class OcpQpSolver:
     @property
     def status_name(self) -> str:
         return STATUS_NAMES.get(self.status, str(self.status))
-

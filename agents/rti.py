@@ -24,11 +24,12 @@ moved one stage back: both have the same optimum (the tests check it).
 
 Each controller step is one real-time iteration (Diehl et al. 2005; as in acados' SQP-RTI):
 linearize at the shifted previous solution, build the QP with each stage's exact Hessian of the
-Lagrangian made positive definite (eigenvalues floored), and solve it with HPIPM through CasADi's
-``conic``. Gauss-Newton Hessians are not an option with the CLF in the problem
-(shared/notes/solver-measurements.md: its curvature, times a multiplier of ~6e4 at t = 0, makes GN
-steps grow without bound). The stage derivatives are one CasADi function, compiled to C once and
-cached (``agents.codegen``), and evaluated for all stages in one call through a ``map``.
+Lagrangian made positive definite (eigenvalues floored), and solve it with HPIPM, through its own
+OCP QP interface (``agents.hpipm``) or CasADi's ``conic``. Gauss-Newton Hessians are not an option
+with the CLF in the problem (shared/notes/solver-measurements.md: its curvature, times a
+multiplier of ~6e4 at t = 0, makes GN steps grow without bound). The stage derivatives are one
+CasADi function, compiled to C once and cached (``agents.codegen``), and evaluated for all stages
+in one call through a ``map``.
 
 The first iterate comes from a converged IPOPT solve of the same stage-wise NLP, done at t = 0
 before the mission clock starts.
@@ -44,6 +45,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from agents import blasfeo
 from agents.codegen import CompilationError, compiled
 from agents.controller import INJECTED_FAILURE, SUCCESS_STATUSES, ControlStep, control_step, usable_input
 from agents.hpipm import HpipmUnavailable, OcpQpDimensions, OcpQpSolver
@@ -442,6 +444,7 @@ class RtiController:
 
     def _build_conic(self, floor: float) -> None:
         """HPIPM through CasADi's ``conic`` (``qp_interface: casadi``)."""
+        blasfeo.load()  # before the plugin loads HPIPM: the same BLASFEO as the direct interface
         spec, layout = self.spec, self.layout
         dims, options = layout.dims, spec.solver_options
         conic = ca.conic(

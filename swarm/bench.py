@@ -104,7 +104,14 @@ def compare_solvers(
             "wall_s": result.wall_s,
             "initial_solve_ms": max(result.briefing_ms.values()),
         }
-    out: dict[str, Any] = {"mission": mission.name, "duration_s": mission.duration_s, "paths": figures}
+    from agents import blasfeo
+
+    out: dict[str, Any] = {
+        "mission": mission.name,
+        "duration_s": mission.duration_s,
+        "blasfeo": blasfeo.load().name,
+        "paths": figures,
+    }
     if "baseline" in figures and len(figures) > 1:
         base = figures["baseline"]["step_ms"]["median"]
         for solver in figures:
@@ -234,6 +241,8 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
     console.print(table)
     if result.get("ratio_median") is not None:
         console.print(f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}")
+    if result.get("blasfeo"):
+        console.print(f"HPIPM's BLASFEO: {result['blasfeo']}")
     if result.get("scale"):
         scale = Table(title="scale: swarm run, lockstep, chain of n AUVs")
         for column in (

@@ -219,6 +219,7 @@ def encode(message: RuntimeMessage) -> bytes:
 
 _NUMBER_TYPES = (float, int)
 """Exact types a number may have on the wire; ``bool`` (a subclass of int) is not one."""
+_NUMBER_TYPE_SET = frozenset(_NUMBER_TYPES)
 
 
 def _float(value: Any, name: str, entry: str | None = None) -> float:
@@ -240,7 +241,7 @@ def _floats(value: Any, length: int, name: str, entry: str | None = None) -> tup
         raise WireError(f"{_name(name, entry)}: expected {length} numbers")
     # The common case checked in bulk (a vehicle decodes thousands of numbers a step in a large
     # team); any failure is found again element by element, for the message naming it.
-    if all(type(v) in _NUMBER_TYPES for v in value):
+    if set(map(type, value)) <= _NUMBER_TYPE_SET:
         floats = tuple(map(float, value))
         if all(map(math.isfinite, floats)):
             return floats
@@ -301,17 +302,7 @@ def decode(payload: bytes) -> RuntimeMessage:
         formation_raw = data["formation"]
         if not isinstance(formation_raw, dict) or len(formation_raw) > MAX_FORMATION_ENTRIES:
             raise WireError("formation: expected a map of at most 64 entries")
-        formation = {}
-        for key, entry in formation_raw.items():
-            # Names for the error messages are built only on an error: a broadcast in a long
-            # chain relays dozens of entries, and every vehicle in range decodes it.
-            _identifier(key, "formation key")
-            if not isinstance(entry, list | tuple) or len(entry) != 3:
-                raise WireError(f"formation[{key}]: expected [a, rate, t_eval]")
-            a, rate, t_eval = entry
-            formation[key] = FormationEntry(
-                _floats(a, 6, "a", key), _floats(rate, 6, "rate", key), _float(t_eval, "t", key)
-            )
+        formation = _formation(formation_raw)
         return Broadcast(sender, step, t, _floats(data["state"], 12, "state"), formation, plan, plan_dt)
     if kind == "command":
         expected = {"v", "kind", "sender", "step", "t", "reference", "formation"}
@@ -375,6 +366,44 @@ def decode(payload: bytes) -> RuntimeMessage:
         _fields(data, kind, {"stats"})
         return Stats(sender, step, t, _stats_tree(data["stats"], depth=3))
     raise WireError(f"unknown kind {kind!r}")
+
+
+def _formation(raw: dict) -> dict[str, FormationEntry]:
+    """The relayed formation entries, ``{agent: [a (6), rate (6), t_eval]}``. A broadcast in a
+    long chain relays dozens of entries and every vehicle in range decodes it, so the numbers of
+    all entries are checked in one pass; on any failure the entries are checked again one by
+    one, for the message naming the first bad number."""
+    entries = list(raw.items())
+    flat: list[Any] = []
+    for key, entry in entries:
+        if type(key) is not str or type(entry) is not list or len(entry) != 3:
+            break
+        a, rate, t_eval = entry
+        if type(a) is not list or type(rate) is not list or len(a) != 6 or len(rate) != 6:
+            break
+        flat += a
+        flat += rate
+        flat.append(t_eval)
+    else:
+        if all(map(_ID.match, raw)) and set(map(type, flat)) <= _NUMBER_TYPE_SET:
+            numbers = list(map(float, flat))
+            if all(map(math.isfinite, numbers)):
+                return {
+                    key: FormationEntry(
+                        tuple(numbers[i : i + 6]), tuple(numbers[i + 6 : i + 12]), numbers[i + 12]
+                    )
+                    for key, i in zip(raw, range(0, len(numbers), 13), strict=True)
+                }
+    formation = {}
+    for key, entry in entries:
+        _identifier(key, "formation key")
+        if not isinstance(entry, list | tuple) or len(entry) != 3:
+            raise WireError(f"formation[{key}]: expected [a, rate, t_eval]")
+        a, rate, t_eval = entry
+        formation[key] = FormationEntry(
+            _floats(a, 6, "a", key), _floats(rate, 6, "rate", key), _float(t_eval, "t", key)
+        )
+    return formation
 
 
 def _stats_tree(value: Any, depth: int) -> dict[str, Any]:

@@ -9,10 +9,17 @@ obstacle on its path, with no fallback. No timing is asserted here; ``swarm benc
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
 
+from agents import blasfeo
 from agents.codegen import compiled, library_key
 from agents.controller import NmpcController
 from agents.model import N_STATE, VehicleModel
@@ -153,6 +160,58 @@ def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, n
     np.testing.assert_allclose(direct["x"], via_casadi["x"], atol=1e-5 * step_scale)
     scale = max(1.0, np.abs(via_casadi["lam_a"]).max())
     np.testing.assert_allclose(direct["lam_a"], via_casadi["lam_a"], atol=1e-4 * scale)
+
+
+QP_SOLUTION_SCRIPT = """
+import json, sys
+import numpy as np
+from agents import blasfeo
+from agents.model import N_STATE, VehicleModel
+from agents.rti import RtiController, stage_parameters
+from swarm.mission import ControllerSpec, SolverOptions
+from tests.test_rti import DT, INSTANCES, N_SLOTS
+parameters = INSTANCES["obstacle ahead"]()
+earlier = INSTANCES["obstacle ahead"]()
+earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
+options = SolverOptions(qp_stationarity_tolerance=1e-8, qp_feasibility_tolerance=1e-9)
+controller = RtiController(VehicleModel(), ControllerSpec(solver="rti", solver_options=options), DT, N_SLOTS)
+controller.make_step(earlier)
+w, lam = controller._w.copy(), controller._lam.copy()
+w[:N_STATE] = parameters.state
+controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
+result, ok, status, iterations = controller._solve_qp()
+json.dump({"blasfeo": blasfeo.load().name, "optimized": blasfeo.load().library is not None,
+           "ok": ok, "x": result["x"].tolist(), "lam_a": result["lam_a"].tolist()}, sys.stdout)
+"""
+
+
+@pytest.mark.skipif(
+    not blasfeo.LIBRARY.exists() or not blasfeo.REQUIRED_CPU_FLAGS <= blasfeo.cpu_flags(),
+    reason="the optimized BLASFEO is not installed here, or this CPU cannot run it",
+)
+def test_optimized_blasfeo_solves_the_same_qp_as_casadis_generic_build() -> None:
+    """The same QP solved in two processes, one on CasADi's generic BLASFEO and one on the
+    optimized build loaded under CasADi's HPIPM (``agents.blasfeo``): the same step and
+    multipliers, to round-off."""
+    solutions = {}
+    for choice in (blasfeo.GENERIC, ""):
+        env = {**os.environ, blasfeo.ENVIRONMENT_VARIABLE: choice}
+        done = subprocess.run(
+            [sys.executable, "-c", QP_SOLUTION_SCRIPT],
+            env=env,
+            cwd=Path(__file__).resolve().parent.parent,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        solutions[choice] = json.loads(done.stdout)
+    generic, optimized = solutions[blasfeo.GENERIC], solutions[""]
+    assert not generic["optimized"] and optimized["optimized"], optimized["blasfeo"]
+    assert generic["ok"] and optimized["ok"]
+    x = np.asarray(generic["x"])
+    np.testing.assert_allclose(optimized["x"], x, atol=1e-7 * max(1.0, np.abs(x).max()))
+    lam = np.asarray(generic["lam_a"])
+    np.testing.assert_allclose(optimized["lam_a"], lam, atol=1e-6 * max(1.0, np.abs(lam).max()))
 
 
 def test_warm_start_needs_casadis_interface() -> None:
