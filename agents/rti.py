@@ -755,24 +755,26 @@ class RtiController:
         return f"initial:{status}", int(stats.get("iter_count", -1)), ok
 
     def _build_initial_solver(self) -> ca.Function:
+        """IPOPT on the stage-wise NLP, its stages one mapped function of MX symbols: CasADi then
+        differentiates one stage, not the whole expanded horizon (0.1 s to build, not 1.1–1.5 s,
+        for the same iterations and optimum)."""
         layout, problem = self.layout, self.problem
         n, dims = layout.horizon, layout.dims
-        w = ca.SX.sym("w", layout.n_w)
-        q = ca.SX.sym("q", dims.n_q, n)
-        settings = ca.SX.sym("settings", N_SETTINGS)
         stage = ca.Function(
             "stage_terms",
             [problem.x, problem.z, problem.q, problem.settings],
             [problem.cost, problem.x_next, problem.constraints],
         )
-        objective, rows = 0, []
-        for k in range(n):
-            y = w[k * dims.n_y : (k + 1) * dims.n_y]
-            x_after = w[(k + 1) * dims.n_y : (k + 1) * dims.n_y + N_STATE]
-            cost, x_next, constraints = stage(y[:N_STATE], y[N_STATE:], q[:, k], settings)
-            objective += cost
-            rows += [x_next - x_after, constraints]
-        nlp = {"x": w, "p": ca.vertcat(ca.vec(q), settings), "f": objective, "g": ca.vertcat(*rows)}
+        w = ca.MX.sym("w", layout.n_w)
+        q = ca.MX.sym("q", dims.n_q, n)
+        settings = ca.MX.sym("settings", N_SETTINGS)
+        stages = ca.reshape(w[: n * dims.n_y], dims.n_y, n)  # column k: y_k = [ξ_k, z_k]
+        following = ca.horzcat(stages[:N_STATE, 1:], w[layout.terminal])  # ξ_{k+1}
+        cost, x_next, constraints = stage.map(n)(
+            stages[:N_STATE, :], stages[N_STATE:, :], q, ca.repmat(settings, 1, n)
+        )
+        rows = ca.vec(ca.vertcat(x_next - following, constraints))  # per stage: gap, then the rest
+        nlp = {"x": w, "p": ca.vertcat(ca.vec(q), settings), "f": ca.sum2(cost), "g": rows}
         options = {
             "print_time": False,
             "ipopt.print_level": 0,
