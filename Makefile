@@ -4,6 +4,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# The optimized BLASFEO under the fast path's QP (agents/blasfeo.py): optional, installed aside.
+BLASFEO := $(VENV)/.blasfeo
 
 .PHONY: run run-current test acceptance bench lint clean
 
@@ -11,23 +13,26 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
-	$(BIN)/python -m agents.blasfeo install
 	touch $(STAMP)
 
-run: $(STAMP)
+$(BLASFEO): agents/blasfeo.py | $(STAMP)
+	$(BIN)/python -m agents.blasfeo install
+	touch $(BLASFEO)
+
+run: $(STAMP) $(BLASFEO)
 	$(BIN)/swarm simulate mission_files/paper.yaml --out runs/paper
 
-run-current: $(STAMP)
+run-current: $(STAMP) $(BLASFEO)
 	$(BIN)/swarm simulate mission_files/paper_current.yaml --out runs/paper_current
 
-test: $(STAMP)
+test: $(STAMP) $(BLASFEO)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -m "not acceptance" -q
 
-acceptance: $(STAMP)
+acceptance: $(STAMP) $(BLASFEO)
 	$(BIN)/python -m pytest -m acceptance -q -s
 
-bench: $(STAMP)
+bench: $(STAMP) $(BLASFEO)
 	$(BIN)/swarm bench --out runs/bench
 
 lint: $(STAMP)

@@ -153,9 +153,10 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 plant.make_step(decision.tau)
                 last_tau = decision.tau
                 last_decision = decision
+                # ``done`` first: the next tick waits for it, the time series does not.
+                node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
                 row = telemetry_row(k, t, state, decision, plant)
                 node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
-                node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
                 next_step = k + 1
         except Stopped as reason:
             print(f"agent {agent_id}: stopping: {reason}", file=sys.stderr)
