@@ -136,23 +136,28 @@ def test_iterated_qp_steps_reach_baseline_optimum(model: VehicleModel, name: str
     assert np.abs(step.planned_inputs[0] - reference[0]).max() < 0.05
 
 
+def solve_one_qp(model: VehicleModel, name: str, **options: object) -> tuple[RtiController, tuple]:
+    """One QP of instance ``name``, built at the converged plan of the instance from a state
+    0.3 m away and solved at tight tolerances: the controller and ``_solve_qp``'s result."""
+    parameters = INSTANCES[name]()
+    earlier = INSTANCES[name]()
+    earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
+    tight = SolverOptions(qp_stationarity_tolerance=1e-8, qp_feasibility_tolerance=1e-9, **options)
+    controller = RtiController(model, ControllerSpec(solver="rti", solver_options=tight), DT, N_SLOTS)
+    controller.make_step(earlier)
+    w, lam = controller._w.copy(), controller._lam.copy()
+    w[:N_STATE] = parameters.state
+    controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
+    return controller, controller._solve_qp()
+
+
 @pytest.mark.parametrize("name", list(INSTANCES))
 def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, name: str) -> None:
     """One QP, built at the same iterate, solved by HPIPM through CasADi's conic and directly:
     the same step and the same multipliers (CasADi's sign convention), at tight tolerances."""
-    parameters = INSTANCES[name]()
-    earlier = INSTANCES[name]()
-    earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
-    tight = {"qp_stationarity_tolerance": 1e-8, "qp_feasibility_tolerance": 1e-9}
     results = {}
     for interface in ("casadi", "direct"):
-        options = SolverOptions(qp_interface=interface, **tight)
-        controller = RtiController(model, ControllerSpec(solver="rti", solver_options=options), DT, N_SLOTS)
-        controller.make_step(earlier)
-        w, lam = controller._w.copy(), controller._lam.copy()
-        w[:N_STATE] = parameters.state
-        controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
-        results[interface] = controller._solve_qp()
+        controller, results[interface] = solve_one_qp(model, name, qp_interface=interface)
         assert (controller._direct is not None) == (interface == "direct")
     (via_casadi, ok_casadi, _, _), (direct, ok_direct, status, _) = results["casadi"], results["direct"]
     assert ok_casadi and ok_direct, status
@@ -164,30 +169,17 @@ def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, n
 
 QP_SOLUTION_SCRIPT = """
 import json, sys
-import numpy as np
 from agents import blasfeo
-from agents.model import N_STATE, VehicleModel
-from agents.rti import RtiController, stage_parameters
-from swarm.mission import ControllerSpec, SolverOptions
-from tests.test_rti import DT, INSTANCES, N_SLOTS
-parameters = INSTANCES["obstacle ahead"]()
-earlier = INSTANCES["obstacle ahead"]()
-earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
-options = SolverOptions(qp_stationarity_tolerance=1e-8, qp_feasibility_tolerance=1e-9)
-controller = RtiController(VehicleModel(), ControllerSpec(solver="rti", solver_options=options), DT, N_SLOTS)
-controller.make_step(earlier)
-w, lam = controller._w.copy(), controller._lam.copy()
-w[:N_STATE] = parameters.state
-controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
-result, ok, status, iterations = controller._solve_qp()
+from agents.model import VehicleModel
+from tests.test_rti import solve_one_qp
+_, (result, ok, _, _) = solve_one_qp(VehicleModel(), "obstacle ahead")
 json.dump({"blasfeo": blasfeo.load().name, "optimized": blasfeo.load().library is not None,
            "ok": ok, "x": result["x"].tolist(), "lam_a": result["lam_a"].tolist()}, sys.stdout)
 """
 
 
 @pytest.mark.skipif(
-    not blasfeo.LIBRARY.exists() or not blasfeo.REQUIRED_CPU_FLAGS <= blasfeo.cpu_flags(),
-    reason="the optimized BLASFEO is not installed here, or this CPU cannot run it",
+    blasfeo.load().library is None, reason=f"no optimized BLASFEO here: {blasfeo.load().reason}"
 )
 def test_optimized_blasfeo_solves_the_same_qp_as_casadis_generic_build() -> None:
     """The same QP solved in two processes, one on CasADi's generic BLASFEO and one on the
