@@ -12,6 +12,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from agents.inplace import InPlaceCall
 from agents.model import ANGLE_INDICES, N_INPUT, N_STATE, VehicleModel, wrap_angle
 
 MAX_CURRENT_M_S = 2.0
@@ -23,7 +24,15 @@ class CurrentEstimator:
         tau = ca.SX.sym("tau", N_INPUT)
         current = ca.SX.sym("current", 3)
         xi_next = model.discrete_step(dt, 1)(xi, tau, current)
-        self._predict = ca.Function("predict", [xi, tau, current], [xi_next, ca.jacobian(xi_next, current)])
+        self._predict = InPlaceCall(
+            ca.Function(
+                "predict",
+                [xi, tau, current],
+                [xi_next, ca.densify(ca.jacobian(xi_next, current))],
+                ["xi", "tau", "current"],
+                ["xi_next", "jacobian"],
+            )
+        )
         self.gain = gain
         self.enabled = enabled
         self.estimate_ned = np.zeros(3)
@@ -34,10 +43,13 @@ class CurrentEstimator:
     ) -> np.ndarray:
         if not self.enabled:
             return self.estimate_ned
-        predicted, jacobian = self._predict(previous_state, applied_tau, self.estimate_ned)
-        residual = measured_state - np.asarray(predicted).ravel()
+        io = self._predict.io
+        io["xi"][:], io["tau"][:], io["current"][:] = previous_state, applied_tau, self.estimate_ned
+        self._predict()
+        residual = measured_state - io["xi_next"]
         residual[list(ANGLE_INDICES)] = wrap_angle(residual[list(ANGLE_INDICES)])
-        correction, *_ = np.linalg.lstsq(np.asarray(jacobian), residual, rcond=None)
+        jacobian = io["jacobian"].reshape(3, N_STATE).T  # ∂ξ_{k+1}/∂v_c (12, 3)
+        correction, *_ = np.linalg.lstsq(jacobian, residual, rcond=None)
         if np.all(np.isfinite(correction)):
             self.estimate_ned = np.clip(
                 self.estimate_ned + self.gain * correction, -MAX_CURRENT_M_S, MAX_CURRENT_M_S

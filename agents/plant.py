@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.model import N_STATE, VehicleModel
+from agents.inplace import InPlaceCall
+from agents.model import N_INPUT, N_STATE, VehicleModel
 
 # BlueROV2 Heavy thruster configuration matrix: column j is the generalized force [N; N·m, body]
 # produced by 1 N of thrust from thruster j. Thrusters 1-4 are the horizontal, 45°-vectored ones,
@@ -114,7 +115,9 @@ class Plant:
         self._plant_dt = control_dt / substeps
         # One call integrates the whole control period: x accumulates over the substeps, each
         # with its own current (CasADi's mapaccum: the same RK4 step, chained).
-        self._period = model.discrete_step(self._plant_dt, 1).mapaccum("plant_period", substeps)
+        self._period = InPlaceCall(model.discrete_step(self._plant_dt, 1).mapaccum("plant_period", substeps))
+        self._period_in = [self._period.io[name] for name in self._period.function.name_in()]
+        self._period_out = self._period.io[self._period.function.name_out(0)]
         self.state = np.asarray(initial_state, dtype=float).reshape(N_STATE).copy()
         self.current = current
         self.allocation = allocation or ThrusterAllocation()
@@ -125,11 +128,13 @@ class Plant:
         """Apply τ [N, N·m; body] for one control period; return the new truth state ξ."""
         tau, self.saturated = self.allocation.saturate(tau_command)
         self.applied_tau = tau
-        currents = np.empty((3, self._substeps))
+        state_in, tau_in, current_in = self._period_in  # column-major: one column a substep
+        currents = current_in.reshape(self._substeps, 3)
         for i in range(self._substeps):
-            currents[:, i] = self.current.velocity_ned
+            currents[i] = self.current.velocity_ned
             self.current.advance(self._plant_dt)
-        taus = np.repeat(np.asarray(tau, dtype=float).reshape(6, 1), self._substeps, axis=1)
-        states = np.asarray(self._period(self.state, taus, currents))
-        self.state = states[:, -1].copy()
+        state_in[:] = self.state
+        tau_in.reshape(self._substeps, N_INPUT)[:] = np.asarray(tau, dtype=float)
+        self._period()
+        self.state = self._period_out[-N_STATE:].copy()
         return self.state.copy()

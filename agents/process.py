@@ -4,7 +4,12 @@ Owns the vehicle's plant (the truth simulation) and its ``AuvAgent``. Each contr
 coordinator's tick: publish the true state (simulation only) and the acoustic broadcast, read
 what the link emulator delivered, decide, integrate the plant, publish telemetry and ``done``.
 
-Lockstep: the step waits for its delivery, so a run is deterministic. Real time: the step runs
+Lockstep: the step waits for its delivery, so a run is deterministic. The true state and the
+broadcast of step k+1 go out as soon as step k is done (the plant is then at t_{k+1}), before
+tick k+1: the emulator's round trip then overlaps the coordinator's instead of following it. They
+are what the vehicle would send on the tick, unless the tick brings a smaller team (a vehicle
+lost): the team change is then taken on the tick, and a re-attached follower's first relay is one
+step older than it could be. Real time: the step runs
 on every tick with whatever has arrived; a tick that comes while the vehicle is still computing
 is a deadline miss, and the plant keeps the last input meanwhile (a busy computer does not stop
 the thrusters), so the plant stays on the mission clock.
@@ -70,6 +75,21 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         last_tau = np.zeros(6)
         last_decision = None
         next_step = 0
+        sent_step = -1
+        """The last step whose true state and broadcast went out."""
+        team: tuple[str, ...] = ()
+        """The live team as the last tick gave it."""
+
+        def send_step(k: int, t: float) -> None:
+            """Step k's true state and (when due) broadcast, the team updated first."""
+            nonlocal sent_step
+            state = plant.state.copy()
+            agent.update_team(team, t, state)
+            transmitting = agent.transmits_at(k)
+            if transmitting:
+                node.put(keys.tx(agent_id), agent.transmit(k, t, state))
+            node.put(keys.truth(agent_id), wire.Truth(agent_id, k, t, tuple(state.tolist()), transmitting))
+            sent_step = k
 
         def pump(timeout_s: float) -> bool:
             got = node.next_message(timeout_s)
@@ -119,13 +139,11 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     break
                 k, t = tick.step, tick.t
                 state = plant.state.copy()
-                agent.update_team(tick.active, t, state)
-                transmitting = agent.transmits_at(k)
-                if transmitting:
-                    node.put(keys.tx(agent_id), agent.transmit(k, t, state))
-                node.put(
-                    keys.truth(agent_id), wire.Truth(agent_id, k, t, tuple(state.tolist()), transmitting)
-                )
+                team_changed, team = tuple(tick.active) != team, tuple(tick.active)
+                if sent_step != k:
+                    send_step(k, t)
+                elif team_changed:
+                    agent.update_team(team, t, state)
                 if not realtime:
                     while k not in deliveries or commands_received < (tick.commands if agent.is_head else 0):
                         if not pump(STEP_TIMEOUT_S):
@@ -153,11 +171,14 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 plant.make_step(decision.tau)
                 last_tau = decision.tau
                 last_decision = decision
-                # ``done`` first: the next tick waits for it, the time series does not.
+                # ``done`` and the next step's state first: the next tick and delivery wait for
+                # them, the time series does not.
                 node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
+                next_step = k + 1
+                if not realtime and next_step < mission.n_steps:
+                    send_step(next_step, next_step * dt)
                 row = telemetry_row(k, t, state, decision, plant)
                 node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
-                next_step = k + 1
         except Stopped as reason:
             print(f"agent {agent_id}: stopping: {reason}", file=sys.stderr)
         stats = {

@@ -49,6 +49,7 @@ from agents import blasfeo
 from agents.codegen import CompilationError, compiled
 from agents.controller import INJECTED_FAILURE, SUCCESS_STATUSES, ControlStep, control_step, usable_input
 from agents.hpipm import HpipmUnavailable, OcpQpDimensions, OcpQpSolver
+from agents.inplace import InPlaceCall
 from agents.model import N_CURRENT, N_INPUT, N_STATE, VehicleModel
 from agents.ocp import OcpParameters, StageFunctions, build_stage_functions, input_bound, state_bounds
 from swarm.mission import ControllerSpec
@@ -308,28 +309,6 @@ class StageWiseLayout:
         return np.vstack([blocks[1:], blocks[-1:]]).ravel()
 
 
-class InPlaceCall:
-    """A CasADi function evaluated on numpy arrays in place (``Function.buffer``): each input and
-    output is one flat array of its nonzeros in ``io``, allocated once; a call converts nothing."""
-
-    def __init__(self, function: ca.Function) -> None:
-        self.function = function
-        self._buffer, self._trigger = function.buffer()
-        self.io: dict[str, np.ndarray] = {}
-        for i, name in enumerate(function.name_in()):
-            self.io[name] = np.zeros(function.nnz_in(i))
-            self._buffer.set_arg(i, memoryview(self.io[name]))
-        for i, name in enumerate(function.name_out()):
-            self.io[name] = np.zeros(function.nnz_out(i))
-            self._buffer.set_res(i, memoryview(self.io[name]))
-
-    def __call__(self) -> None:
-        self._trigger()
-
-    def stats(self) -> dict:
-        return self._buffer.stats()
-
-
 def nonzero_function(function: ca.Function, outputs: Sequence[str]) -> ca.Function:
     """``function`` as an MX function of its inputs' nonzeros (inputs with none left out)."""
     symbols, arguments = [], {}
@@ -391,6 +370,7 @@ class RtiController:
             except CompilationError as error:
                 log.warning("stage functions not compiled (%s); using CasADi's virtual machine", error)
         dims = layout.dims
+        self._stage_derivatives = derivatives
         self._stages = InPlaceCall(derivatives.map(spec.horizon))
         self._stage_in = self._stages.io["stage_in"].reshape(spec.horizon, dims.n_in)
         self._stage_out = self._stages.io["stage_out"].reshape(spec.horizon, dims.n_out)
@@ -755,9 +735,10 @@ class RtiController:
         return f"initial:{status}", int(stats.get("iter_count", -1)), ok
 
     def _build_initial_solver(self) -> ca.Function:
-        """IPOPT on the stage-wise NLP, its stages one mapped function of MX symbols: CasADi then
-        differentiates one stage, not the whole expanded horizon (0.1 s to build, not 1.1–1.5 s,
-        for the same iterations and optimum)."""
+        """IPOPT on the stage-wise NLP: its objective and constraints one mapped stage function
+        of MX symbols (0.1 s to build, where the expanded SX horizon took 1.1–1.5 s), its
+        derivatives the compiled stage derivatives of the iteration's QP
+        (``_initial_solver_derivatives``)."""
         layout, problem = self.layout, self.problem
         n, dims = layout.horizon, layout.dims
         stage = ca.Function(
@@ -776,6 +757,7 @@ class RtiController:
         rows = ca.vec(ca.vertcat(x_next - following, constraints))  # per stage: gap, then the rest
         nlp = {"x": w, "p": ca.vertcat(ca.vec(q), settings), "f": ca.sum2(cost), "g": rows}
         options = {
+            **self._initial_solver_derivatives(),
             "print_time": False,
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
@@ -786,6 +768,83 @@ class RtiController:
             "ipopt.acceptable_iter": 5,
         }
         return ca.nlpsol("rti_initial", "ipopt", nlp, options)
+
+    def _initial_solver_derivatives(self) -> dict[str, ca.Function]:
+        """IPOPT's gradient, constraint Jacobian and Hessian of the Lagrangian, from the same
+        (compiled) stage derivatives as the iteration's QP: one call of the mapped stage function
+        each, instead of CasADi's derivatives of the mapped graph. Measured on the paper
+        mission's three first solves: the Hessian took 11 ms an evaluation that way, 1.1 s of
+        the head's 2.1 s; now the solves take 0.64 / 0.17 / 0.49 s instead of 2.11 / 0.49 /
+        1.43 s, in 96 / 19 / 68 iterations instead of 102 / 19 / 68, at the same optimal cost
+        (AUV3's first plan is the mirror image of the one before: its problem at t = 0 has two
+        optima of equal cost, turning either way).
+
+        With y_k's blocks taken from the stage function, the NLP's derivatives are block
+        diagonal, plus the constant −I of each gap row in ξ_{k+1}. The stage Hessian is that of
+        ℓ + λᵀF + μᵀc; IPOPT's is that of σℓ + λᵀF + μᵀc, so the cost's own Hessian (the stage
+        Hessian at zero multipliers) is added (σ − 1) times."""
+        layout, dims = self.layout, self.layout.dims
+        n, n_y, n_c = layout.horizon, dims.n_y, dims.n_c
+        sl = layout.out
+        mapped = self._stage_derivatives.map(n)
+        w = ca.MX.sym("x", layout.n_w)
+        p = ca.MX.sym("p", n * dims.n_q + N_SETTINGS)
+        sigma = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", layout.n_rows)
+        stages = ca.reshape(w[: n * n_y], n_y, n)
+        following = ca.horzcat(stages[:N_STATE, 1:], w[layout.terminal])
+        q = ca.reshape(p[: n * dims.n_q], dims.n_q, n)
+        settings = ca.repmat(p[n * dims.n_q :], 1, n)
+
+        def stage_out(multipliers: ca.MX) -> ca.MX:
+            return mapped(ca.vertcat(stages, multipliers, q, settings))
+
+        at_rest = stage_out(ca.MX.zeros(N_STATE + n_c, n))
+        # The stage function's blocks are dense; IPOPT gets them on their structural nonzeros
+        # (fewer for its linear solver).
+        problem = self.problem
+        y = ca.vertcat(problem.x, problem.z)
+        jacobian_pattern = ca.jacobian(ca.vertcat(problem.x_next, problem.constraints), y).sparsity()
+        hessian_pattern = ca.triu(stage_hessian(problem)[3]).sparsity()
+        # ∂(gap_k, c_k)/∂w: the stage blocks, then the −I of ξ_{k+1} in the gap rows.
+        blocks = [
+            ca.project(
+                ca.vertcat(
+                    ca.reshape(at_rest[sl[1], k], N_STATE, n_y), ca.reshape(at_rest[sl[5], k], n_c, n_y)
+                ),
+                jacobian_pattern,
+            )
+            for k in range(n)
+        ]
+        stage, entry = np.divmod(np.arange(n * N_STATE), N_STATE)
+        following_cols = (stage + 1) * n_y + entry  # ξ_{k+1}; the last one is ξ_N, at n·n_y
+        minus_identity = ca.DM(
+            ca.Sparsity.triplet(layout.n_rows, layout.n_w, layout.gap_rows.tolist(), following_cols.tolist()),
+            -1.0,
+        )
+        jac_g = ca.horzcat(ca.diagcat(*blocks), ca.MX(layout.n_rows, N_STATE)) + minus_identity
+        g = ca.vec(ca.vertcat(at_rest[sl[0], :] - following, at_rest[sl[4], :]))
+        grad_f = ca.vertcat(ca.vec(at_rest[sl[3], :]), ca.MX.zeros(N_STATE, 1))  # dense: IPOPT's
+        f = ca.sum2(at_rest[sl[2], :])
+        multiplied = stage_out(ca.reshape(lam_g, N_STATE + n_c, n))
+        hessian_blocks = [
+            ca.project(
+                ca.reshape(multiplied[sl[6], k] + (sigma - 1) * at_rest[sl[6], k], n_y, n_y), hessian_pattern
+            )
+            for k in range(n)
+        ]
+        hessian = ca.diagcat(*hessian_blocks, ca.MX(N_STATE, N_STATE))
+        return {
+            "grad_f": ca.Function("rti_grad_f", [w, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
+            "jac_g": ca.Function("rti_jac_g", [w, p], [g, jac_g], ["x", "p"], ["g", "jac_g_x"]),
+            "hess_lag": ca.Function(
+                "rti_hess_lag",
+                [w, p, sigma, lam_g],
+                [hessian],
+                ["x", "p", "lam_f", "lam_g"],
+                ["triu_hess_gamma_x_x"],
+            ),
+        }
 
     # ---- plan bookkeeping --------------------------------------------------------------------
     def _shift(self) -> None:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from agents.inplace import InPlaceCall
 from agents.model import LINEAR_VELOCITY, N_INPUT, N_STATE, VehicleModel, rotation_body_to_ned
 
 BRAKING_TIME_S = 0.5
@@ -97,7 +98,30 @@ class SafetyFilter:
             [xi, tau, current, centre, centre_velocity, radius],
             [h_now, h_next, ca.jacobian(h_next, tau)],
         )
-        self._h_map = self._h.map(max(n_slots, 1))
+        slots = max(n_slots, 1)
+        mapped = self._h.map(slots)
+        xi_in, tau_in = ca.MX.sym("xi", N_STATE), ca.MX.sym("tau", N_INPUT)
+        current_in = ca.MX.sym("current", 3)
+        centres_in = ca.MX.sym("centres", 3, slots)
+        velocities_in = ca.MX.sym("velocities", 3, slots)
+        radii_in = ca.MX.sym("radii", 1, slots)
+        barriers = mapped(
+            ca.repmat(xi_in, 1, slots),
+            ca.repmat(tau_in, 1, slots),
+            ca.repmat(current_in, 1, slots),
+            centres_in,
+            velocities_in,
+            radii_in,
+        )
+        self._barriers = InPlaceCall(
+            ca.Function(
+                "cbf_filter_barriers",
+                [xi_in, tau_in, current_in, centres_in, velocities_in, radii_in],
+                [ca.densify(b) for b in barriers],
+                ["xi", "tau", "current", "centres", "velocities", "radii"],
+                ["h_now", "h_next", "grad"],
+            )
+        )
         h_sym = ca.SX.sym("H", N_INPUT + 1, N_INPUT + 1)
         a_sym = ca.SX.sym("A", max(n_slots, 1), N_INPUT + 1)
         with _stdout_silenced():  # qpOASES prints its licence banner on every instance
@@ -132,17 +156,13 @@ class SafetyFilter:
         if self.n_slots == 0 or not mask.any():
             return FilterResult(tau_nmpc, False, 0.0)
         n = self.n_slots
-        h_now, h_next, grad = self._h_map(
-            np.tile(state.reshape(-1, 1), (1, n)),
-            np.tile(tau_nmpc.reshape(-1, 1), (1, n)),
-            np.tile(current_ned.reshape(-1, 1), (1, n)),
-            centres.T,
-            centre_velocities.T,
-            radii.reshape(1, -1),
-        )
-        h_now = np.asarray(h_now).ravel()
-        h_next = np.asarray(h_next).ravel()
-        grad = np.asarray(grad).reshape(n, N_INPUT) if n > 1 else np.asarray(grad).reshape(1, N_INPUT)
+        io = self._barriers.io
+        io["xi"][:], io["tau"][:], io["current"][:] = state, tau_nmpc, current_ned
+        io["centres"][:], io["velocities"][:] = np.ravel(centres), np.ravel(centre_velocities)
+        io["radii"][:] = radii
+        self._barriers()
+        h_now, h_next = io["h_now"].copy(), io["h_next"].copy()
+        grad = io["grad"].reshape(n, N_INPUT).copy()  # row j: ∂h_next,j/∂τ
         required = (1 - self.decay) * h_now
         violated = mask & (h_next < required)
         if not violated.any():

@@ -3,9 +3,11 @@
 It takes every acoustic transmission (``acoustic/tx/<id>``) and the senders' true positions
 (``truth/<id>``), lets ``link_emulator.channel`` decide for every other agent whether and when it
 arrives, and publishes each agent's deliveries on ``acoustic/rx/<id>`` once per step. In lockstep
-it waits, at step k, for every agent's transmission and true state of step k; in real time it
-works on every tick with what has arrived. A transmission whose payload is not a valid broadcast
-from the agent its key names is dropped and counted.
+it delivers step k as soon as every live agent's transmission and true state of step k are in,
+without waiting for tick k (agents send them the moment they finish step k−1); the ticks then
+only narrow the team and stop the run. In real time it works on every tick with what has
+arrived. A transmission whose payload is not a valid broadcast from the agent its key names is
+dropped and counted.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
     expected_tx: dict[int, set[str]] = {}
     latest_positions: dict[str, np.ndarray] = {}
     tx_times: dict[int, float] = {}
+    step_times: dict[int, float] = {}
+    """Step → its mission time [s], from the true states (lockstep steps start without a tick)."""
     with Node("emulator", EMULATOR_ID, keys, bus) as node:
         node.subscribe(keys.tick)
         node.subscribe(keys.tx())
@@ -69,6 +73,7 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                     tx_times[message.step] = message.t
             elif isinstance(message, wire.Truth) and key == keys.truth(source) and source in agents:
                 truths.setdefault(message.step, {})[source] = np.asarray(message.state)
+                step_times[message.step] = message.t
                 if message.transmitted:
                     expected_tx.setdefault(message.step, set()).add(source)
                 latest_positions[source] = np.asarray(message.state[:3])
@@ -82,47 +87,57 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
         last_step = -1
 
         def complete(step: int) -> bool:
-            # Every live agent's true state, and the transmission of every agent whose state says
-            # it sent one.
-            return active <= set(truths.get(step, {})) and expected_tx.get(step, set()) <= set(
-                transmissions.get(step, {})
+            # Every live agent's true state (at least one), and the transmission of every agent
+            # whose state says it sent one.
+            states = set(truths.get(step, {}))
+            return (
+                bool(states)
+                and active <= states
+                and expected_tx.get(step, set()) <= set(transmissions.get(step, {}))
             )
+
+        def stopping() -> bool:
+            return any(tick.stop for tick in ticks)
 
         try:
             while True:
-                while not ticks:
-                    if not pump(STEP_TIMEOUT_S) and not realtime:
-                        raise Stopped(f"emulator: no tick for {STEP_TIMEOUT_S} s")
-                tick = ticks.pop(0)
-                if tick.stop:
-                    break
-                if tick.step <= last_step:
-                    continue  # a repeated tick (the coordinator re-sends one when it loses a vehicle)
-                last_step = tick.step
-                if not realtime:
-                    while not complete(tick.step):
-                        if not pump(STEP_TIMEOUT_S):
-                            raise Stopped(f"emulator: step {tick.step} never completed")
-                else:
+                if realtime:
+                    while not ticks:
+                        pump(STEP_TIMEOUT_S)
+                    tick = ticks.pop(0)
+                    if tick.stop:
+                        break
+                    if tick.step <= last_step:
+                        continue  # a repeated tick
                     while pump(0.0):
                         pass
-                for step in sorted(s for s in set(transmissions) | set(truths) if s <= tick.step):
+                    step_now, t_now = tick.step, tick.t
+                else:
+                    step_now = last_step + 1
+                    while not stopping() and not complete(step_now):
+                        if not pump(STEP_TIMEOUT_S):
+                            raise Stopped(f"emulator: step {step_now} never completed")
+                    if stopping():
+                        break
+                    ticks.clear()  # in lockstep a tick only narrows the team (done in pump)
+                    t_now = step_times[step_now]
+                last_step = step_now
+                for step in sorted(s for s in set(transmissions) | set(truths) if s <= step_now):
                     step_truths = truths.pop(step, {})
+                    step_times.pop(step, None)
                     expected_tx.pop(step, None)
                     sent = transmissions.pop(step, {})
                     if sent:
                         positions = {**latest_positions, **{a: s[:3] for a, s in step_truths.items()}}
                         ordered = {a: sent[a] for a in agents if a in sent}
                         try:
-                            channel.transmit(tx_times.pop(step, tick.t), ordered, positions)
+                            channel.transmit(tx_times.pop(step, t_now), ordered, positions)
                         except ValueError as exc:  # a step the channel cannot take: drop it, count it
                             node.count_dropped(f"channel refused step: {exc}")
-                due = channel.due(tick.t)
+                due = channel.due(t_now)
                 for receiver in agents:
                     items = tuple(due.get(receiver, []))
-                    node.put(
-                        keys.rx(receiver), wire.Delivery(EMULATOR_ID, tick.step, tick.t, receiver, items)
-                    )
+                    node.put(keys.rx(receiver), wire.Delivery(EMULATOR_ID, step_now, t_now, receiver, items))
         except Stopped as reason:
             print(f"emulator: stopping: {reason}", file=sys.stderr)
         stats = {"links": channel.link_summary(), "dropped": dict(node.dropped)}

@@ -156,8 +156,12 @@ class SolverOptions(Strict):
     """``rti``: QPs per controller step (1 = a real-time iteration)."""
     qp_max_iterations: Annotated[int, Field(ge=1)] = 200
     """``rti``: HPIPM's interior-point iteration cap per QP."""
-    qp_mode: Literal["speed_abs", "speed", "balance", "robust"] = "robust"
-    """``rti``: HPIPM's preset (its own trade of speed against robustness)."""
+    qp_mode: Literal["speed_abs", "speed", "balance", "robust"] = "balance"
+    """``rti``: HPIPM's preset (its own trade of speed against robustness). ``balance`` factorizes
+    by Cholesky and falls back to the slower LQ factorization only where Cholesky fails;
+    ``robust`` always takes LQ. Measured side by side in the bench scenario (optimized BLASFEO):
+    step median 2.9 ms (11 interior-point iterations) against 3.6 ms (9), RMS 1.2053 against
+    1.2044 m, the same single fallback."""
     qp_warm_start: bool = False
     """``rti``: start HPIPM from the previous step's multipliers."""
     hessian_floor: PositiveFloat = 1.0e-4
