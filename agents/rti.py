@@ -342,7 +342,8 @@ class RtiController:
     """``make_step(parameters)``: one real-time iteration of OCP_1/OCP_i (Algorithm 1 with the
     fast path). Same interface and statistics as ``agents.controller.NmpcController``.
 
-    A step is one QP (``solver_options.sqp_iterations``), bounded by HPIPM's iteration cap
+    A step is one QP (``solver_options.sqp_iterations``; ``sqp_iterations_on_change`` where the
+    target jumped or a CBF sphere came on), bounded by HPIPM's iteration cap
     (``qp_max_iterations``), so ``wall_time_caps`` changes nothing here; it is taken for the
     common interface."""
 
@@ -392,6 +393,7 @@ class RtiController:
             self._build_conic(floor)
         self._lam_x = np.zeros(layout.n_w)
         self._initial_solver: ca.Function | None = None
+        self._last_parameters: OcpParameters | None = None
         self._w: np.ndarray | None = None
         self._lam: np.ndarray | None = None
         self.solves = 0
@@ -490,13 +492,16 @@ class RtiController:
         ``solver-fail`` fault), so the step takes the fallback."""
         started = time.perf_counter()
         q = stage_parameters(parameters, self.layout.dims.n_slots)
+        changed, self._last_parameters = self._problem_changed(parameters), parameters
         if self._w is None:
             status, iterations, ok = self._converged_solve(parameters, q)
         elif injected_failure:
             status, iterations, ok = INJECTED_FAILURE, 0, False
         else:
+            options = self.spec.solver_options
+            n_qps = options.sqp_iterations_on_change if changed else options.sqp_iterations
             try:
-                status, iterations, ok = self._iterate(parameters, q)
+                status, iterations, ok = self._iterate(parameters, q, max(n_qps, options.sqp_iterations))
             except (RuntimeError, np.linalg.LinAlgError) as error:
                 # CasADi refuses QP data it finds ill-posed (a NaN bound) by raising; the vehicle
                 # must still get a command, and the next step must start from a sane plan.
@@ -514,15 +519,24 @@ class RtiController:
         self.solve_times_ms.append(step.solve_ms)
         return step
 
-    def _iterate(self, parameters: OcpParameters, q: np.ndarray) -> tuple[str, int, bool]:
-        """The real-time iteration(s) from the shifted previous solution. If its QP fails, once
+    def _problem_changed(self, parameters: OcpParameters) -> bool:
+        """The target jumped against the last step's, shifted by a step, or a sphere came on."""
+        last = self._last_parameters
+        if last is None:
+            return False
+        moved = np.abs(parameters.target[:-1, :3] - last.target[1:, :3]).max()
+        switched_on = (parameters.sphere_active > 0.5) & (last.sphere_active < 0.5)
+        return bool(moved > self.spec.solver_options.target_jump_m or switched_on.any())
+
+    def _iterate(self, parameters: OcpParameters, q: np.ndarray, n_qps: int) -> tuple[str, int, bool]:
+        """``n_qps`` real-time iterations from the shifted previous solution. If a QP fails, once
         more from a fresh linearization point: the previous inputs rolled out from the measured
         state, with zero multipliers (so the Hessian is the cost's, convex); the shifted plan
         would otherwise stay the linearization point and keep failing."""
-        status, iterations, ok, w, lam = self._attempt(parameters, q, self._w, self._lam)
+        status, iterations, ok, w, lam = self._attempt(parameters, q, self._w, self._lam, n_qps)
         if not ok:
             self._w, self._lam = self._fresh_iterate(parameters), np.zeros_like(self._lam)
-            status, retry_iterations, ok, w, lam = self._attempt(parameters, q, self._w, self._lam)
+            status, retry_iterations, ok, w, lam = self._attempt(parameters, q, self._w, self._lam, n_qps)
             iterations += retry_iterations
             self.resets += 1
         if ok:
@@ -530,12 +544,12 @@ class RtiController:
         return status, iterations, ok
 
     def _attempt(
-        self, parameters: OcpParameters, q: np.ndarray, w: np.ndarray, lam: np.ndarray
+        self, parameters: OcpParameters, q: np.ndarray, w: np.ndarray, lam: np.ndarray, n_qps: int
     ) -> tuple[str, int, bool, np.ndarray, np.ndarray]:
         status, iterations = "no_iteration", 0
         w, lam = w.copy(), lam.copy()
         w[:N_STATE] = parameters.state  # linearize at the measured ξ_0: the QP takes no step there
-        for _ in range(self.spec.solver_options.sqp_iterations):
+        for _ in range(n_qps):
             self._fill_qp(w, lam, parameters, q)
             if self.spec.solver_options.qp_warm_start:  # CasADi's interface only (validated)
                 self._qp_io["lam_a0"][:] = lam

@@ -154,6 +154,15 @@ class SolverOptions(Strict):
     """Cap of the solve at t = 0, before the mission clock starts (cold start)."""
     sqp_iterations: Annotated[int, Field(ge=1, le=20)] = 1
     """``rti``: QPs per controller step (1 = a real-time iteration)."""
+    sqp_iterations_on_change: Annotated[int, Field(ge=1, le=20)] = 3
+    """``rti``: QPs in a step where the problem changed under the plan: the target moved by more
+    than ``target_jump_m`` against the last step's (a formation switch), or a CBF sphere came
+    on. The shifted plan is then a poor linearization point, and one QP from it a poor step.
+    Measured in the bench scenario: tracking RMS 1.2053 → 1.1900 m (1 → 3 QPs at such steps;
+    4: 1.1879, 5: 1.1890), p99 step 5.0 → 9.3 ms, the median unchanged."""
+    target_jump_m: PositiveFloat = 0.5
+    """``rti``: how far [m] the target's position may move against the last step's shifted
+    target before the step counts as a change (``sqp_iterations_on_change``)."""
     qp_max_iterations: Annotated[int, Field(ge=1)] = 200
     """``rti``: HPIPM's interior-point iteration cap per QP."""
     qp_mode: Literal["speed_abs", "speed", "balance", "robust"] = "balance"
