@@ -81,9 +81,16 @@ def new_run_id() -> str:
     return uuid.uuid4().hex[:12]
 
 
+CHILD_ENVIRONMENT = {"PYTHONUNBUFFERED": "1"}
+SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+"""Given to every child unless the user's environment sets them: a run is already one process
+per role, and BLAS threads in each of them only contend for the same cores (measured on the paper
+mission, 2 cores: 1.5 s less CPU in a run of about 25 s)."""
+
+
 def _spawn(argv: list[str], log_path: Path) -> subprocess.Popen:
     log = open(log_path, "wb")  # noqa: SIM115 - handed to the child, closed when it ends
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env = {**SINGLE_THREADED_BLAS, **os.environ, **CHILD_ENVIRONMENT}
     return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
 
