@@ -789,7 +789,7 @@ class RtiController:
         each, instead of CasADi's derivatives of the mapped graph. Measured on the paper
         mission's three first solves: the Hessian took 11 ms an evaluation that way, 1.1 s of
         the head's 2.1 s; now the solves take 0.64 / 0.17 / 0.49 s instead of 2.11 / 0.49 /
-        1.43 s, in 96 / 19 / 68 iterations instead of 102 / 19 / 68, at the same optimal cost
+        1.43 s, in 96 / 19 / 68 iterations instead of 102 / 19 / 68, at the same optimal cost (within 3e-9)
         (AUV3's first plan is the mirror image of the one before: its problem at t = 0 has two
         optima of equal cost, turning either way).
 

@@ -136,6 +136,56 @@ def test_iterated_qp_steps_reach_baseline_optimum(model: VehicleModel, name: str
     assert np.abs(step.planned_inputs[0] - reference[0]).max() < 0.05
 
 
+def test_first_solve_derivatives_equal_casadis_own(model: VehicleModel) -> None:
+    """IPOPT's gradient, constraint Jacobian and Hessian of the Lagrangian for the first solve
+    come from the compiled stage derivatives; at an arbitrary point, multipliers and objective
+    factor (zero included) they equal the ones CasADi derives from the same NLP itself."""
+    controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+    parameters = INSTANCES["obstacle ahead"]()
+    controller.make_step(parameters)
+    ours = controller._initial_solver_derivatives()
+    controller._initial_solver_derivatives = dict  # CasADi's own derivatives, for reference
+    reference = controller._build_initial_solver()
+    rng = np.random.default_rng(4)
+    w = controller._w + 0.01 * rng.standard_normal(controller.layout.n_w)
+    lam = controller._lam + 0.1 * rng.standard_normal(controller.layout.n_rows)
+    p = np.concatenate([stage_parameters(parameters, N_SLOTS).ravel(), controller.settings])
+
+    def dense(values: object) -> np.ndarray:
+        return np.array(ca.DM(values))
+
+    for name, theirs in (("grad_f", "nlp_grad_f"), ("jac_g", "nlp_jac_g")):
+        for mine, expected in zip(ours[name](w, p), reference.get_function(theirs)(w, p), strict=True):
+            expected = dense(expected)
+            np.testing.assert_allclose(dense(mine), expected, atol=1e-9 * max(1.0, np.abs(expected).max()))
+    for sigma in (1.0, 0.3, 0.0):
+        expected = dense(reference.get_function("nlp_hess_l")(w, p, sigma, lam))
+        mine = dense(ours["hess_lag"](w, p, sigma, lam))
+        np.testing.assert_allclose(mine, expected, atol=1e-9 * max(1.0, np.abs(expected).max()))
+
+
+def test_more_qps_where_the_problem_changed_under_the_plan(model: VehicleModel, monkeypatch) -> None:
+    """One QP a step while the target moves on as planned; ``sqp_iterations_on_change`` QPs where
+    it jumps (a formation switch) and where a CBF sphere comes on."""
+    controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+    solved = []
+    solve_qp = controller._solve_qp
+    monkeypatch.setattr(controller, "_solve_qp", lambda: solved.append(1) or solve_qp())
+    state = rest(-1.0, 0.5, 2.5)
+    controller.make_step(instance(0.0, state))  # the converged first solve: no QP
+    qps = []
+    for t0, lateral_m, obstacle in ((0.1, 0.0, None), (0.2, 2.0, None), (0.3, 2.0, (3.0, 2.5, 2.5))):
+        parameters = instance(t0, state, obstacle=obstacle)
+        parameters.target[:, 1] += lateral_m
+        before = len(solved)
+        step = controller.make_step(parameters)
+        assert not step.fallback, step.status
+        qps.append(len(solved) - before)
+    on_change = controller.spec.solver_options.sqp_iterations_on_change
+    assert on_change > 1
+    assert qps == [1, on_change, on_change]
+
+
 def solve_one_qp(model: VehicleModel, name: str, **options: object) -> tuple[RtiController, tuple]:
     """One QP of instance ``name``, built at the converged plan of the instance from a state
     0.3 m away and solved at tight tolerances: the controller and ``_solve_qp``'s result."""
