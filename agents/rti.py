@@ -278,6 +278,12 @@ class StageWiseLayout:
         offsets = np.concatenate([[0], np.cumsum(sizes)])
         self.out = [slice(int(offsets[i]), int(offsets[i + 1])) for i in range(len(sizes))]
 
+    def stage_columns(self, w: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """Symbolic w as two (·, N) matrices: column k is y_k = [ξ_k, z_k], and ξ_{k+1}."""
+        n, n_y = self.horizon, self.dims.n_y
+        stages = ca.reshape(w[: n * n_y], n_y, n)
+        return stages, ca.horzcat(stages[:N_STATE, 1:], w[self.terminal])
+
     def stages(self, w: np.ndarray) -> np.ndarray:
         """View of the stage blocks, shape (N, n_y)."""
         return w[: self.horizon * self.dims.n_y].reshape(self.horizon, self.dims.n_y)
@@ -499,9 +505,11 @@ class RtiController:
             status, iterations, ok = INJECTED_FAILURE, 0, False
         else:
             options = self.spec.solver_options
-            n_qps = options.sqp_iterations_on_change if changed else options.sqp_iterations
+            n_qps = options.sqp_iterations
+            if changed:
+                n_qps = max(n_qps, options.sqp_iterations_on_change)
             try:
-                status, iterations, ok = self._iterate(parameters, q, max(n_qps, options.sqp_iterations))
+                status, iterations, ok = self._iterate(parameters, q, n_qps)
             except (RuntimeError, np.linalg.LinAlgError) as error:
                 # CasADi refuses QP data it finds ill-posed (a NaN bound) by raising; the vehicle
                 # must still get a command, and the next step must start from a sane plan.
@@ -763,8 +771,7 @@ class RtiController:
         w = ca.MX.sym("w", layout.n_w)
         q = ca.MX.sym("q", dims.n_q, n)
         settings = ca.MX.sym("settings", N_SETTINGS)
-        stages = ca.reshape(w[: n * dims.n_y], dims.n_y, n)  # column k: y_k = [ξ_k, z_k]
-        following = ca.horzcat(stages[:N_STATE, 1:], w[layout.terminal])  # ξ_{k+1}
+        stages, following = layout.stage_columns(w)
         cost, x_next, constraints = stage.map(n)(
             stages[:N_STATE, :], stages[N_STATE:, :], q, ca.repmat(settings, 1, n)
         )
@@ -786,12 +793,9 @@ class RtiController:
     def _initial_solver_derivatives(self) -> dict[str, ca.Function]:
         """IPOPT's gradient, constraint Jacobian and Hessian of the Lagrangian, from the same
         (compiled) stage derivatives as the iteration's QP: one call of the mapped stage function
-        each, instead of CasADi's derivatives of the mapped graph. Measured on the paper
-        mission's three first solves: the Hessian took 11 ms an evaluation that way, 1.1 s of
-        the head's 2.1 s; now the solves take 0.64 / 0.17 / 0.49 s instead of 2.11 / 0.49 /
-        1.43 s, in 96 / 19 / 68 iterations instead of 102 / 19 / 68, at the same optimal cost (within 3e-9)
-        (AUV3's first plan is the mirror image of the one before: its problem at t = 0 has two
-        optima of equal cost, turning either way).
+        each, instead of CasADi's derivatives of the mapped graph, whose Hessian took 11 ms an
+        evaluation (1.1 s of the head's 2.1 s first solve in the paper mission; 0.64 s now, at
+        the same optimal cost; figures in the README's Solver speed section).
 
         With y_k's blocks taken from the stage function, the NLP's derivatives are block
         diagonal, plus the constant −I of each gap row in ξ_{k+1}. The stage Hessian is that of
@@ -805,8 +809,7 @@ class RtiController:
         p = ca.MX.sym("p", n * dims.n_q + N_SETTINGS)
         sigma = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", layout.n_rows)
-        stages = ca.reshape(w[: n * n_y], n_y, n)
-        following = ca.horzcat(stages[:N_STATE, 1:], w[layout.terminal])
+        stages, following = layout.stage_columns(w)
         q = ca.reshape(p[: n * dims.n_q], dims.n_q, n)
         settings = ca.repmat(p[n * dims.n_q :], 1, n)
 

@@ -93,13 +93,13 @@ class SafetyFilter:
         xi_next = step(xi, tau, current)
         h_now = barrier(xi, centre)
         h_next = barrier(xi_next, centre + centre_velocity * dt)
-        self._h = ca.Function(
+        one_barrier = ca.Function(
             "cbf_filter_barrier",
             [xi, tau, current, centre, centre_velocity, radius],
             [h_now, h_next, ca.jacobian(h_next, tau)],
         )
         slots = max(n_slots, 1)
-        mapped = self._h.map(slots)
+        mapped = one_barrier.map(slots)
         xi_in, tau_in = ca.MX.sym("xi", N_STATE), ca.MX.sym("tau", N_INPUT)
         current_in = ca.MX.sym("current", 3)
         centres_in = ca.MX.sym("centres", 3, slots)
@@ -123,7 +123,7 @@ class SafetyFilter:
             )
         )
         h_sym = ca.SX.sym("H", N_INPUT + 1, N_INPUT + 1)
-        a_sym = ca.SX.sym("A", max(n_slots, 1), N_INPUT + 1)
+        a_sym = ca.SX.sym("A", slots, N_INPUT + 1)
         with _stdout_silenced():  # qpOASES prints its licence banner on every instance
             self._qp = ca.conic(
                 "cbf_filter_qp",
