@@ -6,12 +6,16 @@ import contextlib
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from swarm.mission import Mission, MissionError, load_mission
+
+if TYPE_CHECKING:
+    from swarm.plots import PlotWorkers
 
 app = typer.Typer(
     add_completion=False,
@@ -20,6 +24,10 @@ app = typer.Typer(
 )
 console = Console(stderr=True)
 
+
+PROGRESS_REFRESH_HZ = 2.0
+"""How often the progress bar redraws: rich's default (10 Hz) cost the launcher about 1 s of CPU in a
+paper run, taken from the vehicles on a 2-core machine."""
 
 SetOption = typer.Option(
     None,
@@ -63,6 +71,7 @@ def mission_progress(label: str, total_steps: int, dt: float) -> Iterator[Callab
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         console=console,
+        refresh_per_second=PROGRESS_REFRESH_HZ,
     ) as bar:
         task = bar.add_task(label, total=total_steps, sim_t=0.0, duration=total_steps * dt, rtf=0.0)
 
@@ -73,18 +82,36 @@ def mission_progress(label: str, total_steps: int, dt: float) -> Iterator[Callab
 
 
 def _finish_run(
-    out: Path, extra: dict | None = None, plots: bool = True, written: tuple | None = None
+    out: Path,
+    extra: dict | None = None,
+    plots: bool = True,
+    written: tuple | None = None,
+    plot_workers: PlotWorkers | None = None,
 ) -> dict:
+    """summary.json (unless ``written`` already holds the run and its summary), the plots (in
+    ``plot_workers`` when given, else here), and the summary table."""
     from swarm.plots import make_plots
     from swarm.results import print_summary_table
 
     run, summary = written if written is not None else _write_run_summary(out, extra)
     if plots:
-        for path in make_plots(run, out):
+        paths = plot_workers.draw(run, out) if plot_workers is not None else make_plots(run, out)
+        for path in paths:
             console.print(f"plot: {path}")
     print_summary_table(summary)
     console.print(f"results in {out}/ (timeseries/*.csv, summary.json, *.png)")
     return summary
+
+
+@contextlib.contextmanager
+def _plot_workers(plots: bool) -> Iterator[PlotWorkers | None]:
+    if not plots:
+        yield None
+        return
+    from swarm.plots import PlotWorkers
+
+    with PlotWorkers() as workers:
+        yield workers
 
 
 @app.command()
@@ -455,55 +482,57 @@ def run(
             raise typer.Exit(code=2) from None
     router = router or mission.network.router
     dt = mission.timing.control_dt_s
-    with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
-        written: list[tuple] = []
+    # The plot workers start now, to import matplotlib while the run goes (swarm.plots).
+    with _plot_workers(plots) as plot_workers:
+        with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
+            written: list[tuple] = []
 
-        def finalize(outcome) -> None:  # noqa: ANN001 - swarm.run.RunOutcome
-            # Before the recorder ends: it attaches this summary.json to run.mcap. The recorder's
-            # own exit code cannot be in it (see swarm.run).
-            emulator_stats = outcome.stats.get("emulator/emulator", {})
-            extra = {
-                "wall_s": outcome.wall_s,
-                "mode": "realtime" if realtime else "lockstep",
-                "processes": outcome.processes,
-                "exit_codes": outcome.exit_codes,
-                "links": emulator_stats.get("links", {}),
-                "process_stats": outcome.stats,
-            }
-            extra["lost_agents"] = outcome.stats.get("coordinator/coordinator", {}).get("lost", [])
+            def finalize(outcome) -> None:  # noqa: ANN001 - swarm.run.RunOutcome
+                # Before the recorder ends: it attaches this summary.json to run.mcap. The recorder's
+                # own exit code cannot be in it (see swarm.run).
+                emulator_stats = outcome.stats.get("emulator/emulator", {})
+                extra = {
+                    "wall_s": outcome.wall_s,
+                    "mode": "realtime" if realtime else "lockstep",
+                    "processes": outcome.processes,
+                    "exit_codes": outcome.exit_codes,
+                    "links": emulator_stats.get("links", {}),
+                    "process_stats": outcome.stats,
+                }
+                extra["lost_agents"] = outcome.stats.get("coordinator/coordinator", {}).get("lost", [])
 
-            def faults_seen(run) -> dict:  # noqa: ANN001 - swarm.results.Run
-                return {"faults": fault_report(mission, outcome.stats, outcome.fault_log, run.agents)}
+                def faults_seen(run) -> dict:  # noqa: ANN001 - swarm.results.Run
+                    return {"faults": fault_report(mission, outcome.stats, outcome.fault_log, run.agents)}
 
-            written.append(_write_run_summary(out, extra, faults_seen))
+                written.append(_write_run_summary(out, extra, faults_seen))
 
-        outcome = run_swarm(
-            mission,
-            mission_file,
-            out,
-            realtime=realtime,
-            router=router,
-            progress=progress,
-            record=not no_record,
-            finalize=finalize,
-            run_id=run_id,
-        )
-    console.print(
-        f"ran {max(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
-    )
-    failed = {
-        name: code
-        for name, code in outcome.exit_codes.items()
-        if code not in (0, None) and name not in outcome.killed
-    }
-    _finish_run(out, plots=plots, written=written[0] if written else None)
-    if not no_record:
-        console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
-    if failed or outcome.live_steps < mission.n_steps:
+            outcome = run_swarm(
+                mission,
+                mission_file,
+                out,
+                realtime=realtime,
+                router=router,
+                progress=progress,
+                record=not no_record,
+                finalize=finalize,
+                run_id=run_id,
+            )
         console.print(
-            f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {failed}"
+            f"ran {max(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
         )
-        raise typer.Exit(code=1)
+        failed = {
+            name: code
+            for name, code in outcome.exit_codes.items()
+            if code not in (0, None) and name not in outcome.killed
+        }
+        _finish_run(out, plots=plots, written=written[0] if written else None, plot_workers=plot_workers)
+        if not no_record:
+            console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
+        if failed or outcome.live_steps < mission.n_steps:
+            console.print(
+                f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {failed}"
+            )
+            raise typer.Exit(code=1)
 
 
 def main() -> None:  # pragma: no cover - console entry point

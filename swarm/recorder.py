@@ -26,7 +26,8 @@ The file is written as the run goes: chunks of ``CHUNK_BYTES`` (zstd), the file 
 OS twice a second. SIGTERM or the coordinator's stop tick end it properly (``finish()``: summary
 section, indexes, footer). A recorder killed outright leaves a file without a summary section:
 every chunk completed before the kill is readable by a streaming reader (``swarm replay`` does
-so and says the recording is truncated), only the chunk being filled is lost.
+so and says the recording is truncated), only the chunk being filled (and the last ``BATCH_S``
+of samples, still queued) is lost.
 """
 
 from __future__ import annotations
@@ -748,6 +749,10 @@ class McapRecording:
 
 
 RECORDER_NICENESS = 10
+BATCH_S = 0.05
+"""The recorder takes what has arrived, then sleeps this long: it wakes 20 times a second instead
+of once per message (some 16 a control step), which on a 2-core machine is CPU the vehicles get
+back (paper mission: about 0.5 s of the recorder's 4-5 s). Samples wait in its queue meanwhile."""
 
 
 def _yield_cpu() -> None:
@@ -801,9 +806,12 @@ def run_recorder(
             while not node.stopping:
                 try:
                     take(samples.get(timeout=0.1))
+                    while True:
+                        take(samples.get_nowait())
                 except queue.Empty:
                     pass
                 recording.flush(FLUSH_EVERY_S)
+                time.sleep(BATCH_S)
                 if summary_done:
                     reason = "summary received"
                     break

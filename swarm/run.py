@@ -167,11 +167,17 @@ def run_swarm(
     faults = ProcessFaults(mission, children)
 
     def drain(writer: TimeSeriesWriter, timeout_s: float) -> None:
-        nonlocal dropped
+        """Take what has arrived (waiting up to ``timeout_s`` for the first message): the loop
+        around it then checks the children once per batch, not once per message."""
         try:
-            key, payload = inbox.get(timeout=timeout_s)
+            take(writer, *inbox.get(timeout=timeout_s))
+            while True:
+                take(writer, *inbox.get_nowait())
         except queue.Empty:
             return
+
+    def take(writer: TimeSeriesWriter, key: str, payload: bytes) -> None:
+        nonlocal dropped
         try:
             message = wire.decode(payload)
         except wire.WireError:

@@ -27,7 +27,7 @@ import pytest
 import yaml
 
 from swarm.mission import mission_from_dict
-from swarm.plots import make_plots
+from swarm.plots import FIGURES, SLOWEST_FIRST, PlotWorkers, make_plots
 from swarm.results import (
     AGENT_COLUMNS,
     STRING_COLUMNS,
@@ -375,3 +375,23 @@ def test_make_plots_writes_the_pngs(tiny_run: Path) -> None:
     for path in paths:
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert path.stat().st_size > 10_000
+
+
+def test_plot_workers_draw_the_same_figures_and_stand_in_for_dead_workers(
+    tiny_run: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """``swarm run`` draws in worker processes: the same files as ``make_plots``, in its order; with
+    the workers gone (killed), the figures are drawn in the caller and nothing is missing."""
+    assert sorted(SLOWEST_FIRST) == sorted(FIGURES)
+    run = load_run(tiny_run)
+    with PlotWorkers() as workers:
+        drawn = workers.draw(run, tiny_run / "workers")
+        assert [p.name for p in drawn] == list(FIGURES)
+        assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in drawn)
+        for worker in workers._workers:
+            worker.kill()
+            worker.join()
+        again = workers.draw(run, tiny_run / "after_kill")
+    assert [p.name for p in again] == list(FIGURES)
+    assert all(p.stat().st_size > 10_000 for p in again)
+    assert "did not draw" in capfd.readouterr().err
