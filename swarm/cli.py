@@ -15,7 +15,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from swarm.mission import Mission, MissionError, load_mission
 
 if TYPE_CHECKING:
-    from swarm.plots import PlotWorkers
+    from swarm.plot_workers import PlotWorkers
 
 app = typer.Typer(
     add_completion=False,
@@ -108,7 +108,7 @@ def _plot_workers(plots: bool) -> Iterator[PlotWorkers | None]:
     if not plots:
         yield None
         return
-    from swarm.plots import PlotWorkers
+    from swarm.plot_workers import PlotWorkers
 
     with PlotWorkers() as workers:
         yield workers

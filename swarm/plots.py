@@ -9,11 +9,6 @@ figure state.
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-import queue
-import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -298,8 +293,6 @@ SLOWEST_FIRST = (
 )
 """The order the workers take the figures in (paper mission, measured: 0.43, 0.34, 0.31, 0.21,
 0.19 s), so that two workers end at about the same time."""
-PLOT_WORKERS = 2
-WORKER_NICENESS = 10
 
 
 def draw_figure(name: str, run: Run, out_dir: Path) -> Path:
@@ -317,85 +310,3 @@ def make_plots(run: Run, out_dir: Path) -> list[Path]:
     geometry = team_geometry(run)
     colours = _colours(list(run.agents))
     return [draw(run, geometry, colours, out_dir / name) for name, draw in FIGURES.items()]
-
-
-PLOT_TIMEOUT_S = 300.0
-"""How long ``PlotWorkers.draw`` waits for a figure before it draws what is missing itself."""
-
-
-def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
-    """A plot worker: draw figures as asked (``(name, run, out_dir)``), until told ``None``."""
-    while (task := tasks.get()) is not None:
-        name, run, out_dir = task
-        try:
-            results.put((name, draw_figure(name, run, out_dir), None))
-        except Exception as exc:  # reported to the launcher, which draws it again itself
-            results.put((name, None, f"{type(exc).__name__}: {exc}"))
-
-
-class PlotWorkers:
-    """Processes that draw a run's figures side by side at its end (``draw``). Start them when the
-    run starts: each imports matplotlib meanwhile (0.6 s), at a low CPU priority (it must not take
-    time from the vehicles), and the end of the run then waits for the slowest worker's share of
-    the figures instead of the import and every figure in turn (paper mission: about 0.9 s
-    against 2.7 s). Fresh interpreters (spawn, never fork: the launcher holds a Zenoh session).
-    A figure a worker fails to draw, or does not draw in ``PLOT_TIMEOUT_S``, is drawn here
-    instead: nothing is lost, and a figure that cannot be drawn fails as it would here."""
-
-    def __init__(self, workers: int = PLOT_WORKERS) -> None:
-        context = multiprocessing.get_context("spawn")
-        self._tasks: multiprocessing.Queue = context.Queue()
-        self._results: multiprocessing.Queue = context.Queue()
-        self._workers = [
-            context.Process(target=_serve, args=(self._tasks, self._results), daemon=True)
-            for _ in range(workers)
-        ]
-        for worker in self._workers:
-            worker.start()
-            try:  # from here, before the worker has imported anything much
-                os.setpriority(os.PRIO_PROCESS, worker.pid, WORKER_NICENESS)
-            except (AttributeError, OSError):  # no priorities here, or not allowed: run as is
-                pass
-
-    def __enter__(self) -> PlotWorkers:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def draw(self, run: Run, out_dir: Path) -> list[Path]:
-        """Every figure of ``run`` into ``out_dir``; the PNG paths in ``FIGURES`` order."""
-        for name in SLOWEST_FIRST:
-            self._tasks.put((name, run, Path(out_dir)))
-        drawn: dict[str, Path] = {}
-        deadline = time.monotonic() + PLOT_TIMEOUT_S
-        while len(drawn) < len(FIGURES) and time.monotonic() < deadline:
-            try:
-                name, path, error = self._results.get(timeout=0.5)
-            except queue.Empty:
-                if not any(worker.is_alive() for worker in self._workers):
-                    break
-                continue
-            if error is not None:
-                print(f"plots: a worker could not draw {name} ({error}); drawing it here", file=sys.stderr)
-                path = draw_figure(name, run, out_dir)
-            drawn[name] = path
-        missing = [name for name in FIGURES if name not in drawn]
-        if missing:
-            print(f"plots: the workers did not draw {missing}; drawing them here", file=sys.stderr)
-            drawn.update({name: draw_figure(name, run, out_dir) for name in missing})
-        return [drawn[name] for name in FIGURES]
-
-    def close(self) -> None:
-        """Stop the workers (by their pids, when they do not end on their own)."""
-        for _ in self._workers:
-            self._tasks.put(None)
-        for worker in self._workers:
-            worker.join(timeout=5.0)
-            if worker.is_alive():
-                worker.kill()
-                worker.join()
-        # Tasks that no worker took (the workers died) must not hold this process at its exit.
-        self._tasks.cancel_join_thread()
-        self._tasks.close()
-        self._results.close()

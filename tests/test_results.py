@@ -27,7 +27,8 @@ import pytest
 import yaml
 
 from swarm.mission import mission_from_dict
-from swarm.plots import FIGURES, SLOWEST_FIRST, PlotWorkers, make_plots
+from swarm.plot_workers import PlotWorkers
+from swarm.plots import FIGURES, SLOWEST_FIRST, make_plots
 from swarm.results import (
     AGENT_COLUMNS,
     STRING_COLUMNS,

@@ -1,0 +1,137 @@
+"""Worker processes that draw a run's figures (``swarm.plots``) side by side at the end of a run.
+
+``swarm run`` starts them with the run: each imports matplotlib (about 0.6 s, with ``swarm.plots``)
+while the run goes, at a low CPU priority so as not to take time from the vehicles, and the end of
+the run then waits for the slowest worker's share of the figures instead of the import and every
+figure in turn (paper mission: about 1.0 s against 1.8 s). This module does not import
+matplotlib itself: the launcher needs it only if the workers fail. Workers are fresh interpreters
+(spawn, never fork: the launcher holds a Zenoh session). A figure a worker fails to draw, or does
+not draw within ``PLOT_TIMEOUT_S``, is drawn in the caller instead, so nothing is lost, and a
+figure that cannot be drawn at all fails as it would there.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import queue
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from swarm.results import Run
+
+PLOT_WORKERS = 2
+WORKER_NICENESS = 10
+PLOT_TIMEOUT_S = 300.0
+"""How long ``PlotWorkers.draw`` waits for the workers before it draws what is missing itself."""
+READY = "ready"
+
+
+def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
+    """A plot worker: import the figures, say which there are, then draw them as asked
+    (``(name, run, out_dir)``) until told ``None``."""
+    from swarm import plots  # the import the worker is started early for
+
+    results.put((READY, list(plots.FIGURES), list(plots.SLOWEST_FIRST)))
+    while (task := tasks.get()) is not None:
+        name, run, out_dir = task
+        try:
+            results.put((name, plots.draw_figure(name, run, out_dir), None))
+        except Exception as exc:  # reported to the caller, which draws it again itself
+            results.put((name, None, f"{type(exc).__name__}: {exc}"))
+
+
+class PlotWorkers:
+    """``PLOT_WORKERS`` processes that draw a run's figures when asked (``draw``)."""
+
+    def __init__(self, workers: int = PLOT_WORKERS) -> None:
+        context = multiprocessing.get_context("spawn")
+        self._tasks: multiprocessing.Queue = context.Queue()
+        self._results: multiprocessing.Queue = context.Queue()
+        self._figures: list[str] | None = None
+        """Every figure's file name in ``swarm.plots.FIGURES`` order, once a worker is ready."""
+        self._slowest_first: list[str] = []
+        self._workers = [
+            context.Process(target=_serve, args=(self._tasks, self._results), daemon=True)
+            for _ in range(workers)
+        ]
+        for worker in self._workers:
+            worker.start()
+            try:  # at once, before the worker has imported much
+                os.setpriority(os.PRIO_PROCESS, worker.pid, WORKER_NICENESS)
+            except (AttributeError, OSError):  # no priorities here, or not allowed: run as is
+                pass
+
+    def __enter__(self) -> PlotWorkers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _next_result(self, deadline: float) -> tuple | None:
+        """The next message from a worker; None once the deadline passed or every worker is gone."""
+        while time.monotonic() < deadline:
+            try:
+                return self._results.get(timeout=0.5)
+            except queue.Empty:
+                if not any(worker.is_alive() for worker in self._workers):
+                    return None
+        return None
+
+    def draw(self, run: Run, out_dir: Path) -> list[Path]:
+        """Every figure of ``run`` into ``out_dir``; the PNG paths in ``swarm.plots.FIGURES`` order."""
+        out_dir = Path(out_dir)
+        deadline = time.monotonic() + PLOT_TIMEOUT_S
+        while self._figures is None:
+            message = self._next_result(deadline)
+            if message is None:
+                print("plots: no plot worker started; drawing here", file=sys.stderr)
+                from swarm.plots import make_plots
+
+                return make_plots(run, out_dir)
+            if message[0] == READY:
+                _, self._figures, self._slowest_first = message
+        for name in self._slowest_first:
+            self._tasks.put((name, run, out_dir))
+        drawn: dict[str, Path] = {}
+        while len(drawn) < len(self._figures):
+            message = self._next_result(deadline)
+            if message is None:
+                break
+            name, path, error = message
+            if name == READY:
+                continue
+            if error is not None:
+                print(f"plots: a worker could not draw {name} ({error}); drawing it here", file=sys.stderr)
+                path = _draw_here(name, run, out_dir)
+            drawn[name] = path
+        missing = [name for name in self._figures if name not in drawn]
+        if missing:
+            print(f"plots: the workers did not draw {missing}; drawing them here", file=sys.stderr)
+            drawn.update({name: _draw_here(name, run, out_dir) for name in missing})
+        return [drawn[name] for name in self._figures]
+
+    def close(self) -> None:
+        """Stop the workers by their pids (SIGTERM: they are idle, or their work is no longer
+        wanted), and wait for them."""
+        for worker in self._workers:
+            if worker.is_alive():
+                worker.terminate()
+        for worker in self._workers:
+            worker.join(timeout=5.0)
+            if worker.is_alive():
+                worker.kill()
+                worker.join()
+        # Tasks that no worker took (the workers died) must not hold this process at its exit.
+        self._tasks.cancel_join_thread()
+        self._tasks.close()
+        self._results.close()
+
+
+def _draw_here(name: str, run: Run, out_dir: Path) -> Path:
+    from swarm.plots import draw_figure
+
+    return draw_figure(name, run, out_dir)
