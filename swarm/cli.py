@@ -26,8 +26,8 @@ console = Console(stderr=True)
 
 
 PROGRESS_REFRESH_HZ = 2.0
-"""How often the progress bar redraws: rich's default (10 Hz) cost the launcher about 1 s of CPU in a
-paper run, taken from the vehicles on a 2-core machine."""
+"""How often the progress bar redraws (rich's default is 10 Hz): enough to read, and the launcher
+shares the machine's cores with the vehicles."""
 
 SetOption = typer.Option(
     None,
@@ -482,7 +482,7 @@ def run(
             raise typer.Exit(code=2) from None
     router = router or mission.network.router
     dt = mission.timing.control_dt_s
-    # The plot workers start now, to import matplotlib while the run goes (swarm.plots).
+    # The plot workers start now, to import matplotlib while the run goes (swarm.plot_workers).
     with _plot_workers(plots) as plot_workers:
         with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
             written: list[tuple] = []
