@@ -90,12 +90,16 @@ def _finish_run(
 ) -> dict:
     """summary.json (unless ``written`` already holds the run and its summary), the plots (in
     ``plot_workers`` when given, else here), and the summary table."""
-    from swarm.plots import make_plots
     from swarm.results import print_summary_table
 
     run, summary = written if written is not None else _write_run_summary(out, extra)
     if plots:
-        paths = plot_workers.draw(run, out) if plot_workers is not None else make_plots(run, out)
+        if plot_workers is not None:
+            paths = plot_workers.draw(run, out)
+        else:
+            from swarm.plots import make_plots  # matplotlib: only where this process draws
+
+            paths = make_plots(run, out)
         for path in paths:
             console.print(f"plot: {path}")
     print_summary_table(summary)

@@ -20,6 +20,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from swarm.results import TeamGeometry, team_geometry
+
 if TYPE_CHECKING:
     from swarm.results import Run
 
@@ -32,14 +34,14 @@ READY = "ready"
 
 def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
     """A plot worker: import the figures, say which there are, then draw them as asked
-    (``(name, run, out_dir)``) until told ``None``."""
+    (``(name, run, out_dir, geometry)``) until told ``None``."""
     from swarm import plots  # the import the worker is started early for
 
     results.put((READY, list(plots.FIGURES), list(plots.SLOWEST_FIRST)))
     while (task := tasks.get()) is not None:
-        name, run, out_dir = task
+        name, run, out_dir, geometry = task
         try:
-            results.put((name, plots.draw_figure(name, run, out_dir), None))
+            results.put((name, plots.draw_figure(name, run, out_dir, geometry), None))
         except Exception as exc:  # reported to the caller, which draws it again itself
             results.put((name, None, f"{type(exc).__name__}: {exc}"))
 
@@ -84,6 +86,7 @@ class PlotWorkers:
     def draw(self, run: Run, out_dir: Path) -> list[Path]:
         """Every figure of ``run`` into ``out_dir``; the PNG paths in ``swarm.plots.FIGURES`` order."""
         out_dir = Path(out_dir)
+        geometry = team_geometry(run)  # once, for every figure and both workers
         deadline = time.monotonic() + PLOT_TIMEOUT_S
         while self._figures is None:
             message = self._next_result(deadline)
@@ -95,7 +98,7 @@ class PlotWorkers:
             if message[0] == READY:
                 _, self._figures, self._slowest_first = message
         for name in self._slowest_first:
-            self._tasks.put((name, run, out_dir))
+            self._tasks.put((name, run, out_dir, geometry))
         drawn: dict[str, Path] = {}
         while len(drawn) < len(self._figures):
             message = self._next_result(deadline)
@@ -106,12 +109,12 @@ class PlotWorkers:
                 continue
             if error is not None:
                 print(f"plots: a worker could not draw {name} ({error}); drawing it here", file=sys.stderr)
-                path = _draw_here(name, run, out_dir)
+                path = _draw_here(name, run, out_dir, geometry)
             drawn[name] = path
         missing = [name for name in self._figures if name not in drawn]
         if missing:
             print(f"plots: the workers did not draw {missing}; drawing them here", file=sys.stderr)
-            drawn.update({name: _draw_here(name, run, out_dir) for name in missing})
+            drawn.update({name: _draw_here(name, run, out_dir, geometry) for name in missing})
         return [drawn[name] for name in self._figures]
 
     def close(self) -> None:
@@ -131,7 +134,7 @@ class PlotWorkers:
         self._results.close()
 
 
-def _draw_here(name: str, run: Run, out_dir: Path) -> Path:
+def _draw_here(name: str, run: Run, out_dir: Path, geometry: TeamGeometry) -> Path:
     from swarm.plots import draw_figure
 
-    return draw_figure(name, run, out_dir)
+    return draw_figure(name, run, out_dir, geometry)

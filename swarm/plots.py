@@ -295,11 +295,13 @@ SLOWEST_FIRST = (
 0.19 s), so that two workers end at about the same time."""
 
 
-def draw_figure(name: str, run: Run, out_dir: Path) -> Path:
-    """Draw one figure of ``FIGURES`` into ``out_dir`` (created if needed); return its path."""
+def draw_figure(name: str, run: Run, out_dir: Path, geometry: TeamGeometry | None = None) -> Path:
+    """Draw one figure of ``FIGURES`` into ``out_dir`` (created if needed); return its path.
+    ``geometry``: ``team_geometry(run)``, when the caller has it (0.1 s on the paper mission)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return FIGURES[name](run, team_geometry(run), _colours(list(run.agents)), out_dir / name)
+    geometry = team_geometry(run) if geometry is None else geometry
+    return FIGURES[name](run, geometry, _colours(list(run.agents)), out_dir / name)
 
 
 def make_plots(run: Run, out_dir: Path) -> list[Path]:

@@ -811,7 +811,6 @@ def run_recorder(
                 except queue.Empty:
                     pass
                 recording.flush(FLUSH_EVERY_S)
-                time.sleep(BATCH_S)
                 if summary_done:
                     reason = "summary received"
                     break
@@ -827,6 +826,7 @@ def run_recorder(
                     ):
                         reason = "stop tick and stats"
                         break
+                time.sleep(BATCH_S)
             deadline = time.monotonic() + (SUMMARY_DRAIN_S if not node.stopping else 0.0)
             while True:  # what is already in the queue, and late messages for a moment
                 try:
