@@ -140,35 +140,41 @@ class AcousticChannel:
             raise ValueError(f"time must be finite, got {t}")
         if t >= self._now:
             self._advance(t)
-        points = {vid: np.asarray(p, dtype=float) for vid, p in positions.items()}
-        self._receivers.update(points)
-        receivers = sorted(points)
+        receivers = sorted(positions)
+        self._receivers.update(receivers)
+        points = np.array([np.asarray(positions[vid], dtype=float) for vid in receivers])
+        index = {vid: i for i, vid in enumerate(receivers)}
         plan: list[tuple[str, list[bytes]]] = []
         for sender in sorted(transmissions):
-            if sender not in points:
+            if sender not in index:
                 raise ValueError(f"sender {sender!r} has no position (positions of: {receivers})")
             plan.append((sender, _as_payloads(transmissions[sender])))
         n_pairs = sum(len(payloads) for _, payloads in plan) * (len(receivers) - 1)
         draws = self._rng.random((n_pairs, 3))
         row = 0
+        outages = bool(self.outages)
         for sender, payloads in plan:
+            # Every receiver's distance from this sender at once [m]: in a large team the pairs
+            # are hundreds a step, and this is the emulator's share of the lockstep step.
+            distances = np.sqrt(np.square(points - points[index[sender]]).sum(axis=1)).tolist()
             for payload in payloads:
                 start, air, accepted = self._enqueue(sender, t, len(payload))
-                for receiver in receivers:
+                for receiver, distance in zip(receivers, distances, strict=True):
                     if receiver == sender:
                         continue
                     u_state, u_loss, u_jitter = draws[row]
                     row += 1
                     key = f"{sender}->{receiver}"
-                    link = self.counters.setdefault(key, LinkCounters())
+                    link = self.counters.get(key)
+                    if link is None:
+                        link = self.counters[key] = LinkCounters()
                     link.sent += 1
                     if not accepted:
                         link.dropped_queue += 1
                         continue
-                    if self.link_down(sender, receiver, t):
+                    if outages and self.link_down(sender, receiver, t):
                         link.dropped_outage += 1
                         continue
-                    distance = float(np.linalg.norm(points[sender] - points[receiver]))
                     if distance > self.range_m:
                         link.dropped_range += 1
                         continue
