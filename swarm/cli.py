@@ -45,12 +45,16 @@ def _load(mission_path: Path, overrides: list[str] | None = None, faults: list[s
 
 
 def _write_run_summary(
-    out: Path, extra: dict | None = None, from_run: Callable[[object], dict] | None = None
+    out: Path,
+    extra: dict | None = None,
+    from_run: Callable[[object], dict] | None = None,
+    run: object | None = None,
 ) -> tuple[object, dict]:
-    """summary.json of the run in ``out``, with ``extra`` and what ``from_run(run)`` adds."""
+    """summary.json of the run in ``out`` (``run``: its time series, if already loaded), with
+    ``extra`` and what ``from_run(run)`` adds."""
     from swarm.results import compute_summary, load_run, write_summary
 
-    run = load_run(out)
+    run = run if run is not None else load_run(out)
     summary = compute_summary(run)
     if extra:
         summary.update(extra)
@@ -490,6 +494,16 @@ def run(
     with _plot_workers(plots) as plot_workers:
         with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
             written: list[tuple] = []
+            series: list[object] = []
+
+            def series_written() -> None:
+                # The figures need only the time series: the workers draw them while the
+                # processes exit, the summary is written and the recording ends.
+                from swarm.results import load_run
+
+                series.append(load_run(out))
+                if plot_workers is not None:
+                    plot_workers.start(series[0], out)
 
             def finalize(outcome) -> None:  # noqa: ANN001 - swarm.run.RunOutcome
                 # Before the recorder ends: it attaches this summary.json to run.mcap. The recorder's
@@ -508,7 +522,7 @@ def run(
                 def faults_seen(run) -> dict:  # noqa: ANN001 - swarm.results.Run
                     return {"faults": fault_report(mission, outcome.stats, outcome.fault_log, run.agents)}
 
-                written.append(_write_run_summary(out, extra, faults_seen))
+                written.append(_write_run_summary(out, extra, faults_seen, series[0] if series else None))
 
             outcome = run_swarm(
                 mission,
@@ -520,6 +534,7 @@ def run(
                 record=not no_record,
                 finalize=finalize,
                 run_id=run_id,
+                series_written=series_written,
             )
         console.print(
             f"ran {max(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"

@@ -1,9 +1,11 @@
 """Worker processes that draw a run's figures (``swarm.plots``) side by side at the end of a run.
 
 ``swarm run`` starts them with the run: each imports matplotlib (about 0.6 s, with ``swarm.plots``)
-while the run goes, at a low CPU priority so as not to take time from the vehicles, and the end of
-the run then waits for the slowest worker's share of the figures instead of the import and every
-figure in turn (paper mission: about 1.0 s against 1.8 s). This module does not import
+while the run goes, at a low CPU priority so as not to take time from the vehicles. The figures
+are handed over (``start``) as soon as the time series are complete, and drawn while the
+processes exit, the summary is written and the recording ends; the end of the run then waits for
+the slowest worker's share of the figures (``draw``) instead of the import and every figure in
+turn (paper mission: about 1.0 s against 1.8 s). This module does not import
 matplotlib itself: the launcher needs it only if the workers fail. Workers are fresh interpreters
 (spawn, never fork: the launcher holds a Zenoh session). A figure a worker fails to draw, or does
 not draw within ``PLOT_TIMEOUT_S``, is drawn in the caller instead, so nothing is lost, and a
@@ -56,6 +58,10 @@ class PlotWorkers:
         self._figures: list[str] | None = None
         """Every figure's file name in ``swarm.plots.FIGURES`` order, once a worker is ready."""
         self._slowest_first: list[str] = []
+        self._job: tuple[Run, Path, TeamGeometry] | None = None
+        """The run, output folder and geometry of the figures handed over (``start``) and not
+        yet collected (``draw``)."""
+        self._submitted = False
         self._workers = [
             context.Process(target=_serve, args=(self._tasks, self._results), daemon=True)
             for _ in range(workers)
@@ -74,31 +80,57 @@ class PlotWorkers:
         self.close()
 
     def _next_result(self, deadline: float) -> tuple | None:
-        """The next message from a worker; None once the deadline passed or every worker is gone."""
-        while time.monotonic() < deadline:
+        """The next message from a worker; None once the deadline (monotonic) has passed, having
+        looked at least once, or once every worker is gone."""
+        while True:
             try:
-                return self._results.get(timeout=0.5)
+                return self._results.get(timeout=min(0.5, max(0.0, deadline - time.monotonic())))
             except queue.Empty:
-                if not any(worker.is_alive() for worker in self._workers):
+                if time.monotonic() >= deadline or not any(worker.is_alive() for worker in self._workers):
                     return None
-        return None
+
+    def _take_ready(self, deadline: float) -> bool:
+        """Whether a worker has said it is ready (and which figures there are), waiting for that
+        until ``deadline`` at most."""
+        while self._figures is None:
+            message = self._next_result(deadline)
+            if message is None:
+                return False
+            if message[0] == READY:
+                _, self._figures, self._slowest_first = message
+        return True
+
+    def start(self, run: Run, out_dir: Path) -> None:
+        """Hand ``run``'s figures to the workers now, if one is ready, without waiting for them:
+        the caller goes on (``swarm run``: with its processes' exit, the summary and the
+        recording's end) while they draw. ``draw`` with the same ``run`` collects them."""
+        geometry = team_geometry(run)  # once, for every figure and both workers
+        self._job = (run, Path(out_dir), geometry)
+        self._submitted = self._take_ready(time.monotonic())
+        if self._submitted:
+            self._submit()
+
+    def _submit(self) -> None:
+        run, out_dir, geometry = self._job
+        for name in self._slowest_first:
+            self._tasks.put((name, run, out_dir, geometry))
 
     def draw(self, run: Run, out_dir: Path) -> list[Path]:
         """Every figure of ``run`` into ``out_dir``; the PNG paths in ``swarm.plots.FIGURES`` order."""
         out_dir = Path(out_dir)
-        geometry = team_geometry(run)  # once, for every figure and both workers
+        if self._job is None or self._job[0] is not run or self._job[1] != out_dir:
+            self.start(run, out_dir)
+        _, _, geometry = self._job
         deadline = time.monotonic() + PLOT_TIMEOUT_S
-        while self._figures is None:
-            message = self._next_result(deadline)
-            if message is None:
-                print("plots: no plot worker started; drawing here", file=sys.stderr)
-                from swarm.plots import make_plots
+        if not self._take_ready(deadline):
+            print("plots: no plot worker started; drawing here", file=sys.stderr)
+            from swarm.plots import make_plots
 
-                return make_plots(run, out_dir)
-            if message[0] == READY:
-                _, self._figures, self._slowest_first = message
-        for name in self._slowest_first:
-            self._tasks.put((name, run, out_dir, geometry))
+            self._job = None
+            return make_plots(run, out_dir)
+        if not self._submitted:
+            self._submit()
+        self._job = None
         drawn: dict[str, Path] = {}
         while len(drawn) < len(self._figures):
             message = self._next_result(deadline)

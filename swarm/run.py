@@ -129,10 +129,13 @@ def run_swarm(
     record: bool = True,
     finalize: Callable[[RunOutcome], None] | None = None,
     run_id: str | None = None,
+    series_written: Callable[[], None] | None = None,
 ) -> RunOutcome:
-    """Run the mission's processes to the end. ``finalize`` is called once the run's processes
-    (all but the recorder) have ended, with the session still open: it writes summary.json, which
-    is then handed to the recorder for run.mcap."""
+    """Run the mission's processes to the end. ``series_written`` is called as soon as the time
+    series are complete and closed, before the processes are waited for (``swarm run`` starts the
+    plots there); an exception in it is reported, not raised. ``finalize`` is called once the
+    run's processes (all but the recorder) have ended, with the session still open: it writes
+    summary.json, which is then handed to the recorder for run.mcap."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
     # Every process loads the run's own copy: the effective mission, overrides included.
@@ -215,7 +218,14 @@ def run_swarm(
             run_processes = {n: p for n, p in children.items() if n != RECORDER}
             coordinator = children["coordinator"]
             crashed: list[str] = []
-            while coordinator.poll() is None:
+
+            def all_in() -> bool:
+                """Every live step recorded and every process's stats in: nothing more will come,
+                so the time series can close without waiting for the coordinator to exit."""
+                expected = len(run_processes) - len(faults.killed)
+                return live_steps(recorded, faults.killed) >= mission.n_steps and len(stats) >= expected
+
+            while coordinator.poll() is None and not all_in():
                 drain(writer, 0.1)
                 faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
                 crashed = [
@@ -239,6 +249,11 @@ def run_swarm(
                 drain(writer, 0.1)
             while not inbox.empty():
                 drain(writer, 0.0)
+        if series_written is not None:
+            try:
+                series_written()
+            except Exception as exc:  # the run's end must go on: summary, recording, exit codes
+                print(f"run: after the time series: {type(exc).__name__}: {exc}", file=sys.stderr)
         if dropped:
             stats["launcher"] = {"dropped": dropped}
         outcome = RunOutcome(

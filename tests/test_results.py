@@ -20,6 +20,7 @@ import math
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -396,3 +397,24 @@ def test_plot_workers_draw_the_same_figures_and_stand_in_for_dead_workers(
     assert [p.name for p in again] == list(FIGURES)
     assert all(p.stat().st_size > 10_000 for p in again)
     assert "did not draw" in capfd.readouterr().err
+
+
+def test_plot_workers_started_early_draw_while_the_caller_goes_on(tiny_run: Path) -> None:
+    """``start`` hands the figures over and returns at once, before they are drawn; ``draw`` with
+    the same run then collects them (the files of ``make_plots``, in its order). A worker that
+    is not ready yet takes them at ``draw``."""
+    run = load_run(tiny_run)
+    with PlotWorkers() as workers:
+        cold = tiny_run / "cold"
+        started = time.monotonic()
+        workers.start(run, cold)  # the workers have only just begun importing matplotlib
+        assert time.monotonic() - started < 0.5
+        assert not workers._submitted
+        assert [p.name for p in workers.draw(run, cold)] == list(FIGURES)
+        early = tiny_run / "early"
+        workers.start(run, early)
+        assert workers._submitted
+        assert not any(early.glob("*.png"))  # handed over, not drawn yet
+        drawn = workers.draw(run, early)
+    assert [p.name for p in drawn] == list(FIGURES)
+    assert all(p.stat().st_size > 10_000 for p in drawn)
