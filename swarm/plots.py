@@ -307,8 +307,5 @@ def draw_figure(name: str, run: Run, out_dir: Path, geometry: TeamGeometry | Non
 def make_plots(run: Run, out_dir: Path) -> list[Path]:
     """Draw every figure of ``run`` into ``out_dir`` (created if needed), one after the other, in
     this process; return the PNG paths."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     geometry = team_geometry(run)
-    colours = _colours(list(run.agents))
-    return [draw(run, geometry, colours, out_dir / name) for name, draw in FIGURES.items()]
+    return [draw_figure(name, run, out_dir, geometry) for name in FIGURES]

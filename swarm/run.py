@@ -222,7 +222,7 @@ def run_swarm(
             def all_in() -> bool:
                 """Every live step recorded and every process's stats in: nothing more will come,
                 so the time series can close without waiting for the coordinator to exit."""
-                expected = len(run_processes) - len(faults.killed)
+                expected = len(run_processes) - len(faults.killed)  # the recorder reports in run.mcap
                 return live_steps(recorded, faults.killed) >= mission.n_steps and len(stats) >= expected
 
             while coordinator.poll() is None and not all_in():
@@ -238,12 +238,8 @@ def run_swarm(
                     )
                     break
             deadline = time.monotonic() + DRAIN_TIMEOUT_S
-            expected_stats = len(run_processes)  # the recorder reports in run.mcap, after the summary
             faults.release()
-            expected_stats -= len(faults.killed)
-            while time.monotonic() < deadline and (
-                live_steps(recorded, faults.killed) < mission.n_steps or len(stats) < expected_stats
-            ):
+            while time.monotonic() < deadline and not all_in():
                 if all(p.poll() is not None for p in run_processes.values()) and inbox.empty():
                     break
                 drain(writer, 0.1)
