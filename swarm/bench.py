@@ -1,6 +1,6 @@
 """``swarm bench``: the solver paths measured side by side, and the runtime at scale.
 
-Two measurements, both printed as tables and returned as one JSON-ready dict:
+Three measurements, printed as tables and returned as one JSON-ready dict:
 
 - **solvers**: the same closed loop (the paper mission's leader and first follower, its first
   ``duration_s`` seconds: the start transient, the formation change at 30 s and the obstacle on
@@ -9,6 +9,10 @@ Two measurements, both printed as tables and returned as one JSON-ready dict:
   controller's own clock, every step; the converged solve before the mission clock starts is
   reported apart), fallbacks, steps without a command, tracking RMS and obstacle
   clearance; and ``ratio_median`` = baseline median / fast median.
+- **paper run**: ``swarm run`` of the whole mission on the fast path, as a user types it, in a
+  fresh interpreter: its wall time from the command's start to its exit, split into start-up,
+  mission loop and end by the ticks in its run.mcap; after the solver comparison (a warm solver
+  cache) and, on request, once more on an empty cache (compilation included).
 - **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs;
   for each n, the real-time factor (simulated seconds per wall-clock second of the mission loop,
   from the first step every agent reported to the last) and the whole run's wall time.
@@ -29,6 +33,8 @@ from swarm.results import compute_summary, load_run
 
 DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_files" / "paper.yaml"
 SOLVERS = ("baseline", "rti")
+TICK_TOPIC = "clock/tick"
+"""run.mcap's channel of the coordinator's ticks (the key without ``swarm/<run>/``)."""
 
 
 def excerpt(mission: Mission, duration_s: float, n_agents: int) -> Mission:
@@ -189,6 +195,71 @@ def scale_run(n: int, duration_s: float, out_dir: Path, solver: str = "rti") -> 
     }
 
 
+def tick_log_times(recording: Path) -> list[int]:
+    """Log times [ns, Unix epoch] of every ``clock/tick`` in a run.mcap: when the recorder
+    received them. The last is the stop tick."""
+    from mcap.reader import make_reader
+
+    with recording.open("rb") as stream:
+        return [message.log_time for _, _, message in make_reader(stream).iter_messages(topics=[TICK_TOPIC])]
+
+
+def paper_run(
+    mission_path: Path, out_dir: Path, solver: str = "rti", cache: Path | None = None
+) -> dict[str, Any]:
+    """``swarm run MISSION --set controller.solver=SOLVER --out OUT_DIR`` as a user types it: a
+    fresh interpreter, with the recorder and the plots, timed from the command's start to its
+    exit. Its phases come from run.mcap's ticks: start-up (to the first tick), the mission loop
+    (to the stop tick) and the end (to the exit). ``cache``: the solver cache it uses
+    ($SWARM_CACHE_DIR; an empty folder measures a first run, compilation included)."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from agents.codegen import CACHE_ENV
+
+    env = dict(os.environ)
+    if cache is not None:
+        env[CACHE_ENV] = str(cache)
+    argv = [
+        sys.executable,
+        "-m",
+        "swarm.cli",
+        "run",
+        str(mission_path),
+        "--set",
+        f"controller.solver={solver}",
+    ]
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    log = out_dir.parent / f"{out_dir.name}.log"
+    started_ns = time.time_ns()
+    with log.open("wb") as output:
+        exit_code = subprocess.run(
+            [*argv, "--out", str(out_dir)], stdout=output, stderr=subprocess.STDOUT, env=env, check=False
+        ).returncode
+    ended_ns = time.time_ns()
+    recording = out_dir / "run.mcap"
+    ticks = tick_log_times(recording) if recording.exists() else []
+    phases = {"start_s": None, "loop_s": None, "end_s": None}
+    if len(ticks) >= 2:
+        phases = {
+            "start_s": (ticks[0] - started_ns) / 1e9,
+            "loop_s": (ticks[-1] - ticks[0]) / 1e9,
+            "end_s": (ended_ns - ticks[-1]) / 1e9,
+        }
+    return {
+        "command": " ".join(["swarm", *argv[3:]]),
+        "solver": solver,
+        "cache": "empty" if cache is not None else "warm",
+        "exit_code": exit_code,
+        "wall_s": (ended_ns - started_ns) / 1e9,
+        **phases,
+        "ticks": len(ticks),
+        "log": str(log),
+    }
+
+
 def bench(
     mission_path: Path = DEFAULT_MISSION,
     duration_s: float = 45.0,
@@ -197,11 +268,27 @@ def bench(
     scale_duration_s: float = 10.0,
     out_dir: Path | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    paper_runs: int = 1,
+    cold_paper_run: bool = False,
 ) -> dict[str, Any]:
+    """``paper_runs`` whole runs of ``mission_path`` on the fast path (``paper_run``) after the
+    solver comparison has filled the solver cache, and with ``cold_paper_run`` one more on an
+    empty cache."""
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as scratch:
         root = out_dir or Path(scratch)
         mission = excerpt(load_mission(mission_path), duration_s, n_agents=2)
         result = compare_solvers(mission, root / "solvers", solvers, progress)
+        fast = [s for s in solvers if s != "baseline"]
+        result["paper_runs"] = []
+        runs = [(f"paper run {i + 1}", None) for i in range(paper_runs if fast else 0)]
+        if fast and cold_paper_run:
+            runs.append(("paper run, empty solver cache", root / "empty-cache"))
+        for i, (label, cache) in enumerate(runs):
+            if progress is not None:
+                progress(label, 0, 1)
+            if cache is not None:
+                cache.mkdir(parents=True, exist_ok=True)
+            result["paper_runs"].append(paper_run(mission_path, root / f"paper{i + 1}", fast[0], cache))
         result["scale"] = []
         for n in scale:
             if progress is not None:
@@ -210,7 +297,7 @@ def bench(
     return result
 
 
-def _ms(value: float | None) -> str:
+def _fixed(value: float | None) -> str:
     return "—" if value is None else f"{value:.2f}"
 
 
@@ -223,15 +310,15 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
     for solver in paths:
         table.add_column(solver, justify="right")
     rows: list[tuple[str, Callable[[dict], str]]] = [
-        ("step median [ms]", lambda f: _ms(f["step_ms"]["median"])),
-        ("step p95 [ms]", lambda f: _ms(f["step_ms"]["p95"])),
-        ("step p99 [ms]", lambda f: _ms(f["step_ms"]["p99"])),
-        ("step max [ms]", lambda f: _ms(f["step_ms"]["max"])),
-        ("solve at t = 0 [ms]", lambda f: _ms(f["initial_solve_ms"])),
+        ("step median [ms]", lambda f: _fixed(f["step_ms"]["median"])),
+        ("step p95 [ms]", lambda f: _fixed(f["step_ms"]["p95"])),
+        ("step p99 [ms]", lambda f: _fixed(f["step_ms"]["p99"])),
+        ("step max [ms]", lambda f: _fixed(f["step_ms"]["max"])),
+        ("solve at t = 0 [ms]", lambda f: _fixed(f["initial_solve_ms"])),
         ("steps", lambda f: str(f["steps"])),
         ("fallbacks", lambda f: str(f["failures"])),
         ("steps without a command", lambda f: str(f["steps_without_command"])),
-        ("RMS tracking error [m]", lambda f: _ms(f["rms_tracking_error_m"])),
+        ("RMS tracking error [m]", lambda f: _fixed(f["rms_tracking_error_m"])),
         ("min obstacle clearance [m]", lambda f: f"{f['min_obstacle_clearance_m']:+.3f}"),
         ("min inter-agent distance [m]", lambda f: f"{f['min_inter_agent_distance_m']:.3f}"),
         ("wall time [s]", lambda f: f"{f['wall_s']:.1f}"),
@@ -243,6 +330,25 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
         console.print(f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}")
     if result.get("blasfeo"):
         console.print(f"HPIPM's BLASFEO: {result['blasfeo']}")
+    if result.get("paper_runs"):
+        runs = Table(title=f"paper run: {result['paper_runs'][0]['command']}")
+        for column in (
+            "solver cache",
+            "whole run [s]",
+            "start-up [s]",
+            "mission loop [s]",
+            "end [s]",
+            "exit",
+        ):
+            runs.add_column(column, justify="right")
+        for row in result["paper_runs"]:
+            runs.add_row(
+                row["cache"],
+                f"{row['wall_s']:.1f}",
+                *(_fixed(row[phase]) for phase in ("start_s", "loop_s", "end_s")),
+                str(row["exit_code"]),
+            )
+        console.print(runs)
     if result.get("scale"):
         scale = Table(title="scale: swarm run, lockstep, chain of n AUVs")
         for column in (

@@ -212,9 +212,19 @@ def bench(
     out: Path | None = typer.Option(
         None, "--out", "-o", help="Keep the runs here (default: a temporary directory)."
     ),
+    paper_runs: int = typer.Option(
+        1,
+        "--paper-runs",
+        min=0,
+        help="Whole `swarm run` runs of the mission on the fast path, timed (0: none).",
+    ),
+    cold_paper_run: bool = typer.Option(
+        False, "--cold-paper-run", help="One more whole run on an empty solver cache (compilation included)."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),
 ) -> None:
-    """Measure the solver paths side by side on one closed loop, and the runtime at scale."""
+    """Measure the solver paths side by side on one closed loop, whole runs of the mission, and
+    the runtime at scale."""
     import json
 
     from swarm.bench import SOLVERS, print_bench
@@ -238,7 +248,9 @@ def bench(
         if step == 0 or step == total or step % 100 == 0:
             console.print(f"bench: {label} {step}/{total}", highlight=False)
 
-    result = run_bench(mission_file, duration, solvers, sizes, scale_duration, out, progress)
+    result = run_bench(
+        mission_file, duration, solvers, sizes, scale_duration, out, progress, paper_runs, cold_paper_run
+    )
     print_bench(result, console)
     if as_json:
         print(json.dumps(result, indent=2, default=str))
