@@ -302,6 +302,7 @@ def _fixed(value: float | None) -> str:
 
 
 def print_bench(result: dict[str, Any], console: Any) -> None:
+    from rich.markup import escape  # the units' brackets, "[ms]", are not markup
     from rich.table import Table
 
     paths = result["paths"]
@@ -324,7 +325,7 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
         ("wall time [s]", lambda f: f"{f['wall_s']:.1f}"),
     ]
     for label, cell in rows:
-        table.add_row(label, *(cell(paths[solver]) for solver in paths))
+        table.add_row(escape(label), *(cell(paths[solver]) for solver in paths))
     console.print(table)
     if result.get("ratio_median") is not None:
         console.print(f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}")
@@ -340,7 +341,7 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
             "end [s]",
             "exit",
         ):
-            runs.add_column(column, justify="right")
+            runs.add_column(escape(column), justify="right")
         for row in result["paper_runs"]:
             runs.add_row(
                 row["cache"],
@@ -359,7 +360,7 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
             "whole run [s]",
             "fallbacks",
         ):
-            scale.add_column(column, justify="right")
+            scale.add_column(escape(column), justify="right")
         for row in result["scale"]:
             rtf = row["real_time_factor"]
             scale.add_row(

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from swarm.mission import Mission, MissionError, load_mission
@@ -40,7 +41,7 @@ def _load(mission_path: Path, overrides: list[str] | None = None, faults: list[s
     try:
         return load_mission(mission_path, overrides, faults)
     except MissionError as exc:
-        console.print(f"[bold red]error:[/] {exc}", highlight=False)
+        console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
         raise typer.Exit(code=2) from None
 
 
@@ -168,7 +169,7 @@ def compile_solvers(
                 model, mission.controller, mission.timing.control_dt_s, n_slots
             )
         except CompilationError as exc:
-            console.print(f"[bold red]error:[/] {path}: {exc}")
+            console.print(f"[bold red]error:[/] {escape(f'{path}: {exc}')}")
             raise typer.Exit(code=1) from None
         console.print(
             f"{path}: {name} {'compiled' if built else 'already in'} {cache_dir()}", highlight=False
@@ -189,7 +190,7 @@ def credentials(
     try:
         create_credentials(out, principals(mission.chain_order()), overwrite=overwrite)
     except (SecurityError, OSError) as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        console.print(f"[bold red]error:[/] {escape(str(exc))}")
         raise typer.Exit(code=2) from None
     console.print(f"wrote {out} (mode 0600): {', '.join(principals(mission.chain_order()))}")
 
@@ -310,7 +311,7 @@ def _process_context(
         keys = Keys(run_id)
         bus = secured_client_config(connect, mission.security, principal)
     except (ValueError, SecurityError) as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        console.print(f"[bold red]error:[/] {escape(str(exc))}")
         raise typer.Exit(code=2) from None
     return mission, keys, bus
 
@@ -407,7 +408,7 @@ def replay(
     try:
         outcome = replay_recording(recording, out)
     except ValueError as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        console.print(f"[bold red]error:[/] {escape(str(exc))}")
         raise typer.Exit(code=2) from None
     if outcome.truncated:
         console.print(
@@ -498,7 +499,7 @@ def run(
         try:
             Keys(run_id)
         except ValueError as exc:
-            console.print(f"[bold red]error:[/] {exc}")
+            console.print(f"[bold red]error:[/] {escape(str(exc))}")
             raise typer.Exit(code=2) from None
     router = router or mission.network.router
     dt = mission.timing.control_dt_s

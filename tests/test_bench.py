@@ -41,3 +41,47 @@ def test_paper_run_reports_a_failed_command_without_phases(tmp_path: Path) -> No
     assert run["ticks"] == 0
     assert run["start_s"] is run["loop_s"] is run["end_s"] is None
     assert "error" in Path(run["log"]).read_text()
+
+
+def test_bench_tables_keep_their_units() -> None:
+    """The units' brackets ("[ms]") are not taken for rich markup and dropped."""
+    from rich.console import Console
+
+    from swarm.bench import print_bench
+
+    figures = {
+        "step_ms": {"median": 3.0, "p95": 4.0, "p99": 5.0, "max": 6.0},
+        "initial_solve_ms": 600.0,
+        "steps": 900,
+        "failures": 1,
+        "steps_without_command": 0,
+        "rms_tracking_error_m": 1.19,
+        "min_obstacle_clearance_m": 0.019,
+        "min_inter_agent_distance_m": 2.9,
+        "wall_s": 4.3,
+    }
+    run = {"command": "swarm run m.yaml", "cache": "warm", "wall_s": 21.5, "exit_code": 0}
+    run |= {"start_s": 3.5, "loop_s": 16.7, "end_s": 1.3}
+    scale = {"n": 3, "simulated_s": 9.9, "loop_wall_s": 1.4, "real_time_factor": 7.1}
+    scale |= {"run_wall_s": 3.6, "failures": 0}
+    result = {"mission": "m", "duration_s": 45.0, "paths": {"rti": figures}, "paper_runs": [run]}
+    result["scale"] = [scale]
+    console = Console(record=True, width=200)
+
+    print_bench(result, console)
+
+    text = console.export_text()
+    for label in ("step median [ms]", "RMS tracking error [m]", "start-up [s]", "mission loop [s]"):
+        assert label in text
+
+
+def test_cli_errors_print_brackets_as_they_are(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from swarm.cli import app
+
+    missing = tmp_path / "[ms]mission.yaml"
+    result = CliRunner().invoke(app, ["validate", str(missing)])
+
+    assert result.exit_code == 2
+    assert "[ms]mission.yaml" in result.output.replace("\n", "")
