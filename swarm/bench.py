@@ -301,6 +301,18 @@ def _fixed(value: float | None) -> str:
     return "—" if value is None else f"{value:.2f}"
 
 
+def _figures_table(title: str, columns: Sequence[str]) -> Any:
+    """A rich table of right-aligned figure columns, their units' brackets ("[s]") shown as
+    written rather than taken for markup."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title=title)
+    for column in columns:
+        table.add_column(escape(column), justify="right")
+    return table
+
+
 def print_bench(result: dict[str, Any], console: Any) -> None:
     from rich.markup import escape  # the units' brackets, "[ms]", are not markup
     from rich.table import Table
@@ -332,16 +344,10 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
     if result.get("blasfeo"):
         console.print(f"HPIPM's BLASFEO: {result['blasfeo']}")
     if result.get("paper_runs"):
-        runs = Table(title=f"paper run: {result['paper_runs'][0]['command']}")
-        for column in (
-            "solver cache",
-            "whole run [s]",
-            "start-up [s]",
-            "mission loop [s]",
-            "end [s]",
-            "exit",
-        ):
-            runs.add_column(escape(column), justify="right")
+        runs = _figures_table(
+            f"paper run: {result['paper_runs'][0]['command']}",
+            ("solver cache", "whole run [s]", "start-up [s]", "mission loop [s]", "end [s]", "exit"),
+        )
         for row in result["paper_runs"]:
             runs.add_row(
                 row["cache"],
@@ -351,16 +357,10 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
             )
         console.print(runs)
     if result.get("scale"):
-        scale = Table(title="scale: swarm run, lockstep, chain of n AUVs")
-        for column in (
-            "n",
-            "simulated [s]",
-            "mission loop [s]",
-            "real-time factor",
-            "whole run [s]",
-            "fallbacks",
-        ):
-            scale.add_column(escape(column), justify="right")
+        scale = _figures_table(
+            "scale: swarm run, lockstep, chain of n AUVs",
+            ("n", "simulated [s]", "mission loop [s]", "real-time factor", "whole run [s]", "fallbacks"),
+        )
         for row in result["scale"]:
             rtf = row["real_time_factor"]
             scale.add_row(
