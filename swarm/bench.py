@@ -280,14 +280,16 @@ def bench(
         result = compare_solvers(mission, root / "solvers", solvers, progress)
         fast = [s for s in solvers if s != "baseline"]
         result["paper_runs"] = []
-        runs = [(f"paper run {i + 1}", None) for i in range(paper_runs if fast else 0)]
+        runs = [(f"paper run {i + 1}", False) for i in range(paper_runs if fast else 0)]
         if fast and cold_paper_run:
-            runs.append(("paper run, empty solver cache", root / "empty-cache"))
-        for i, (label, cache) in enumerate(runs):
+            runs.append(("paper run, empty solver cache", True))
+        for i, (label, cold) in enumerate(runs):
             if progress is not None:
                 progress(label, 0, 1)
-            if cache is not None:
-                cache.mkdir(parents=True, exist_ok=True)
+            cache = None
+            if cold:  # a new folder each time: one left in an --out used before is filled
+                root.mkdir(parents=True, exist_ok=True)
+                cache = Path(tempfile.mkdtemp(prefix="empty-cache-", dir=root))
             result["paper_runs"].append(paper_run(mission_path, root / f"paper{i + 1}", fast[0], cache))
         result["scale"] = []
         for n in scale:

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from swarm.bench import DEFAULT_MISSION, excerpt, paper_run, tick_log_times
+import pytest
+
+from swarm.bench import DEFAULT_MISSION, bench, excerpt, paper_run, tick_log_times
 from swarm.mission import dump_mission, load_mission
 
 
@@ -85,3 +87,24 @@ def test_cli_errors_print_brackets_as_they_are(tmp_path: Path) -> None:
 
     assert result.exit_code == 2
     assert "[ms]mission.yaml" in result.output.replace("\n", "")
+
+
+@pytest.mark.acceptance
+def test_cold_paper_run_compiles_into_a_new_empty_cache_each_time(tmp_path: Path) -> None:
+    """Twice into the same --out: each cold run gets a folder of its own, empty before it, so the
+    second is not run on the first one's compiled solver (about a minute: two compilations)."""
+    mission = excerpt(load_mission(DEFAULT_MISSION), duration_s=1.0, n_agents=2)
+    mission_path = tmp_path / "short.yaml"
+    dump_mission(mission, mission_path)
+    caches = []
+    for _ in range(2):
+        result = bench(
+            mission_path, 1.0, ("rti",), scale=(), out_dir=tmp_path / "out", paper_runs=0, cold_paper_run=True
+        )
+        (run,) = result["paper_runs"]
+        assert run["exit_code"] == 0 and run["cache"] == "empty"
+        assert run["ticks"] == mission.n_steps + 1
+        caches.append({path for path in (tmp_path / "out").glob("empty-cache-*")})
+    (first,) = caches[0]
+    (second,) = caches[1] - caches[0]
+    assert any(first.rglob("*.so")) and any(second.rglob("*.so"))  # each compiled its own
