@@ -29,6 +29,8 @@ log = logging.getLogger(__name__)
 
 COMPILER_FLAGS = ("-O2", "-fPIC", "-shared")
 CACHE_ENV = "SWARM_CACHE_DIR"
+LIBRARY_SUFFIX = ".so"
+"""The file name ending of a compiled library in the cache."""
 
 
 class CompilationError(RuntimeError):
@@ -64,7 +66,7 @@ def compiled(function: ca.Function, directory: Path | None = None) -> tuple[ca.F
     directory = directory or cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
     name = function.name()
-    library = directory / f"{name}_{library_key(function)}.so"
+    library = directory / f"{name}_{library_key(function)}{LIBRARY_SUFFIX}"
     built = False
     with open(directory / f".{library.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

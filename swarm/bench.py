@@ -211,17 +211,21 @@ def paper_run(
     fresh interpreter, with the recorder and the plots, timed from the command's start to its
     exit. Its phases come from run.mcap's ticks: start-up (to the first tick), the mission loop
     (to the stop tick) and the end (to the exit). ``cache``: the solver cache it uses
-    ($SWARM_CACHE_DIR; an empty folder measures a first run, compilation included)."""
+    ($SWARM_CACHE_DIR; an empty folder measures a first run, compilation included; default: the
+    usual one). ``cache`` in the result says what the folder held before the run: ``empty`` (no
+    compiled solver) or ``warm``."""
     import os
     import subprocess
     import sys
     import time
 
-    from agents.codegen import CACHE_ENV
+    from agents.codegen import CACHE_ENV, LIBRARY_SUFFIX, cache_dir
 
     env = dict(os.environ)
     if cache is not None:
         env[CACHE_ENV] = str(cache)
+    folder = cache if cache is not None else cache_dir()
+    held = "warm" if folder.is_dir() and any(folder.glob(f"*{LIBRARY_SUFFIX}")) else "empty"
     argv = [
         sys.executable,
         "-m",
@@ -251,7 +255,8 @@ def paper_run(
     return {
         "command": " ".join(["swarm", *argv[3:]]),
         "solver": solver,
-        "cache": "empty" if cache is not None else "warm",
+        "cache": held,
+        "cache_dir": str(folder),
         "exit_code": exit_code,
         "wall_s": (ended_ns - started_ns) / 1e9,
         **phases,

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from agents.codegen import LIBRARY_SUFFIX, cache_dir
 from swarm.bench import DEFAULT_MISSION, bench, excerpt, paper_run, tick_log_times
 from swarm.mission import dump_mission, load_mission
 
@@ -19,10 +20,13 @@ def test_paper_run_times_a_whole_swarm_run_and_splits_it_at_its_first_and_stop_t
     mission_path = tmp_path / "short.yaml"
     dump_mission(mission, mission_path)
 
+    held = "warm" if any(cache_dir().glob(f"*{LIBRARY_SUFFIX}")) else "empty"  # CI starts with an empty one
+
     run = paper_run(mission_path, tmp_path / "run", solver="rti")
 
     assert run["exit_code"] == 0, Path(run["log"]).read_text()
-    assert run["cache"] == "warm" and run["solver"] == "rti"
+    assert run["cache"] == held and run["cache_dir"] == str(cache_dir())
+    assert run["solver"] == "rti"
     assert "--set controller.solver=rti" in run["command"]
     ticks = tick_log_times(tmp_path / "run" / "run.mcap")
     assert run["ticks"] == len(ticks) == mission.n_steps + 1  # every step's tick and the stop tick
@@ -107,4 +111,4 @@ def test_cold_paper_run_compiles_into_a_new_empty_cache_each_time(tmp_path: Path
         caches.append({path for path in (tmp_path / "out").glob("empty-cache-*")})
     (first,) = caches[0]
     (second,) = caches[1] - caches[0]
-    assert any(first.rglob("*.so")) and any(second.rglob("*.so"))  # each compiled its own
+    assert any(first.glob(f"*{LIBRARY_SUFFIX}")) and any(second.glob(f"*{LIBRARY_SUFFIX}"))  # each its own
