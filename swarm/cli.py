@@ -26,6 +26,12 @@ app = typer.Typer(
 console = Console(stderr=True)
 
 
+def _error(message: str, highlight: bool = True) -> None:
+    """An ``error:`` line on stderr; the message is printed as it is (a bracketed word in a path or
+    a message, "[ms]", is not taken for rich markup)."""
+    console.print(f"[bold red]error:[/] {escape(message)}", highlight=highlight)
+
+
 PROGRESS_REFRESH_HZ = 2.0
 """How often the progress bar redraws (rich's default is 10 Hz): enough to read, and the launcher
 shares the machine's cores with the vehicles."""
@@ -41,7 +47,7 @@ def _load(mission_path: Path, overrides: list[str] | None = None, faults: list[s
     try:
         return load_mission(mission_path, overrides, faults)
     except MissionError as exc:
-        console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
+        _error(str(exc), highlight=False)
         raise typer.Exit(code=2) from None
 
 
@@ -139,7 +145,7 @@ def simulate(
     mission = _load(mission_file, overrides)
     if mission.process_faults():
         labels = [f.label() for f in mission.process_faults()]
-        console.print(f"[bold red]error:[/] {mission_file}: faults {labels} act on processes; use swarm run")
+        _error(f"{mission_file}: faults {labels} act on processes; use swarm run")
         raise typer.Exit(code=2)
     total = mission.n_steps if steps is None else min(steps, mission.n_steps)
     dt = mission.timing.control_dt_s
@@ -169,7 +175,7 @@ def compile_solvers(
                 model, mission.controller, mission.timing.control_dt_s, n_slots
             )
         except CompilationError as exc:
-            console.print(f"[bold red]error:[/] {escape(f'{path}: {exc}')}")
+            _error(f"{path}: {exc}")
             raise typer.Exit(code=1) from None
         console.print(
             f"{path}: {name} {'compiled' if built else 'already in'} {cache_dir()}", highlight=False
@@ -190,7 +196,7 @@ def credentials(
     try:
         create_credentials(out, principals(mission.chain_order()), overwrite=overwrite)
     except (SecurityError, OSError) as exc:
-        console.print(f"[bold red]error:[/] {escape(str(exc))}")
+        _error(str(exc))
         raise typer.Exit(code=2) from None
     console.print(f"wrote {out} (mode 0600): {', '.join(principals(mission.chain_order()))}")
 
@@ -236,12 +242,12 @@ def bench(
     solvers = solver or list(SOLVERS)
     unknown = [s for s in solvers if s not in allowed]
     if unknown:
-        console.print(f"[bold red]error:[/] unknown solver(s) {unknown}; choose from {list(allowed)}")
+        _error(f"unknown solver(s) {unknown}; choose from {list(allowed)}")
         raise typer.Exit(code=2)
     try:
         sizes = [int(n) for n in scale.split(",") if n.strip()]
     except ValueError:
-        console.print(f"[bold red]error:[/] --scale {scale!r}: expected comma-separated integers")
+        _error(f"--scale {scale!r}: expected comma-separated integers")
         raise typer.Exit(code=2) from None
     _load(mission_file, None)  # a clear error for a bad mission file, before any work
 
@@ -261,7 +267,7 @@ def bench(
 def report(run_dir: Path = typer.Argument(..., help="A run directory written by simulate or run.")) -> None:
     """Redraw a run's plots and print its summary as a table."""
     if not (run_dir / "timeseries").is_dir():
-        console.print(f"[bold red]error:[/] {run_dir}: no timeseries/ directory (not a run directory)")
+        _error(f"{run_dir}: no timeseries/ directory (not a run directory)")
         raise typer.Exit(code=2)
     import json
 
@@ -311,7 +317,7 @@ def _process_context(
         keys = Keys(run_id)
         bus = secured_client_config(connect, mission.security, principal)
     except (ValueError, SecurityError) as exc:
-        console.print(f"[bold red]error:[/] {escape(str(exc))}")
+        _error(str(exc))
         raise typer.Exit(code=2) from None
     return mission, keys, bus
 
@@ -402,13 +408,13 @@ def replay(
     from swarm.replay import replay_recording, summary_differences
 
     if not recording.is_file():
-        console.print(f"[bold red]error:[/] {recording}: no such file")
+        _error(f"{recording}: no such file")
         raise typer.Exit(code=2)
     out = out if out is not None else recording.parent / "replay"
     try:
         outcome = replay_recording(recording, out)
     except ValueError as exc:
-        console.print(f"[bold red]error:[/] {escape(str(exc))}")
+        _error(str(exc))
         raise typer.Exit(code=2) from None
     if outcome.truncated:
         console.print(
@@ -499,7 +505,7 @@ def run(
         try:
             Keys(run_id)
         except ValueError as exc:
-            console.print(f"[bold red]error:[/] {escape(str(exc))}")
+            _error(str(exc))
             raise typer.Exit(code=2) from None
     router = router or mission.network.router
     dt = mission.timing.control_dt_s

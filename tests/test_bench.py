@@ -81,16 +81,19 @@ def test_bench_tables_keep_their_units() -> None:
         assert label in text
 
 
-def test_cli_errors_print_brackets_as_they_are(tmp_path: Path) -> None:
+@pytest.mark.parametrize("command", ["validate", "report"])
+def test_cli_errors_print_brackets_as_they_are(tmp_path: Path, command: str) -> None:
+    """Both kinds of error line: an exception's text (validate) and a message of the CLI's own
+    with a path in it (report)."""
     from typer.testing import CliRunner
 
     from swarm.cli import app
 
-    missing = tmp_path / "[ms]mission.yaml"
-    result = CliRunner().invoke(app, ["validate", str(missing)])
+    missing = tmp_path / "[ms]missing"
+    result = CliRunner().invoke(app, [command, str(missing)])
 
     assert result.exit_code == 2
-    assert "[ms]mission.yaml" in result.output.replace("\n", "")
+    assert "[ms]missing" in result.output.replace("\n", "")
 
 
 @pytest.mark.acceptance
