@@ -28,13 +28,12 @@ from typing import Any
 import numpy as np
 
 from agents.model import INPUT_NAMES
+from swarm.keys import TICK_PATH
 from swarm.mission import Mission, dump_mission, load_mission, mission_from_dict
 from swarm.results import compute_summary, load_run
 
 DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_files" / "paper.yaml"
 SOLVERS = ("baseline", "rti")
-TICK_TOPIC = "clock/tick"
-"""run.mcap's channel of the coordinator's ticks (the key without ``swarm/<run>/``)."""
 
 
 def excerpt(mission: Mission, duration_s: float, n_agents: int) -> Mission:
@@ -201,7 +200,7 @@ def tick_log_times(recording: Path) -> list[int]:
     from mcap.reader import make_reader
 
     with recording.open("rb") as stream:
-        return [message.log_time for _, _, message in make_reader(stream).iter_messages(topics=[TICK_TOPIC])]
+        return [message.log_time for _, _, message in make_reader(stream).iter_messages(topics=[TICK_PATH])]
 
 
 def paper_run(

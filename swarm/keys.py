@@ -24,6 +24,9 @@ from dataclasses import dataclass
 
 ROOT = "swarm"
 RUN_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+TICK_PATH = "clock/tick"
+"""The tick's key below ``swarm/<run>/``; also its channel's topic in run.mcap, whose channels are
+named by their key below that prefix (``swarm.recorder``)."""
 
 
 @dataclass(frozen=True)
@@ -44,7 +47,7 @@ class Keys:
 
     @property
     def tick(self) -> str:
-        return f"{self.prefix}/clock/tick"
+        return f"{self.prefix}/{TICK_PATH}"
 
     def done(self, agent_id: str = "*") -> str:
         return f"{self.prefix}/clock/done/{agent_id}"
