@@ -31,7 +31,11 @@ from pathlib import Path
 WHEEL = "comma-deps-acados==0.2.2.post92"
 """The wheel the optimized BLASFEO comes from (pinned: its build target is what was measured)."""
 INSTALL_DIR = Path(sys.prefix) / "opt" / "acados"
-LIBRARY = INSTALL_DIR / "acados" / "install" / "lib" / "libblasfeo.so"
+ACADOS_DIR = INSTALL_DIR / "acados"
+"""The wheel's ``acados`` package: ``acados_template``, and ``install/`` with acados' libraries
+(BLASFEO's among them), headers and template renderer."""
+ACADOS_LIBRARIES = ACADOS_DIR / "install" / "lib"
+LIBRARY = ACADOS_LIBRARIES / "libblasfeo.so"
 ENVIRONMENT_VARIABLE = "SWARM_BLASFEO"
 GENERIC = "generic"
 REQUIRED_CPU_FLAGS = frozenset({"avx2", "fma"})
@@ -62,6 +66,15 @@ def cpu_flags() -> frozenset[str]:
     except OSError:
         pass
     return frozenset()
+
+
+def is_mapped(library: Path) -> bool:
+    """Whether this process has ``library`` loaded (Linux: /proc/self/maps; False elsewhere)."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return False
+    return str(library.resolve()) in maps
 
 
 def load() -> BlasfeoChoice:

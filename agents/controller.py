@@ -248,4 +248,10 @@ def make_controller(
         from agents.rti import RtiController
 
         return RtiController(model, spec, dt, n_slots, wall_time_caps=wall_time_caps)
+    if spec.solver == "acados":
+        if not cbf_slack_nonnegative:
+            raise ValueError("the acados path always bounds s_h ≥ 0; use the baseline to drop the bound")
+        from agents.acados_rti import AcadosRtiController
+
+        return AcadosRtiController(model, spec, dt, n_slots)
     return NmpcController(model, spec, dt, n_slots, cbf_slack_nonnegative, wall_time_caps=wall_time_caps)

@@ -43,6 +43,11 @@ class HpipmUnavailable(RuntimeError):
 def _library() -> ctypes.CDLL:
     blasfeo.load()  # the optimized BLASFEO, if installed, must be in the global scope first
     path = Path(ca.__file__).resolve().parent / "libhpipm.so"
+    acados_hpipm = blasfeo.ACADOS_LIBRARIES / "libhpipm.so"
+    if blasfeo.is_mapped(acados_hpipm):
+        # The same symbols in another HPIPM version (``agents.acados_rti``): this process would
+        # crash in the first call. Not HpipmUnavailable: CasADi's conic would load it all the same.
+        raise RuntimeError(f"{acados_hpipm} is loaded here: the rti path needs a process of its own")
     try:
         return ctypes.CDLL(str(path))
     except OSError as error:

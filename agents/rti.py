@@ -361,7 +361,10 @@ class RtiController:
         n_slots: int,
         wall_time_caps: bool = False,
         compile_stages: bool = True,
+        qp_solver: bool = True,
     ) -> None:
+        """``qp_solver=False``: no QP solver is set up (nor HPIPM loaded), for a caller that uses
+        only the converged solve (``prepare``), as ``agents.acados_rti`` does."""
         self.spec = spec
         self.wall_time_caps = wall_time_caps
         self.layout = layout = StageWiseLayout(spec.horizon, n_slots)
@@ -390,12 +393,12 @@ class RtiController:
         self._convexify = BlockConvexifier(stage_hessian_pattern(self.problem), floor)
         self._speed_box = np.flatnonzero(np.isfinite(self._lbw[:N_STATE]))
         self._direct: OcpQpSolver | None = None
-        if options.qp_interface == "direct":
+        if qp_solver and options.qp_interface == "direct":
             try:
                 self._direct = self._direct_solver(floor)
             except HpipmUnavailable as error:
                 log.warning("HPIPM not callable directly (%s); using CasADi's conic", error)
-        if self._direct is None:
+        if qp_solver and self._direct is None:
             self._build_conic(floor)
         self._lam_x = np.zeros(layout.n_w)
         self._initial_solver: ca.Function | None = None
@@ -498,7 +501,8 @@ class RtiController:
         ``solver-fail`` fault), so the step takes the fallback."""
         started = time.perf_counter()
         q = stage_parameters(parameters, self.layout.dims.n_slots)
-        changed, self._last_parameters = self._problem_changed(parameters), parameters
+        changed = problem_changed(self._last_parameters, parameters, self.spec.solver_options.target_jump_m)
+        self._last_parameters = parameters
         if self._w is None:
             status, iterations, ok = self._converged_solve(parameters, q)
         elif injected_failure:
@@ -526,15 +530,6 @@ class RtiController:
         step.solve_ms = (time.perf_counter() - started) * 1e3
         self.solve_times_ms.append(step.solve_ms)
         return step
-
-    def _problem_changed(self, parameters: OcpParameters) -> bool:
-        """The target jumped against the last step's, shifted by a step, or a sphere came on."""
-        last = self._last_parameters
-        if last is None:
-            return False
-        moved = np.abs(parameters.target[:-1, :3] - last.target[1:, :3]).max()
-        switched_on = (parameters.sphere_active > 0.5) & (last.sphere_active < 0.5)
-        return bool(moved > self.spec.solver_options.target_jump_m or switched_on.any())
 
     def _iterate(self, parameters: OcpParameters, q: np.ndarray, n_qps: int) -> tuple[str, int, bool]:
         """``n_qps`` real-time iterations from the shifted previous solution. If a QP fails, once
@@ -577,14 +572,15 @@ class RtiController:
             self._lam_x = result["lam_x"]
         return status, iterations, True, w, lam
 
-    def _fresh_iterate(self, parameters: OcpParameters) -> np.ndarray:
-        """The current plan's inputs (within their bounds) rolled out through F from the measured
-        state: a trajectory without gaps; slacks at rest (s_h = 1, the others 0)."""
+    def _fresh_iterate(self, parameters: OcpParameters, plan: np.ndarray | None = None) -> np.ndarray:
+        """The inputs of ``plan`` (default: the current plan), within their bounds, rolled out
+        through F from the measured state: a trajectory without gaps; slacks at rest (s_h = 1,
+        the others 0)."""
         layout = self.layout
         w = np.zeros(layout.n_w)
         stages = layout.stages(w)
         bound = input_bound(self.spec)
-        inputs = np.clip(layout.inputs(self._w), -bound, bound)
+        inputs = np.clip(layout.inputs(self._w if plan is None else plan), -bound, bound)
         x = np.asarray(parameters.state, dtype=float)
         if not np.isfinite(inputs).all():
             inputs = np.zeros_like(inputs)
@@ -880,6 +876,17 @@ class RtiController:
         if terminal_state:
             stages[-1, :N_STATE] = terminal
         return np.concatenate([stages.ravel(), terminal])
+
+
+def problem_changed(last: OcpParameters | None, parameters: OcpParameters, target_jump_m: float) -> bool:
+    """The problem changed under the plan since the ``last`` step: the target's position jumped
+    by more than ``target_jump_m`` [m] against the last step's, shifted by a step, or a sphere
+    came on."""
+    if last is None:
+        return False
+    moved = np.abs(parameters.target[:-1, :3] - last.target[1:, :3]).max()
+    switched_on = (parameters.sphere_active > 0.5) & (last.sphere_active < 0.5)
+    return bool(moved > target_jump_m or switched_on.any())
 
 
 def compile_stage_library(

@@ -34,6 +34,16 @@ from swarm.results import compute_summary, load_run
 
 DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_files" / "paper.yaml"
 SOLVERS = ("baseline", "rti")
+PEER_SOLVER = "acados"
+"""The optional peer column: compared by default where acados is installed."""
+OWN_PROCESS_SOLVERS = frozenset({PEER_SOLVER})
+"""Paths run in a process of their own: acados' HPIPM and the rti path's cannot share one."""
+
+
+def default_solvers() -> tuple[str, ...]:
+    from agents.acados_rti import acados_installed
+
+    return SOLVERS + ((PEER_SOLVER,) if acados_installed() else ())
 
 
 def excerpt(mission: Mission, duration_s: float, n_agents: int) -> Mission:
@@ -104,11 +114,12 @@ def compare_solvers(
             if progress is not None:
                 progress(solver, step, total)
 
+        if solver in OWN_PROCESS_SOLVERS:
+            report(0, 1, 0.0)
+            figures[solver] = own_process_path(variant, run_dir)
+            continue
         result = simulate(variant, run_dir, progress=report)
-        figures[solver] = path_figures(run_dir) | {
-            "wall_s": result.wall_s,
-            "initial_solve_ms": max(result.briefing_ms.values()),
-        }
+        figures[solver] = path_figures(run_dir) | simulation_figures(result)
     from agents import blasfeo
 
     out: dict[str, Any] = {
@@ -117,15 +128,61 @@ def compare_solvers(
         "blasfeo": blasfeo.load().name,
         "paths": figures,
     }
-    if "baseline" in figures and len(figures) > 1:
-        base = figures["baseline"]["step_ms"]["median"]
-        for solver in figures:
+    measured = {solver: f for solver, f in figures.items() if "error" not in f}
+    if "baseline" in measured and len(measured) > 1:
+        base = measured["baseline"]["step_ms"]["median"]
+        for solver in measured:
             if solver != "baseline":
-                fast = figures[solver]["step_ms"]["median"]
+                fast = measured[solver]["step_ms"]["median"]
                 out[f"ratio_median_{solver}"] = base / fast if base and fast else None
-        fast_solver = next(s for s in figures if s != "baseline")
+        fast_solver = next(s for s in measured if s != "baseline")
         out["ratio_median"] = out[f"ratio_median_{fast_solver}"]
     return out
+
+
+def simulation_figures(result: Any) -> dict[str, Any]:
+    """What only the run itself knows: its wall time, the converged solve at t = 0, and the
+    solver's own time where the path reports one."""
+    internal = [ms for values in result.internal_solve_ms.values() for ms in values]
+    return {
+        "wall_s": result.wall_s,
+        "initial_solve_ms": max(result.briefing_ms.values()),
+        "internal_solve_ms": _percentiles(np.asarray(internal)) if internal else None,
+    }
+
+
+def own_process_path(mission: Mission, run_dir: Path) -> dict[str, Any]:
+    """One solver path's closed loop in a fresh interpreter (``python -m swarm.bench``); its
+    figures, or ``{"error": …}`` when it could not run (the reason is in ``path.log``)."""
+    import json
+    import subprocess
+    import sys
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    mission_file = run_dir / "bench-mission.yaml"
+    dump_mission(mission, mission_file)
+    log_path = run_dir / "path.log"
+    with open(log_path, "w") as log:
+        code = subprocess.call(
+            [sys.executable, "-m", "swarm.bench", str(mission_file), str(run_dir)], stdout=log, stderr=log
+        )
+    figures_file = run_dir / "path.json"
+    if code != 0 or not figures_file.exists():
+        lines = log_path.read_text().strip().splitlines()
+        return {"error": f"exit {code}: {lines[-1] if lines else 'no output'} (see {log_path})"}
+    return path_figures(run_dir) | json.loads(figures_file.read_text())
+
+
+def _own_process_main(argv: Sequence[str]) -> int:
+    """``python -m swarm.bench MISSION RUN_DIR``: the worker of ``own_process_path``."""
+    import json
+
+    from swarm.simulate import simulate
+
+    mission_file, run_dir = Path(argv[0]), Path(argv[1])
+    result = simulate(load_mission(mission_file), run_dir)
+    (run_dir / "path.json").write_text(json.dumps(simulation_figures(result)))
+    return 0
 
 
 def chain_mission(n: int, duration_s: float, solver: str = "rti") -> Mission:
@@ -267,7 +324,7 @@ def paper_run(
 def bench(
     mission_path: Path = DEFAULT_MISSION,
     duration_s: float = 45.0,
-    solvers: Sequence[str] = SOLVERS,
+    solvers: Sequence[str] | None = None,
     scale: Sequence[int] = (3, 5, 10, 20),
     scale_duration_s: float = 10.0,
     out_dir: Path | None = None,
@@ -277,12 +334,13 @@ def bench(
 ) -> dict[str, Any]:
     """``paper_runs`` whole runs of ``mission_path`` on the fast path (``paper_run``) after the
     solver comparison has filled the solver cache, and with ``cold_paper_run`` one more on an
-    empty cache."""
+    empty cache. ``solvers``: by default ``default_solvers()``."""
+    solvers = default_solvers() if solvers is None else solvers
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as scratch:
         root = out_dir or Path(scratch)
         mission = excerpt(load_mission(mission_path), duration_s, n_agents=2)
         result = compare_solvers(mission, root / "solvers", solvers, progress)
-        fast = [s for s in solvers if s != "baseline"]
+        fast = [s for s in solvers if s != "baseline" and s not in OWN_PROCESS_SOLVERS]
         result["paper_runs"] = []
         runs = [(f"paper run {i + 1}", False) for i in range(paper_runs if fast else 0)]
         if fast and cold_paper_run:
@@ -319,6 +377,10 @@ def _figures_table(title: str, columns: Sequence[str]) -> Any:
     return table
 
 
+def _cell(cell: Callable[[dict], str], figures: dict[str, Any]) -> str:
+    return "n/a" if "error" in figures else cell(figures)
+
+
 def print_bench(result: dict[str, Any], console: Any) -> None:
     from rich.markup import escape  # the units' brackets, "[ms]", are not markup
     from rich.table import Table
@@ -342,9 +404,21 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
         ("min inter-agent distance [m]", lambda f: f"{f['min_inter_agent_distance_m']:.3f}"),
         ("wall time [s]", lambda f: f"{f['wall_s']:.1f}"),
     ]
+    if any(figures.get("internal_solve_ms") for figures in paths.values()):
+        # acados' own time, apart from its Python interface's set/get calls in the step.
+        rows.insert(
+            4,
+            (
+                "of which the solver's own [ms]",
+                lambda f: _fixed(f["internal_solve_ms"]["median"]) if f.get("internal_solve_ms") else "",
+            ),
+        )
     for label, cell in rows:
-        table.add_row(escape(label), *(cell(paths[solver]) for solver in paths))
+        table.add_row(escape(label), *(_cell(cell, paths[solver]) for solver in paths))
     console.print(table)
+    for solver, figures in paths.items():
+        if "error" in figures:
+            console.print(f"{escape(solver)}: not measured: {escape(figures['error'])}", highlight=False)
     if result.get("ratio_median") is not None:
         console.print(f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}")
     if result.get("blasfeo"):
@@ -378,3 +452,9 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
                 str(row["failures"]),
             )
         console.print(scale)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(_own_process_main(sys.argv[1:]))

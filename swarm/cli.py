@@ -43,12 +43,28 @@ SetOption = typer.Option(
 )
 
 
-def _load(mission_path: Path, overrides: list[str] | None = None, faults: list[str] | None = None) -> Mission:
+def _load(
+    mission_path: Path,
+    overrides: list[str] | None = None,
+    faults: list[str] | None = None,
+    runs: bool = False,
+) -> Mission:
+    """``runs``: the mission is about to run here, so its solver must be one this machine has."""
     try:
-        return load_mission(mission_path, overrides, faults)
+        mission = load_mission(mission_path, overrides, faults)
     except MissionError as exc:
         _error(str(exc), highlight=False)
         raise typer.Exit(code=2) from None
+    if runs and mission.controller.solver == "acados":
+        from agents.acados_rti import acados_installed
+
+        if not acados_installed():
+            _error(
+                f"{mission_path}: controller.solver: acados, but acados is not installed here "
+                "(python -m agents.blasfeo install); choose baseline or rti"
+            )
+            raise typer.Exit(code=2)
+    return mission
 
 
 def _write_run_summary(
@@ -142,7 +158,7 @@ def simulate(
     """Run a mission in one process (every agent, its plant, the channel model) and write results."""
     from swarm.simulate import simulate as run_simulation
 
-    mission = _load(mission_file, overrides)
+    mission = _load(mission_file, overrides, runs=True)
     if mission.process_faults():
         labels = [f.label() for f in mission.process_faults()]
         _error(f"{mission_file}: faults {labels} act on processes; use swarm run")
@@ -210,7 +226,7 @@ def bench(
         45.0, help="Seconds of the mission (leader + first follower) per solver path."
     ),
     solver: list[str] | None = typer.Option(
-        None, "--solver", help="Solver paths to compare (default: baseline rti)."
+        None, "--solver", help="Solver paths to compare (default: baseline rti, and acados where installed)."
     ),
     scale: str = typer.Option(
         "3,5,10,20", help="Chain sizes of the scale run, comma-separated; '' for none."
@@ -234,12 +250,12 @@ def bench(
     the runtime at scale."""
     import json
 
-    from swarm.bench import SOLVERS, print_bench
     from swarm.bench import bench as run_bench
+    from swarm.bench import default_solvers, print_bench
     from swarm.mission import ControllerSpec
 
     allowed = ControllerSpec.model_fields["solver"].annotation.__args__
-    solvers = solver or list(SOLVERS)
+    solvers = solver or list(default_solvers())
     unknown = [s for s in solvers if s not in allowed]
     if unknown:
         _error(f"unknown solver(s) {unknown}; choose from {list(allowed)}")
@@ -312,7 +328,7 @@ def _process_context(
     from swarm.keys import Keys
     from swarm.security import SecurityError, secured_client_config
 
-    mission = _load(mission_file)
+    mission = _load(mission_file, runs=True)
     try:
         keys = Keys(run_id)
         bus = secured_client_config(connect, mission.security, principal)
@@ -498,7 +514,7 @@ def run(
             "security.enabled=true",
             f"security.credentials_file={credentials.resolve()}",
         ]
-    mission = _load(mission_file, overrides, fault)
+    mission = _load(mission_file, overrides, fault, runs=True)
     if run_id is not None:
         from swarm.keys import Keys
 

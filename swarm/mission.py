@@ -199,9 +199,11 @@ class ControllerSpec(Strict):
     """NMPC-CLF-CBF settings. The paper gives no dt, N, weights, α, γ or r_rb: these defaults
     are the ones measured in shared/notes/solver-measurements.md and the issue's suggestion."""
 
-    solver: Literal["baseline", "rti"] = "baseline"
+    solver: Literal["baseline", "rti", "acados"] = "baseline"
     """``baseline``: the paper-faithful IPOPT (exact Hessian) through CasADi. ``rti``: real-time
-    iterations on a structured QP (HPIPM) with compiled stage functions (``agents.rti``)."""
+    iterations on a structured QP (HPIPM) with compiled stage functions (``agents.rti``).
+    ``acados``: the same stage-wise OCP by acados' SQP-RTI (``agents.acados_rti``), where the
+    optional acados is installed; ``swarm bench``'s peer column."""
     horizon: Annotated[int, Field(ge=2, le=200)] = 20
     """N, prediction steps (N·dt = 2 s, about the distance a vehicle needs to stop from 1 m/s)."""
     clf_decay: Annotated[float, Field(gt=0, lt=1)] = 0.1

@@ -74,6 +74,9 @@ class SimulationResult:
     """Per-link counters of the channel ("sender->receiver" → sent, delivered, drops, delays)."""
     briefing_ms: dict[str, float] = field(default_factory=dict)
     """Agent id → wall time of its converged solve before the mission clock started [ms]."""
+    internal_solve_ms: dict[str, list[float]] = field(default_factory=dict)
+    """Agent id → the solver's own time of each step [ms], where a solver path reports one apart
+    from its whole step (``acados``: acados' ``time_tot``)."""
 
 
 def simulate(
@@ -143,8 +146,14 @@ def simulate(
                 )
             if progress is not None:
                 progress(k + 1, n_steps, time.perf_counter() - started)
+    wall_s = time.perf_counter() - started
     briefing = {agent_id: agents[agent_id].briefing_ms for agent_id in order}
-    return SimulationResult(out_dir, n_steps, time.perf_counter() - started, channel.link_summary(), briefing)
+    internal = {
+        agent_id: list(agents[agent_id].controller.internal_solve_ms)
+        for agent_id in order
+        if hasattr(agents[agent_id].controller, "internal_solve_ms")
+    }
+    return SimulationResult(out_dir, n_steps, wall_s, channel.link_summary(), briefing, internal)
 
 
 def write_run_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
