@@ -26,7 +26,8 @@ that of an earlier ``due``, as can happen in real-time mode) is still scheduled 
 and whatever of it is already overdue comes with the next ``due``. In lockstep at step k (time
 t_k) the caller does ``transmit(t_k, ...)`` then ``due(t_k)`` (or ``deliver(..., t=t_k)``): with
 the ideal preset a transmission arrives at t_k and is returned in the same step; one arriving in
-(t_k, t_{k+1}] is returned at step k+1.
+(t_k, t_{k+1}] is returned at step k+1. On a link with delays nothing arrives within
+``MIN_DELAY_S`` of its sending, so ``due(t_k)`` is the same before or after ``transmit(t_k, ...)``.
 
 Randomness: one ``numpy.random.Generator`` seeded from ``seed``. Every (transmission, receiver)
 pair consumes exactly three uniforms, whether or not it needs them (Gilbert-Elliott transition,
@@ -50,6 +51,11 @@ from link_emulator.settings import LinkSettings, ResolvedLink
 TIME_TOLERANCE_S = 1e-9
 """Arrivals up to this much after the asked time count as due [s]; a transmission waits in the
 sender's queue only if it starts more than this after its send time [s]."""
+MIN_DELAY_S = 2 * TIME_TOLERANCE_S
+"""On a link with delays, no packet arrives sooner than this after it was sent [s]: so nothing
+sent at step k is ever due at step k, and step k's deliveries are fixed once the transmissions
+of step k−1 are in (the link emulator delivers a step ahead on that). It only ever binds for two
+vehicles within 3 µm of each other on a propagation-only link."""
 
 Payloads = bytes | bytearray | memoryview | Sequence[bytes]
 """What one sender transmits in one call: one payload, or several sent back to back in order."""
@@ -188,6 +194,8 @@ class AcousticChannel:
                         + self.link.fixed_latency_s
                         + float(u_jitter) * self.link.jitter_s
                     )
+                    if self.link.has_delay:
+                        arrival = max(arrival, t + MIN_DELAY_S)
                     heap = self._scheduled.setdefault(receiver, [])
                     heapq.heappush(heap, (arrival, sender, self._sequence, t, distance, payload))
                     self._sequence += 1

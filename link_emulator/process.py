@@ -5,9 +5,12 @@ It takes every acoustic transmission (``acoustic/tx/<id>``) and the senders' tru
 arrives, and publishes each agent's deliveries on ``acoustic/rx/<id>`` once per step. In lockstep
 it delivers step k as soon as every live agent's transmission and true state of step k are in,
 without waiting for tick k (agents send them the moment they finish step k−1); the ticks then
-only narrow the team and stop the run. In real time it works on every tick with what has
-arrived. A transmission whose payload is not a valid broadcast from the agent its key names is
-dropped and counted.
+only narrow the team and stop the run. On a link with delays it delivers a step ahead: nothing
+sent at step k can arrive by t_k (``channel.MIN_DELAY_S``), so step k+1's deliveries go out as
+soon as step k's transmissions are in, while the vehicles compute step k, and the emulator's
+round trip leaves the lockstep step's critical path. In real time it works on every tick with
+what has arrived. A transmission whose payload is not a valid broadcast from the agent its key
+names is dropped and counted.
 """
 
 from __future__ import annotations
@@ -99,6 +102,17 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
         def stopping() -> bool:
             return any(tick.stop for tick in ticks)
 
+        def publish(step: int, t: float) -> None:
+            """Every agent's deliveries of ``step``: what has arrived by its time ``t`` [s]."""
+            due = channel.due(t)
+            for receiver in agents:
+                items = tuple(due.get(receiver, []))
+                node.put(keys.rx(receiver), wire.Delivery(EMULATOR_ID, step, t, receiver, items))
+
+        ahead = not realtime and channel.link.has_delay
+        """Lockstep on a link with delays: step k+1 is delivered once step k is in."""
+        dt = mission.timing.control_dt_s
+
         try:
             while True:
                 if realtime:
@@ -122,6 +136,8 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                     ticks.clear()  # in lockstep a tick only narrows the team (done in pump)
                     t_now = step_times[step_now]
                 last_step = step_now
+                if ahead and step_now == 0:
+                    publish(0, t_now)  # nothing sent before step 0: its deliveries are empty
                 for step in sorted(s for s in set(transmissions) | set(truths) if s <= step_now):
                     step_truths = truths.pop(step, {})
                     step_times.pop(step, None)
@@ -134,10 +150,10 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                             channel.transmit(tx_times.pop(step, t_now), ordered, positions)
                         except ValueError as exc:  # a step the channel cannot take: drop it, count it
                             node.count_dropped(f"channel refused step: {exc}")
-                due = channel.due(t_now)
-                for receiver in agents:
-                    items = tuple(due.get(receiver, []))
-                    node.put(keys.rx(receiver), wire.Delivery(EMULATOR_ID, step_now, t_now, receiver, items))
+                if not ahead:
+                    publish(step_now, t_now)
+                elif step_now + 1 < mission.n_steps:
+                    publish(step_now + 1, (step_now + 1) * dt)
         except Stopped as reason:
             print(f"emulator: stopping: {reason}", file=sys.stderr)
         stats = {"links": channel.link_summary(), "dropped": dict(node.dropped)}

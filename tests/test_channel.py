@@ -28,7 +28,7 @@ import pytest
 from pydantic import ValidationError
 
 from link_emulator import acoustics
-from link_emulator.channel import AcousticChannel, IdealChannel, LinkCounters
+from link_emulator.channel import MIN_DELAY_S, TIME_TOLERANCE_S, AcousticChannel, IdealChannel, LinkCounters
 from link_emulator.settings import PRESETS, GilbertElliott, LinkSettings
 
 D_C = 20.0
@@ -451,3 +451,16 @@ def test_counters_account_for_every_transmission() -> None:
     assert total.delivered + total.dropped_range + total.dropped_loss + total.dropped_queue == total.sent
     assert channel.counters["a->c"].dropped_range + channel.counters["a->c"].dropped_queue == 40
     assert total.dropped_queue > 0  # 0.2 s of air per broadcast against a 0.1 s step
+
+
+def test_a_delayed_link_never_delivers_in_the_step_it_was_sent() -> None:
+    """Two vehicles at one point on a propagation-only link: d/c = 0, but the packet still
+    arrives MIN_DELAY_S after its sending, so due(t) is the same before and after transmit(t)
+    (what lets the link emulator deliver a step ahead)."""
+    channel = AcousticChannel(LinkSettings(preset="propagation"), range_m=10.0)
+    here = np.array([1.0, 2.0, 3.0])
+    assert channel.due(0.0) == {}
+    channel.transmit(0.0, {"a": b"ping"}, {"a": here, "b": here.copy()})
+    assert channel.due(0.0) == {"a": [], "b": []}
+    assert channel.due(MIN_DELAY_S - TIME_TOLERANCE_S / 2) == {"a": [], "b": [("a", b"ping")]}
+    assert channel.counters["a->b"].delay_max_s == pytest.approx(MIN_DELAY_S)

@@ -272,6 +272,34 @@ def test_ideal_lockstep_run_reproduces_simulate_and_is_deterministic(
     assert links["auv1->auv2"]["delivered"] == mission.n_steps
 
 
+def test_delayed_link_lockstep_run_delivers_a_step_ahead_and_reproduces_simulate(tmp_path: Path) -> None:
+    """On the paper's own link (propagation delay), the emulator delivers step k+1 once step k's
+    transmissions are in, before the vehicles have finished step k: the run must still be
+    ``swarm simulate``'s, state for state and packet for packet, the last step's transmissions
+    (sent, never due) included."""
+    data = yaml.safe_load(PAPER.read_text())
+    data.update(duration_s=1.5, name="paper_short_delayed")
+    data.setdefault("controller", {})["solver"] = "rti"
+    path = tmp_path / "paper_short_delayed.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    mission = load_mission(path)
+    assert mission.link.resolve().has_delay
+    simulated = simulate(mission, tmp_path / "simulate", mission_path=path)
+    outcome = run_swarm(mission, path, tmp_path / "run")
+    assert all(code == 0 for code in outcome.exit_codes.values()), outcome.exit_codes
+    assert outcome.steps_recorded == {a: mission.n_steps for a in mission.chain_order()}
+    reference, run = load_run(tmp_path / "simulate").agents, load_run(tmp_path / "run").agents
+    for agent_id in mission.chain_order():
+        for column in STATE_COLUMNS:
+            np.testing.assert_allclose(run[agent_id][column], reference[agent_id][column], rtol=0, atol=1e-6)
+    links = outcome.stats["emulator/emulator"]["links"]
+    assert links.keys() == simulated.links.keys()
+    for name, counters in simulated.links.items():
+        for counter in ("sent", "delivered", "dropped_range"):
+            assert links[name][counter] == counters[counter], (name, counter)
+    assert links["auv1->auv2"]["delivered"] == mission.n_steps - 1  # step n−1's is still in flight
+
+
 def test_follower_out_of_range_holds_until_its_leader_comes_within_d_c(tmp_path: Path) -> None:
     """AUV2 starts 24 m from AUV1 (d_c = 20 m); AUV1 comes towards it at 1 m/s. Nothing reaches
     AUV2 while they are out of range, and it holds position; once in range it follows."""
