@@ -23,6 +23,14 @@ from swarm import wire
 from swarm.bus import BusConfig, open_session
 from swarm.keys import Keys
 
+DELIVERY = zenoh.CongestionControl.BLOCK
+"""How every message is put: never dropped. Zenoh's default, DROP, drops a message that finds a
+transmit queue full for 1 ms, and since Zenoh 1.1 at once where a queue is congested
+(eclipse-zenoh/zenoh#1627): on two busy cores a vehicle or the recorder is often slow to read,
+and a lockstep run then waits for a delivery that never comes (seen once in about ten 20-vehicle
+runs) or a recording misses a step. BLOCK waits for room instead and, only after the transport's
+``wait_before_close``, closes the connection (zenoh#2587), which the peers see as a lost process."""
+
 
 class Stopped(Exception):
     """The process was asked to stop (SIGTERM/SIGINT) or a wait ran out."""
@@ -111,7 +119,7 @@ class Node:
         )
 
     def put(self, key: str, message: wire.RuntimeMessage) -> None:
-        self.session.put(key, wire.encode(message))
+        self.session.put(key, wire.encode(message), congestion_control=DELIVERY)
 
     def next_message(self, timeout_s: float) -> tuple[str, wire.RuntimeMessage | LivelinessChange] | None:
         """The next valid message, or None after ``timeout_s``; raises Stopped when asked to stop."""

@@ -34,6 +34,7 @@ from swarm.bus import BusConfig, free_loopback_port, open_session
 from swarm.faults import ProcessFaults
 from swarm.keys import Keys
 from swarm.mission import Mission
+from swarm.node import DELIVERY
 from swarm.results import SUMMARY_FILE, TimeSeriesWriter
 from swarm.security import LAUNCHER, secured_client_config, secured_router_config
 from swarm.simulate import write_run_mission
@@ -286,7 +287,7 @@ def run_swarm(
 def _hand_over_summary(session: zenoh.Session, keys: Keys, summary_path: Path | None) -> None:
     """Give the recorder summary.json, byte for byte, to attach to run.mcap (empty: none is coming)."""
     payload = summary_path.read_bytes() if summary_path is not None and summary_path.exists() else b""
-    session.put(keys.recorder_summary, payload)
+    session.put(keys.recorder_summary, payload, congestion_control=DELIVERY)
 
 
 def _stop_all(children: dict[str, subprocess.Popen], exit_grace_s: float = 0.0) -> dict[str, int | None]:
