@@ -27,9 +27,9 @@ DELIVERY = zenoh.CongestionControl.BLOCK
 """How every message is put: never dropped. Zenoh's default, DROP, drops a message that finds a
 transmit queue full for 1 ms, and since Zenoh 1.1 at once where a queue is congested
 (eclipse-zenoh/zenoh#1627): on two busy cores a vehicle or the recorder is often slow to read,
-and a lockstep run then waits for a delivery that never comes (seen once in about ten 20-vehicle
-runs) or a recording misses a step. BLOCK waits for room instead and, only after the transport's
-``wait_before_close``, closes the connection (zenoh#2587), which the peers see as a lost process."""
+and a lockstep run would then wait for a delivery that never comes, or a recording miss a
+message. BLOCK waits for room instead and, only after the transport's ``wait_before_close``,
+closes the connection (zenoh#2587), which the peers see as a lost process."""
 
 
 class Stopped(Exception):
