@@ -129,6 +129,21 @@ def _quiet(log_path: Path | None = None) -> Iterator[None]:
             os.close(fd)
 
 
+def compile_acados_solver(
+    model: VehicleModel, spec: ControllerSpec, dt: float, n_slots: int
+) -> tuple[str, bool]:
+    """Build (or find in the cache) the acados solver these settings use; its model name and
+    whether it was built now. ``swarm compile`` calls it for a mission with ``solver: acados``."""
+    problem = build_stage_problem(build_stage_functions(model, spec, dt), n_slots)
+    _, built = generated_solver(acados_template(), problem, spec, dt)
+    return solver_name(n_slots), built
+
+
+def solver_name(n_slots: int) -> str:
+    """The generated solver's model name (a C identifier), per number of CBF slots."""
+    return f"auv_acados_s{n_slots}"
+
+
 class AcadosRtiController:
     """``controller.solver: acados``: the stage-wise OCP by acados' SQP-RTI, step for step as
     ``RtiController`` takes it (same first iterate, shift, QP count, checks and fallback)."""
@@ -142,7 +157,7 @@ class AcadosRtiController:
         self.settings = settings_vector(spec)
         self._initial = RtiController(model, spec, dt, n_slots, qp_solver=False)
         """The rti path, for its converged solve at t = 0 only."""
-        self._solver = self._build(template, problem, dt)
+        self._solver, _ = generated_solver(template, problem, spec, dt)
         self._stage_lower, self._stage_upper = _finite(problem.lbc), _finite(problem.ubc)
         self._bounds_set: tuple[np.ndarray, np.ndarray] | None = None
         self._w: np.ndarray | None = None
@@ -155,80 +170,6 @@ class AcadosRtiController:
         self.internal_solve_ms: list[float] = []
         """acados' own time (``time_tot``) of each step's QPs [ms], without the Python
         interface's ``set``/``get`` calls that the step time includes."""
-
-    # ---- the generated solver ---------------------------------------------------------------
-    def _build(self, template: Any, problem: Any, dt: float) -> Any:
-        spec, n = self.spec, self.spec.horizon
-        options = spec.solver_options
-        model = template.AcadosModel()
-        model.name = f"auv_acados_s{problem.dims.n_slots}"
-        model.x, model.u = problem.x, problem.z
-        model.p = ca.vertcat(problem.q, problem.settings)
-        model.disc_dyn_expr = problem.x_next
-        model.cost_expr_ext_cost = problem.cost
-        model.cost_expr_ext_cost_0 = problem.cost
-        model.cost_expr_ext_cost_e = ca.SX(0)  # ξ_N has no cost of its own, as in the rti path
-        model.con_h_expr = problem.constraints
-
-        ocp = template.AcadosOcp()
-        ocp.model = model
-        ocp.dims.N = n
-        ocp.cost.cost_type = ocp.cost.cost_type_0 = ocp.cost.cost_type_e = "EXTERNAL"
-        ocp.constraints.lh, ocp.constraints.uh = _finite(problem.lbc), _finite(problem.ubc)
-        bound = input_bound(spec)
-        n_slack = problem.dims.n_z - N_INPUT
-        ocp.constraints.idxbu = np.arange(problem.dims.n_z)
-        ocp.constraints.lbu = np.concatenate([-bound, np.zeros(n_slack)])
-        ocp.constraints.ubu = np.concatenate([bound, np.full(n_slack, INFINITY)])
-        x_lb, x_ub = state_bounds(spec, attitude_and_rates=False)
-        boxed = np.flatnonzero(np.isfinite(x_lb))
-        ocp.constraints.idxbx = ocp.constraints.idxbx_e = boxed
-        ocp.constraints.lbx = ocp.constraints.lbx_e = x_lb[boxed]
-        ocp.constraints.ubx = ocp.constraints.ubx_e = x_ub[boxed]
-        ocp.constraints.x0 = np.zeros(N_STATE)
-        ocp.parameter_values = np.zeros(problem.q.numel() + N_SETTINGS)
-
-        solver_options = ocp.solver_options
-        solver_options.tf = n * dt
-        solver_options.integrator_type = "DISCRETE"
-        solver_options.nlp_solver_type = "SQP_RTI"
-        solver_options.hessian_approx = "EXACT"
-        solver_options.regularize_method = "PROJECT"
-        solver_options.qp_solver = "PARTIAL_CONDENSING_HPIPM"
-        solver_options.qp_solver_cond_N = n
-        solver_options.hpipm_mode = options.qp_mode.upper()
-        solver_options.qp_solver_iter_max = options.qp_max_iterations
-        solver_options.print_level = 0
-
-        compiled_in = {"N": n, "dt": dt, "mode": options.qp_mode, "iter": options.qp_max_iterations}
-        key = _problem_key(problem, compiled_in)
-        directory = cache_dir() / "acados" / f"{model.name}_{key}"
-        directory.mkdir(parents=True, exist_ok=True)
-        ocp.code_export_directory = str(directory / "code")
-        json_file = str(directory / "ocp.json")
-        library = directory / "code" / f"libacados_ocp_solver_{model.name}.so"
-        build_log = directory / "build.log"
-        with open(directory.parent / f".{directory.name}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # several processes may ask for it at once
-            build = not library.exists()
-            started = time.perf_counter()
-            try:
-                with _quiet(build_log):
-                    solver = template.AcadosOcpSolver(ocp, json_file=json_file, build=build, verbose=False)
-            except Exception as error:  # the template raises bare Exceptions and OSErrors
-                reason = f"acados solver not built or loaded ({error}); see {build_log}"
-                raise AcadosUnavailable(reason) from error
-            if build:
-                log.info("built the acados solver in %.1f s → %s", time.perf_counter() - started, library)
-        tolerance = (
-            ("qp_tol_stat", options.qp_stationarity_tolerance),
-            ("qp_tol_eq", options.qp_feasibility_tolerance),
-            ("qp_tol_ineq", options.qp_feasibility_tolerance),
-            ("qp_tol_comp", options.qp_feasibility_tolerance),
-        )
-        for name, value in tolerance:
-            solver.options_set(name, float(value))
-        return solver
 
     # ---- Algorithm 1 -------------------------------------------------------------------------
     def prepare(self, parameters: OcpParameters) -> None:
@@ -375,6 +316,82 @@ class AcadosRtiController:
             self._solver.constraints_set(k, "lh", lower)
             self._solver.constraints_set(k, "uh", upper)
         self._bounds_set = (lower, upper)
+
+
+def generated_solver(template: Any, problem: Any, spec: ControllerSpec, dt: float) -> tuple[Any, bool]:
+    """acados' solver of the stage problem ``problem`` with ``spec``'s settings, built now or
+    loaded from the solver cache, and whether it was built now."""
+    n = spec.horizon
+    options = spec.solver_options
+    model = template.AcadosModel()
+    model.name = solver_name(problem.dims.n_slots)
+    model.x, model.u = problem.x, problem.z
+    model.p = ca.vertcat(problem.q, problem.settings)
+    model.disc_dyn_expr = problem.x_next
+    model.cost_expr_ext_cost = problem.cost
+    model.cost_expr_ext_cost_0 = problem.cost
+    model.cost_expr_ext_cost_e = ca.SX(0)  # ξ_N has no cost of its own, as in the rti path
+    model.con_h_expr = problem.constraints
+
+    ocp = template.AcadosOcp()
+    ocp.model = model
+    ocp.dims.N = n
+    ocp.cost.cost_type = ocp.cost.cost_type_0 = ocp.cost.cost_type_e = "EXTERNAL"
+    ocp.constraints.lh, ocp.constraints.uh = _finite(problem.lbc), _finite(problem.ubc)
+    bound = input_bound(spec)
+    n_slack = problem.dims.n_z - N_INPUT
+    ocp.constraints.idxbu = np.arange(problem.dims.n_z)
+    ocp.constraints.lbu = np.concatenate([-bound, np.zeros(n_slack)])
+    ocp.constraints.ubu = np.concatenate([bound, np.full(n_slack, INFINITY)])
+    x_lb, x_ub = state_bounds(spec, attitude_and_rates=False)
+    boxed = np.flatnonzero(np.isfinite(x_lb))
+    ocp.constraints.idxbx = ocp.constraints.idxbx_e = boxed
+    ocp.constraints.lbx = ocp.constraints.lbx_e = x_lb[boxed]
+    ocp.constraints.ubx = ocp.constraints.ubx_e = x_ub[boxed]
+    ocp.constraints.x0 = np.zeros(N_STATE)
+    ocp.parameter_values = np.zeros(problem.q.numel() + N_SETTINGS)
+
+    solver_options = ocp.solver_options
+    solver_options.tf = n * dt
+    solver_options.integrator_type = "DISCRETE"
+    solver_options.nlp_solver_type = "SQP_RTI"
+    solver_options.hessian_approx = "EXACT"
+    solver_options.regularize_method = "PROJECT"
+    solver_options.qp_solver = "PARTIAL_CONDENSING_HPIPM"
+    solver_options.qp_solver_cond_N = n
+    solver_options.hpipm_mode = options.qp_mode.upper()
+    solver_options.qp_solver_iter_max = options.qp_max_iterations
+    solver_options.print_level = 0
+
+    compiled_in = {"N": n, "dt": dt, "mode": options.qp_mode, "iter": options.qp_max_iterations}
+    key = _problem_key(problem, compiled_in)
+    directory = cache_dir() / "acados" / f"{model.name}_{key}"
+    directory.mkdir(parents=True, exist_ok=True)
+    ocp.code_export_directory = str(directory / "code")
+    json_file = str(directory / "ocp.json")
+    library = directory / "code" / f"libacados_ocp_solver_{model.name}.so"
+    build_log = directory / "build.log"
+    with open(directory.parent / f".{directory.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # several processes may ask for it at once
+        build = not library.exists()
+        started = time.perf_counter()
+        try:
+            with _quiet(build_log):
+                solver = template.AcadosOcpSolver(ocp, json_file=json_file, build=build, verbose=False)
+        except Exception as error:  # the template raises bare Exceptions and OSErrors
+            reason = f"acados solver not built or loaded ({error}); see {build_log}"
+            raise AcadosUnavailable(reason) from error
+        if build:
+            log.info("built the acados solver in %.1f s → %s", time.perf_counter() - started, library)
+    tolerance = (
+        ("qp_tol_stat", options.qp_stationarity_tolerance),
+        ("qp_tol_eq", options.qp_feasibility_tolerance),
+        ("qp_tol_ineq", options.qp_feasibility_tolerance),
+        ("qp_tol_comp", options.qp_feasibility_tolerance),
+    )
+    for name, value in tolerance:
+        solver.options_set(name, float(value))
+    return solver, build
 
 
 def _finite(bounds: np.ndarray) -> np.ndarray:

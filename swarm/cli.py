@@ -176,7 +176,8 @@ def compile_solvers(
     mission_files: list[Path] = typer.Argument(..., help="Mission files whose fast-path solvers to build."),
 ) -> None:
     """Compile the fast solver path's stage functions for these missions into the cache
-    ($SWARM_CACHE_DIR, else ~/.cache/dnmpc-swarm), so that no run waits for the C compiler."""
+    ($SWARM_CACHE_DIR, else ~/.cache/dnmpc-swarm), so that no run waits for the C compiler; and,
+    for a mission with ``solver: acados``, acados' generated solver too."""
     from agents.agent import cbf_slots
     from agents.codegen import CompilationError, cache_dir
     from agents.model import VehicleModel
@@ -184,18 +185,22 @@ def compile_solvers(
 
     model = VehicleModel()
     for path in mission_files:
-        mission = _load(path)
+        mission = _load(path, runs=True)
         n_slots = sum(cbf_slots(mission.controller))
-        try:
-            name, built = compile_stage_library(
-                model, mission.controller, mission.timing.control_dt_s, n_slots
+        builders = [compile_stage_library]
+        if mission.controller.solver == "acados":
+            from agents.acados_rti import compile_acados_solver
+
+            builders.append(compile_acados_solver)
+        for build in builders:
+            try:
+                name, built = build(model, mission.controller, mission.timing.control_dt_s, n_slots)
+            except (CompilationError, RuntimeError) as exc:  # AcadosUnavailable is a RuntimeError
+                _error(f"{path}: {exc}")
+                raise typer.Exit(code=1) from None
+            console.print(
+                f"{path}: {name} {'compiled' if built else 'already in'} {cache_dir()}", highlight=False
             )
-        except CompilationError as exc:
-            _error(f"{path}: {exc}")
-            raise typer.Exit(code=1) from None
-        console.print(
-            f"{path}: {name} {'compiled' if built else 'already in'} {cache_dir()}", highlight=False
-        )
 
 
 @app.command()

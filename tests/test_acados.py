@@ -143,3 +143,21 @@ def test_a_mission_asking_for_acados_where_it_is_missing_gets_a_clear_error(monk
         result = CliRunner().invoke(app, [command, paper, "--set", "controller.solver=acados"])
         assert result.exit_code == 2, result.output
         assert "acados is not installed here" in " ".join(result.output.split())
+
+
+@needs_acados
+def test_swarm_compile_builds_the_acados_solver_of_a_mission_that_asks_for_it(tmp_path: Path) -> None:
+    """In a process of its own, as every acados use: the stage library, then acados' solver (the
+    one the tests above built, so found in the cache here unless this test runs alone)."""
+    from swarm.mission import dump_mission
+
+    mission = load_mission(ROOT / "mission_files" / "paper.yaml", ["controller.solver=acados"])
+    path = tmp_path / "paper_acados.yaml"
+    dump_mission(mission, path)
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "compile", str(path)], cwd=ROOT, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    output = " ".join((done.stdout + done.stderr).split())  # the CLI prints on stderr
+    assert "auv_stage_qp_s6" in output and "auv_acados_s6" in output
+    assert output.count("compiled") + output.count("already in") == 2
