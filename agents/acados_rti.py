@@ -96,9 +96,11 @@ def acados_template() -> Any:
             ctypes.CDLL(str(blasfeo.ACADOS_LIBRARIES / name), mode=ctypes.RTLD_GLOBAL)
         except OSError as error:
             raise AcadosUnavailable(f"cannot load {name}: {error}") from error
-    os.environ.setdefault("ACADOS_SOURCE_DIR", str(install))
-    os.environ.setdefault("ACADOS_PYTHON_INTERFACE_PATH", str(ACADOS_DIR / "acados_template"))
-    os.environ.setdefault("TERA_PATH", str(install / "bin" / "t_renderer"))
+    # The template finds headers, libraries and its renderer by these; they must be the wheel's
+    # whose libraries were just loaded, even where another acados is configured.
+    os.environ["ACADOS_SOURCE_DIR"] = str(install)
+    os.environ["ACADOS_PYTHON_INTERFACE_PATH"] = str(ACADOS_DIR / "acados_template")
+    os.environ["TERA_PATH"] = str(install / "bin" / "t_renderer")
     parent = str(ACADOS_DIR.parent)
     if parent not in sys.path:
         sys.path.append(parent)  # after site-packages: this environment's CasADi comes first
