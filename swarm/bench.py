@@ -4,11 +4,13 @@ Three measurements, printed as tables and returned as one JSON-ready dict:
 
 - **solvers**: the same closed loop (the paper mission's leader and first follower, its first
   ``duration_s`` seconds: the start transient, the formation change at 30 s and the obstacle on
-  the leader's path at 40 s) run with each solver path, one after the other in this process. For
-  each path: the controller step time (parameter packing, solve and extraction, from the
-  controller's own clock, every step; the converged solve before the mission clock starts is
-  reported apart), fallbacks, steps without a command, tracking RMS and obstacle
-  clearance; and ``ratio_median`` = baseline median / fast median.
+  the leader's path at 40 s) run with each solver path, one after the other in this process
+  (the optional acados peer in a process of its own, since its HPIPM and the rti path's cannot
+  share one). For each path: the controller step time (parameter packing, solve and
+  extraction, from the controller's own clock, every step; the converged solve before the
+  mission clock starts is reported apart; acados' own solve time beside it), fallbacks, steps
+  without a command, tracking RMS and obstacle clearance; and ``ratio_median`` = baseline
+  median / fast median.
 - **paper run**: ``swarm run`` of the whole mission on the fast path, as a user types it, in a
   fresh interpreter: its wall time from the command's start to its exit, split into start-up,
   mission loop and end by the ticks in its run.mcap; after the solver comparison (a warm solver
