@@ -218,7 +218,7 @@ class AcadosRtiController:
             self._load_iterate(w, None)
         step = control_step(layout, w, parameters, status, iterations, fallback=not ok)
         self._w = self._initial._shift_stages(w, terminal_state=True)
-        self._shift_solver()
+        self._shift_solver(self._w)
         step.solve_ms = (time.perf_counter() - started) * 1e3
         self.solve_times_ms.append(step.solve_ms)
         self.internal_solve_ms.append(internal_ms)
@@ -271,24 +271,24 @@ class AcadosRtiController:
         solver.set(n, "x", w[layout.terminal])
         solver.set(n, "lam", np.zeros_like(solver.get(n, "lam")))
 
-    def _shift_solver(self) -> None:
-        """acados' primal and dual iterate one stage on, as the rti path shifts its own:
-        [y_1, …, y_{N−1}, y_{N−1}], the repeated stage from ξ_N. Of the inequality multipliers
-        the inputs' and the h rows' move; the state bounds' move where the stages have the same
+    def _shift_solver(self, shifted: np.ndarray) -> None:
+        """acados' iterate one stage on, as the rti path shifts its own: the primal one is the
+        step's plan already shifted (``shifted``, [y_1, …, y_{N−1}, y_{N−1}] with the repeated
+        stage from ξ_N); the multipliers are moved in place. Of the inequality multipliers the
+        inputs' and the h rows' move; the state bounds' move where the stages have the same
         (stage 0 bounds all of ξ, at the measured state)."""
-        solver, n = self._solver, self.layout.horizon
-        xs = [solver.get(k, "x") for k in range(n + 1)]
-        us = [solver.get(k, "u") for k in range(n)]
+        layout, solver, n = self.layout, self._solver, self.layout.horizon
+        stages = layout.stages(shifted)
         pis = [solver.get(k, "pi") for k in range(n)]
         lams = [solver.get(k, "lam") for k in range(n)]
         for k in range(n):
             later = min(k + 1, n - 1)
-            solver.set(k, "x", xs[k + 1])
-            solver.set(k, "u", us[later])
+            solver.set(k, "x", stages[k, :N_STATE])
+            solver.set(k, "u", stages[k, N_STATE:])
             solver.set(k, "pi", pis[later])
             lam = lams[later].copy() if k else self._moved_to_first_stage(lams[0], lams[later])
             solver.set(k, "lam", lam)
-        solver.set(n, "x", xs[n])
+        solver.set(n, "x", shifted[layout.terminal])
 
     def _moved_to_first_stage(self, first: np.ndarray, later: np.ndarray) -> np.ndarray:
         """Stage 1's inequality multipliers in stage 0's layout [lbu lbx lh ubu ubx uh] (its
