@@ -188,14 +188,16 @@ def compile_solvers(
         mission = _load(path, runs=True)
         n_slots = sum(cbf_slots(mission.controller))
         builders = [compile_stage_library]
+        refused: tuple[type[Exception], ...] = (CompilationError,)
         if mission.controller.solver == "acados":
-            from agents.acados_rti import compile_acados_solver
+            from agents.acados_rti import AcadosUnavailable, compile_acados_solver
 
             builders.append(compile_acados_solver)
+            refused += (AcadosUnavailable,)
         for build in builders:
             try:
                 name, built = build(model, mission.controller, mission.timing.control_dt_s, n_slots)
-            except (CompilationError, RuntimeError) as exc:  # AcadosUnavailable is a RuntimeError
+            except refused as exc:
                 _error(f"{path}: {exc}")
                 raise typer.Exit(code=1) from None
             console.print(
