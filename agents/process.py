@@ -9,8 +9,9 @@ broadcast of step k+1 go out as soon as step k is done (the plant is then at t_{
 tick k+1: the emulator's round trip then overlaps the coordinator's instead of following it. They
 are what the vehicle would send on the tick, unless the tick brings a smaller team (a vehicle
 lost): the team change is then taken on the tick, and a re-attached follower's first relay is one
-step older than it could be. Real time: the step runs
-on every tick with whatever has arrived; a tick that comes while the vehicle is still computing
+step older than it could be. The coordinator may tick step k+1 before every vehicle has done
+step k (``swarm.coordinator.LOCKSTEP_LEAD``): ticks wait in the queue, in order. Real time: the
+step runs on every tick with whatever has arrived; a tick that comes while the vehicle is still computing
 is a deadline miss, and the plant keeps the last input meanwhile (a busy computer does not stop
 the thrusters), so the plant stays on the mission clock.
 """

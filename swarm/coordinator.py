@@ -2,8 +2,9 @@
 
 It pushes the reference trajectory and the time-scheduled formation vectors (Table 1) to the
 chain head only; the other AUVs learn their formation vectors through the chain. It owns the
-clock: in lockstep, tick k+1 goes out when every agent reported step k done; in real time, ticks
-go out on the wall clock, every control period, whoever is late.
+clock: in lockstep, tick k+1 goes out when every live agent has reported step k −
+``LOCKSTEP_LEAD`` done (the vehicles may be that many steps apart); in real time, ticks go out on
+the wall clock, every control period, whoever is late.
 """
 
 from __future__ import annotations
@@ -22,6 +23,13 @@ from swarm.node import LivelinessChange, Node, Stopped
 COORDINATOR_ID = "coordinator"
 STARTUP_TIMEOUT_S = 120.0
 STEP_TIMEOUT_S = 300.0
+LOCKSTEP_LEAD = 1
+"""Lockstep: tick k+1 goes out once every live agent has done step k − LOCKSTEP_LEAD (0: step k).
+With 1, a vehicle that has finished step k may start step k+1 while another still computes step
+k: on a link with delays, what its step k+1 needs is all in by then (its own plant state, the
+deliveries that the emulator sends a step ahead, the command sent with the tick), so the results
+are those of a run with 0, and the cores are not left idle while the slowest vehicle finishes.
+A loss noticed during step k reaches the agents with tick k+2 instead of k+1."""
 
 
 class Commander:
@@ -145,6 +153,35 @@ def run_coordinator(
             node.watch_liveliness(keys.alive("agent"))
             started = time.monotonic()
             last_heard.update({agent_id: started for agent_id in agents})
+            latest = (0, 0.0)
+            """The step and time [s] of the last tick sent."""
+
+            def wait_done(j: int) -> None:
+                """Lockstep: until every live agent has reported step j done."""
+                deadline = time.monotonic() + STEP_TIMEOUT_S
+                t_j = j * dt
+                while not alive <= done.get(j, set()):
+                    got = node.next_message(0.2)
+                    before = len(alive)
+                    while got is not None:  # everything that has come, before judging silence
+                        handle(got, j, t_j)
+                        got = node.next_message(0.0)
+                    for agent_id in silent(j):
+                        lose(agent_id, j, t_j, f"silent for {silence_s:g} s")
+                    if len(alive) < before:
+                        # The last tick again, with the smaller team: the emulator may be waiting
+                        # for the lost one's state (agents take a repeated tick as stale). The
+                        # others were waiting for it too: their silence starts again now.
+                        tick(*latest)
+                        last_heard.update({a: time.monotonic() for a in alive})
+                    if time.monotonic() > deadline:
+                        missing = sorted(alive - done.get(j, set()))
+                        raise Stopped(f"coordinator: step {j} not done by {missing}")
+                done.pop(j, None)
+                started_step.pop(j, None)
+                if on_step is not None:
+                    on_step(j)
+
             for k in range(mission.n_steps):
                 t = k * dt
                 command = commander.command(k, t)
@@ -153,6 +190,7 @@ def run_coordinator(
                 elif commander.stopped is not None and commander.stopped["step"] == k:
                     print(f"coordinator: commands stop at t = {t:.1f} s (drop-coordinator)", file=sys.stderr)
                 tick(k, t)
+                latest = (k, t)
                 # An agent's silence in a lockstep step is counted from the step's tick: waiting
                 # for the tick is not silence.
                 ticked = time.monotonic()
@@ -166,29 +204,11 @@ def run_coordinator(
                     for agent_id in silent(k):
                         lose(agent_id, k, t, f"no step done for {silence_s:g} s")
                     continue
-                deadline = time.monotonic() + STEP_TIMEOUT_S
-                while not alive <= done.get(k, set()):
-                    got = node.next_message(0.2)
-                    before = len(alive)
-                    while got is not None:  # everything that has come, before judging silence
-                        handle(got, k, t)
-                        got = node.next_message(0.0)
-                    for agent_id in silent(k):
-                        lose(agent_id, k, t, f"silent for {silence_s:g} s")
-                    if len(alive) < before:
-                        # The step's tick again, with the smaller team: the emulator may be waiting
-                        # for the lost one's state (agents take a repeated tick as stale). The
-                        # others were waiting for it too: their silence starts again now.
-                        tick(k, t)
-                        last_heard.update({a: time.monotonic() for a in alive})
-                    if time.monotonic() > deadline:
-                        raise Stopped(
-                            f"coordinator: step {k} not done by {sorted(alive - done.get(k, set()))}"
-                        )
-                done.pop(k, None)
-                started_step.pop(k, None)
-                if on_step is not None:
-                    on_step(k)
+                if k >= LOCKSTEP_LEAD:
+                    wait_done(k - LOCKSTEP_LEAD)
+            if not realtime:
+                for j in range(max(0, mission.n_steps - LOCKSTEP_LEAD), mission.n_steps):
+                    wait_done(j)
         except Stopped as reason:
             print(f"coordinator: stopping: {reason}", file=sys.stderr)
         node.put(keys.tick, wire.Tick(COORDINATOR_ID, mission.n_steps, mission.n_steps * dt, stop=True))

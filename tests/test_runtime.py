@@ -3,6 +3,7 @@
 - the link emulator's rules (range, delay, per-receiver broadcast), run in a thread and driven
   by a test session through an in-process router;
 - the relay of formation vectors down a chain of four, through the emulator;
+- the lockstep clock's lead: the coordinator lets the vehicles be one step apart, never two;
 - whole runs as separate OS processes: the ideal link in lockstep reproduces ``swarm simulate``
   to 1e-6 m, and two lockstep runs are identical.
 """
@@ -23,7 +24,7 @@ from agents.agent import AuvAgent
 from link_emulator.process import EMULATOR_ID, run_link_emulator
 from swarm import wire
 from swarm.bus import client_config, free_loopback_port, open_session, router_config
-from swarm.coordinator import command_for
+from swarm.coordinator import command_for, run_coordinator
 from swarm.keys import Keys
 from swarm.mission import Mission, load_mission, mission_from_dict
 from swarm.results import load_run
@@ -204,6 +205,73 @@ def test_emulator_delays_by_propagation_and_air_time() -> None:
     assert link_stats["delivered"] >= 1
     assert link_stats["mean_delay_s"] >= 15.0 / 1500.0 + resolved.fixed_latency_s
     assert link_stats["max_delay_s"] >= expected_delay - 1e-9
+
+
+def test_lockstep_clock_lets_the_vehicles_be_one_step_apart() -> None:
+    """Tick k+1 goes out once every live agent has done step k − 1 (``LOCKSTEP_LEAD``), never
+    earlier; the stop tick once the last step is done by all. A test session plays the agents
+    and the emulator (their liveliness tokens, their ``done``s) against the real coordinator."""
+    mission = chain_mission([[0, 0, 0], [-3, 0, 0]], duration_s=0.5)  # 5 steps
+    keys = Keys("lead")
+    port = free_loopback_port()
+    router = open_session(router_config(port))
+    session = open_session(client_config(f"tcp/127.0.0.1:{port}"))
+    ticks: list[wire.Tick] = []
+    lock = threading.Lock()
+
+    def on_tick(sample) -> None:  # noqa: ANN001 - zenoh.Sample
+        with lock:
+            ticks.append(wire.decode(sample.payload.to_bytes()))
+
+    subscriber = session.declare_subscriber(keys.tick, on_tick)
+    tokens = [session.liveliness().declare_token(keys.alive("agent", a)) for a in ("auv1", "auv2")]
+    tokens.append(session.liveliness().declare_token(keys.alive("emulator", EMULATOR_ID)))
+    thread = threading.Thread(
+        target=run_coordinator, args=(mission, keys, client_config(f"tcp/127.0.0.1:{port}")), daemon=True
+    )
+    thread.start()
+
+    def ticked() -> list[int]:
+        with lock:
+            return [tick.step if not tick.stop else -1 for tick in ticks]
+
+    def wait_for(steps: list[int], settle_s: float = 0.5) -> None:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and ticked() != steps:
+            time.sleep(0.01)
+        time.sleep(settle_s)  # nothing more may come
+        assert ticked() == steps
+
+    def done(agent_id: str, k: int) -> None:
+        session.put(keys.done(agent_id), wire.encode(wire.Done(agent_id, k, k * 0.1)))
+
+    try:
+        wait_for([0, 1])  # no step done yet: ticks 0 and 1
+        done("auv1", 0)
+        wait_for([0, 1])  # step 0 done by one of two: still no tick 2
+        done("auv2", 0)
+        wait_for([0, 1, 2])
+        done("auv1", 1)
+        done("auv1", 2)  # auv1 a step ahead: tick 3 still waits for auv2's step 1
+        wait_for([0, 1, 2])
+        done("auv2", 1)
+        wait_for([0, 1, 2, 3])
+        for k in (2, 3):
+            done("auv2", k)
+        done("auv1", 3)
+        wait_for([0, 1, 2, 3, 4])
+        done("auv1", 4)
+        wait_for([0, 1, 2, 3, 4])  # the stop tick waits for the last step done by all
+        done("auv2", 4)
+        wait_for([0, 1, 2, 3, 4, -1], settle_s=0.0)
+        thread.join(timeout=10)
+        assert not thread.is_alive()
+    finally:
+        subscriber.undeclare()
+        for token in tokens:
+            token.undeclare()
+        session.close()
+        router.close()
 
 
 def test_formation_vectors_relay_down_a_chain_of_four() -> None:
