@@ -43,11 +43,9 @@ from agents.ocp import OcpParameters, build_stage_functions, input_bound, state_
 from agents.rti import (
     N_SETTINGS,
     RtiController,
-    StageWiseLayout,
     build_stage_problem,
     plan_is_plausible,
     problem_changed,
-    settings_vector,
     stage_parameters,
 )
 from swarm.mission import ControllerSpec
@@ -153,12 +151,12 @@ class AcadosRtiController:
     def __init__(self, model: VehicleModel, spec: ControllerSpec, dt: float, n_slots: int) -> None:
         template = acados_template()
         self.spec = spec
-        self.layout = StageWiseLayout(spec.horizon, n_slots)
-        problem = build_stage_problem(build_stage_functions(model, spec, dt), n_slots)
-        self.problem = problem
-        self.settings = settings_vector(spec)
         self._initial = RtiController(model, spec, dt, n_slots, qp_solver=False)
-        """The rti path, for its converged solve at t = 0 only."""
+        """The rti path, for its converged solve at t = 0 only; its stage problem, layout and
+        settings are the ones acados is given."""
+        self.layout = self._initial.layout
+        self.problem = problem = self._initial.problem
+        self.settings = self._initial.settings
         self._solver, _ = generated_solver(template, problem, spec, dt)
         self._stage_lower, self._stage_upper = _finite(problem.lbc), _finite(problem.ubc)
         self._bounds_set: tuple[np.ndarray, np.ndarray] | None = None
