@@ -37,7 +37,7 @@ import numpy as np
 
 from agents import blasfeo
 from agents.codegen import cache_dir
-from agents.controller import ControlStep, control_step, usable_input
+from agents.controller import INJECTED_FAILURE, ControlStep, control_step, usable_input
 from agents.model import N_INPUT, N_STATE, VehicleModel
 from agents.ocp import OcpParameters, build_stage_functions, input_bound, state_bounds
 from agents.rti import (
@@ -195,7 +195,7 @@ class AcadosRtiController:
         solver.set(0, "lbx", parameters.state)
         solver.set(0, "ubx", parameters.state)
         self._set_constraint_bounds(parameters)
-        status, iterations, w, internal_ms = "injected_failure", 0, None, 0.0
+        status, iterations, w, internal_ms = INJECTED_FAILURE, 0, None, 0.0
         if not injected_failure:
             n_qps = max(options.sqp_iterations, options.sqp_iterations_on_change if changed else 0)
             status, iterations, w, internal_ms = self._attempt(n_qps)
