@@ -40,7 +40,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -344,6 +344,26 @@ def _sparsity(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray) -> t
     return sparsity, order
 
 
+@dataclass
+class _ReducedQp:
+    """An HPIPM workspace for the stage-wise QP with some of its columns and rows left out."""
+
+    solver: OcpQpSolver
+    columns: np.ndarray
+    """The z columns it keeps, as indices into a stage's y."""
+    rows: np.ndarray
+    """The constraint rows it keeps, as indices into a stage's c."""
+    dropped: np.ndarray
+    """The z columns left out, as indices into y."""
+    convexify: BlockConvexifier
+    """The stage Hessians' convexification with the dropped columns taken as decoupled."""
+    dropped_step: np.ndarray = field(init=False)
+    """Their step, shape (N, len(dropped)), written by ``RtiController._fill_direct``."""
+
+    def __post_init__(self) -> None:
+        self.dropped_step = np.zeros((self.solver.dims.horizon, len(self.dropped)))
+
+
 class RtiController:
     """``make_step(parameters)``: one real-time iteration of OCP_1/OCP_i (Algorithm 1 with the
     fast path). Same interface and statistics as ``agents.controller.NmpcController``.
@@ -390,9 +410,14 @@ class RtiController:
         options = spec.solver_options
         self._lbw, self._ubw = self._variable_bounds()
         floor = options.hessian_floor
-        self._convexify = BlockConvexifier(stage_hessian_pattern(self.problem), floor)
+        self._hessian_pattern = stage_hessian_pattern(self.problem)
+        self._convexify = BlockConvexifier(self._hessian_pattern, floor)
         self._speed_box = np.flatnonzero(np.isfinite(self._lbw[:N_STATE]))
         self._direct: OcpQpSolver | None = None
+        self._direct_qps: dict[tuple[bytes, bytes], _ReducedQp] = {}
+        """HPIPM workspaces by the columns and rows they keep (``_reduced_qp``)."""
+        self._reduced: _ReducedQp | None = None
+        """The workspace of the QP being solved."""
         if qp_solver and options.qp_interface == "direct":
             try:
                 self._direct = self._direct_solver(floor)
@@ -411,17 +436,20 @@ class RtiController:
         """Steps whose QP failed from the shifted plan and was solved again from a fresh rollout."""
         self.solve_times_ms: list[float] = []
 
-    def _direct_solver(self, floor: float) -> OcpQpSolver:
+    def _direct_solver(self, floor: float, nu: int | None = None, ng: int | None = None) -> OcpQpSolver:
+        """An HPIPM workspace for the stage-wise QP, or for one with ``nu`` of its z columns
+        and ``ng`` of its rows (``_reduced_qp``)."""
         spec, dims = self.spec, self.layout.dims
         options = spec.solver_options
+        nu = dims.n_z if nu is None else nu
         solver = OcpQpSolver(
             OcpQpDimensions(
                 horizon=spec.horizon,
                 nx=N_STATE,
-                nu=dims.n_z,
-                ng=dims.n_c,
+                nu=nu,
+                ng=dims.n_c if ng is None else ng,
                 idxbx=(tuple(range(N_STATE)),) + (tuple(self._speed_box.tolist()),) * spec.horizon,
-                idxbu=tuple(range(dims.n_z)),
+                idxbu=tuple(range(nu)),
             ),
             mode=options.qp_mode,
             iter_max=options.qp_max_iterations,
@@ -609,6 +637,38 @@ class RtiController:
         status = str(stats.get("return_status", "unknown"))
         return result, bool(stats.get("success", False)), status, int(stats.get("iter_count", 0))
 
+    def _reduced_qp(self, lbc: np.ndarray, ubc: np.ndarray) -> _ReducedQp:
+        """The QP without what an empty CBF slot or an unused range row leaves in it.
+
+        Such a row (``_constraint_bounds``) is zero and unbounded, and an empty slot's s_h then
+        enters nothing but its own cost W2·(s_h − 1)²: decoupled from the rest, its step is its
+        own minimizer. HPIPM's work grows with the cube of a stage's width, so with
+        ``solver_options.qp_drop_empty_slots`` it is given only the columns and rows that remain."""
+        layout = self.layout
+        dims = layout.dims
+        columns, rows = np.arange(dims.n_z), np.arange(dims.n_c)
+        if self.spec.solver_options.qp_drop_empty_slots:
+            rows = np.flatnonzero(np.isfinite(lbc) | np.isfinite(ubc))
+            slots = np.arange(dims.n_slots)
+            empty = slots[~np.isin(1 + slots, rows)]  # slot j's CBF is row 1 + j
+            columns = np.setdiff1d(columns, layout.cbf_slack_columns.start - N_STATE + empty)
+        key = (columns.tobytes(), rows.tobytes())
+        reduced = self._direct_qps.get(key)
+        if reduced is None:
+            if len(columns) == dims.n_z and len(rows) == dims.n_c and self._direct is not None:
+                solver = self._direct
+            else:
+                solver = self._direct_solver(self.spec.solver_options.hessian_floor, len(columns), len(rows))
+            dropped = N_STATE + np.setdiff1d(np.arange(dims.n_z), columns)
+            # The dropped columns are decoupled at this instance: only the rest is decomposed.
+            pattern = self._hessian_pattern.copy()
+            pattern[dropped], pattern[:, dropped] = False, False
+            pattern[dropped, dropped] = True
+            convexifier = BlockConvexifier(pattern, self.spec.solver_options.hessian_floor)
+            reduced = _ReducedQp(solver, N_STATE + columns, rows, dropped, convexifier)
+            self._direct_qps[key] = reduced
+        return reduced
+
     def _fill_direct(
         self,
         w: np.ndarray,
@@ -622,33 +682,38 @@ class RtiController:
         lbc: np.ndarray,
         ubc: np.ndarray,
     ) -> None:
-        """The same QP in HPIPM's own form (``agents.hpipm``): x_k = Δξ_k, u_k = Δz_k."""
-        layout, solver = self.layout, self._direct
+        """The same QP in HPIPM's own form (``agents.hpipm``): x_k = Δξ_k, u_k = Δz_k, with the
+        columns and rows of ``_reduced_qp``."""
+        layout = self.layout
         n, n_y, n_c = layout.horizon, layout.dims.n_y, layout.dims.n_c
+        reduced = self._reduced
+        if reduced is None:
+            raise RuntimeError("_fill_direct before _reduced_qp")
+        solver, columns, rows = reduced.solver, reduced.columns, reduced.rows
         data = solver.data
         jac_next = jac_next.reshape(n, n_y, N_STATE)  # column-major ∂F/∂y: [k, column, row]
         data["A"][:] = jac_next[:, :N_STATE]
-        data["B"][:] = jac_next[:, N_STATE:]
+        data["B"][:] = jac_next[:, columns]
         data["b"][:] = gap
         data["Q"][:n] = hessians[:, :N_STATE, :N_STATE]
-        data["S"][:] = hessians[:, :N_STATE, N_STATE:]
-        data["R"][:] = hessians[:, N_STATE:, N_STATE:]
+        data["S"][:] = hessians[:, :N_STATE, columns]
+        data["R"][:] = hessians[:, columns[:, None], columns]
         data["q"][:n] = grad[:, :N_STATE]
-        data["r"][:] = grad[:, N_STATE:]
+        data["r"][:] = grad[:, columns]
         jac_c = jac_c.reshape(n, n_y, n_c)
-        data["C"][:] = jac_c[:, :N_STATE]
-        data["D"][:] = jac_c[:, N_STATE:]
-        lower, upper = lbc - c, ubc - c
+        data["C"][:] = jac_c[:, :N_STATE, rows]
+        data["D"][:] = jac_c[:, columns[:, None], rows]
+        lower, upper = (lbc - c)[:, rows], (ubc - c)[:, rows]
         finite_lower, finite_upper = np.isfinite(lower), np.isfinite(upper)
         data["lg"][:] = np.where(finite_lower, lower, 0.0)
         data["ug"][:] = np.where(finite_upper, upper, 0.0)
         data["lg_mask"][:] = finite_lower
         data["ug_mask"][:] = finite_upper
         stages = layout.stages(w)
-        z = stages[:, N_STATE:]
-        lower_z, upper_z = self._lbw[N_STATE:n_y] - z, self._ubw[N_STATE:n_y] - z
+        lower_y, upper_y = self._lbw[:n_y] - stages, self._ubw[:n_y] - stages
+        upper_z = upper_y[:, columns]
         finite_upper_z = np.isfinite(upper_z)
-        data["lbu"][:] = lower_z
+        data["lbu"][:] = lower_y[:, columns]
         data["ubu"][:] = np.where(finite_upper_z, upper_z, 0.0)
         data["ubu_mask"][:] = finite_upper_z
         solver.lbx[0][:] = solver.ubx[0][:] = parameters.state - w[:N_STATE]
@@ -657,22 +722,34 @@ class RtiController:
         for k in range(1, n + 1):
             solver.lbx[k][:] = self._lbw[boxed] - states[k, boxed]
             solver.ubx[k][:] = self._ubw[boxed] - states[k, boxed]
+        dropped = reduced.dropped
+        if len(dropped):
+            # A dropped column's Hessian row is its diagonal alone: a one-variable quadratic.
+            curvature = hessians[:, dropped, dropped]
+            minimizer = -grad[:, dropped] / curvature
+            reduced.dropped_step[:] = np.clip(minimizer, lower_y[:, dropped], upper_y[:, dropped])
 
     def _solve_direct(self) -> tuple[dict[str, np.ndarray], bool, str, int]:
-        layout, solver = self.layout, self._direct
+        layout, reduced = self.layout, self._reduced
+        if reduced is None:
+            raise RuntimeError("_solve_direct before _fill_direct")
+        solver = reduced.solver
         ok = solver.solve()
         sol = solver.solution
         n = layout.horizon
         step = np.empty(layout.n_w)
         stages = layout.stages(step)
         stages[:, :N_STATE] = sol["x"][:n]
-        stages[:, N_STATE:] = sol["u"]
+        stages[:, reduced.columns] = sol["u"]
+        stages[:, reduced.dropped] = reduced.dropped_step
         step[layout.terminal] = sol["x"][n]
         lam = np.empty(layout.n_rows)
         # HPIPM's π_k is CasADi's multiplier of the gap row F(ξ_k, τ_k) − ξ_{k+1}, sign included
         # (tests/test_rti.py checks both conventions against each other).
         lam[layout.gap_rows] = sol["pi"].ravel()
-        lam[layout.constraint_rows] = (sol["lam_ug"] - sol["lam_lg"]).ravel()
+        row_multipliers = np.zeros((n, layout.dims.n_c))  # a dropped row is unbounded: none
+        row_multipliers[:, reduced.rows] = sol["lam_ug"] - sol["lam_lg"]
+        lam[layout.constraint_rows] = row_multipliers.ravel()
         result = {"x": step, "lam_a": lam, "lam_x": np.zeros(layout.n_w)}
         return result, ok, solver.status_name, solver.iterations
 
@@ -691,10 +768,14 @@ class RtiController:
         out = self._stage_out
         sl = layout.out
         x_next, jac_next, grad, c, jac_c = (out[:, sl[i]] for i in (0, 1, 3, 4, 5))
-        hessians = self._convexify(out[:, sl[6]].reshape(n, n_y, n_y))
+        lbc, ubc = self._constraint_bounds(parameters)
+        convexify = self._convexify
+        if self._direct is not None:
+            self._reduced = self._reduced_qp(lbc, ubc)
+            convexify = self._reduced.convexify
+        hessians = convexify(out[:, sl[6]].reshape(n, n_y, n_y))
 
         gap = x_next - layout.states(w)[1:]
-        lbc, ubc = self._constraint_bounds(parameters)
         if self._direct is not None:
             self._fill_direct(w, parameters, jac_next, grad, c, jac_c, hessians, gap, lbc, ubc)
             return

@@ -171,6 +171,10 @@ class SolverOptions(Strict):
     ``robust`` always takes LQ. Measured side by side in the bench scenario (optimized BLASFEO):
     step median 2.9 ms (11 interior-point iterations) against 3.6 ms (9), RMS 1.2053 against
     1.2044 m, the same single fallback."""
+    qp_drop_empty_slots: bool = True
+    """``rti`` (``qp_interface: direct``): leave an empty CBF slot's row and slack, and an unused
+    range row, out of the QP HPIPM is given. They are decoupled from the rest (a zero row without
+    bounds; a slack in nothing but its own cost), so the step is the same, from a narrower QP."""
     qp_warm_start: bool = False
     """``rti``: start HPIPM from the previous step's multipliers."""
     hessian_floor: PositiveFloat = 1.0e-4

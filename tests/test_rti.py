@@ -186,9 +186,12 @@ def test_more_qps_where_the_problem_changed_under_the_plan(model: VehicleModel, 
     assert qps == [1, on_change, on_change]
 
 
-def solve_one_qp(model: VehicleModel, name: str, **options: object) -> tuple[RtiController, tuple]:
+def solve_one_qp(
+    model: VehicleModel, name: str, empty_slack: float | None = None, **options: object
+) -> tuple[RtiController, tuple]:
     """One QP of instance ``name``, built at the converged plan of the instance from a state
-    0.3 m away and solved at tight tolerances: the controller and ``_solve_qp``'s result."""
+    0.3 m away and solved at tight tolerances: the controller and ``_solve_qp``'s result.
+    ``empty_slack``: the iterate's s_h of the empty slots moved there first."""
     parameters = INSTANCES[name]()
     earlier = INSTANCES[name]()
     earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
@@ -197,6 +200,10 @@ def solve_one_qp(model: VehicleModel, name: str, **options: object) -> tuple[Rti
     controller.make_step(earlier)
     w, lam = controller._w.copy(), controller._lam.copy()
     w[:N_STATE] = parameters.state
+    if empty_slack is not None:
+        stages = controller.layout.stages(w)
+        empty = np.flatnonzero(parameters.sphere_active < 0.5)
+        stages[:, controller.layout.cbf_slack_columns.start + empty] = empty_slack
     controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
     return controller, controller._solve_qp()
 
@@ -215,6 +222,30 @@ def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, n
     np.testing.assert_allclose(direct["x"], via_casadi["x"], atol=1e-5 * step_scale)
     scale = max(1.0, np.abs(via_casadi["lam_a"]).max())
     np.testing.assert_allclose(direct["lam_a"], via_casadi["lam_a"], atol=1e-4 * scale)
+
+
+@pytest.mark.parametrize("name", list(INSTANCES))
+def test_qp_without_the_empty_slots_takes_the_same_step(model: VehicleModel, name: str) -> None:
+    """The direct QP with the empty CBF slots' rows and slacks (and an unused range row) left
+    out, against the whole QP: narrower, and the same step and multipliers, the empty slots'
+    slacks (started away from their optimum) included."""
+    results, widths = {}, {}
+    for drop in (False, True):
+        controller, results[drop] = solve_one_qp(model, name, empty_slack=0.4, qp_drop_empty_slots=drop)
+        reduced = controller._reduced
+        assert reduced is not None
+        widths[drop] = (reduced.solver.dims.nu, reduced.solver.dims.ng)
+    dims = controller.layout.dims
+    parameters = INSTANCES[name]()
+    empty = int(np.sum(parameters.sphere_active < 0.5))
+    unused_range = int(parameters.range_active < 0.5)
+    assert widths[False] == (dims.n_z, dims.n_c)
+    assert widths[True] == (dims.n_z - empty, dims.n_c - empty - unused_range)
+    (whole, ok_whole, _, _), (narrow, ok_narrow, status, _) = results[False], results[True]
+    assert ok_whole and ok_narrow, status
+    np.testing.assert_allclose(narrow["x"], whole["x"], atol=1e-5 * max(1.0, np.abs(whole["x"]).max()))
+    scale = max(1.0, np.abs(whole["lam_a"]).max())
+    np.testing.assert_allclose(narrow["lam_a"], whole["lam_a"], atol=1e-4 * scale)
 
 
 QP_SOLUTION_SCRIPT = """
