@@ -19,11 +19,14 @@ Current v_c = [v_N, v_E, v_D]: irrotational water velocity [m/s; NED world].
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
-from functools import cached_property, lru_cache
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
+
+from agents.inplace import InPlaceCall
 
 N_STATE = 12
 N_INPUT = 6
@@ -249,22 +252,37 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
 
 def body_to_ned(attitude: np.ndarray) -> np.ndarray:
     """R(Θ) as a numpy array, for numeric code (same formula, evaluated by CasADi)."""
-    return np.asarray(_ROTATION_FN(attitude)).reshape(3, 3)
+    return body_to_ned_all(np.asarray(attitude, dtype=float).reshape(1, 3))[0]
 
 
 def body_to_ned_all(attitudes: np.ndarray) -> np.ndarray:
     """R(Θ_m) for each row Θ_m [rad; φ, θ, ψ] of ``attitudes`` (M, 3), shape (M, 3, 3), in one
-    call of CasADi (a call per row costs more than the rotation)."""
+    call of CasADi's compiled-in map, through buffers of its own (a call through CasADi's
+    matrices costs 40–70 µs, more than the rotations)."""
     attitudes = np.asarray(attitudes, dtype=float)
-    blocks = np.asarray(_rotation_map(len(attitudes))(attitudes.T))  # (3, 3·M): R_m side by side
-    return blocks.reshape(3, len(attitudes), 3).transpose(1, 0, 2)
+    if len(attitudes) == 0:
+        return np.zeros((0, 3, 3))
+    call = _rotation_call(len(attitudes))
+    call.io["attitudes"][:] = attitudes.ravel()  # the (3, M) input's transpose in C order
+    call()
+    # The (3, 3·M) output, R_m side by side, is in column-major: R_mᵀ row after row.
+    return call.io["rotations"].reshape(len(attitudes), 3, 3).transpose(0, 2, 1).copy()
 
 
-@lru_cache(maxsize=8)
-def _rotation_map(count: int) -> ca.Function:
-    return _ROTATION_FN.map(count)
+def _rotation_call(count: int) -> InPlaceCall:
+    """One buffer set per thread: the calls write into them."""
+    calls = _ROTATION_CALLS.__dict__.setdefault("by_count", {})
+    call = calls.get(count)
+    if call is None:
+        mapped = _ROTATION_FN.map(count)
+        attitudes = mapped.mx_in(0)
+        call = calls[count] = InPlaceCall(
+            ca.Function("rotations", [attitudes], [mapped(attitudes)], ["attitudes"], ["rotations"])
+        )
+    return call
 
 
+_ROTATION_CALLS = threading.local()
 _att = ca.SX.sym("att", 3)
 _ROTATION_FN = ca.Function("rotation_body_to_ned", [_att], [rotation_body_to_ned(_att)])
 del _att
