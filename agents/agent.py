@@ -25,7 +25,7 @@ from agents.model import N_STATE, VehicleModel, body_to_ned, body_to_ned_all, wr
 from agents.ocp import OcpParameters
 from agents.plant import ThrusterAllocation
 from agents.safety_filter import SafetyFilter
-from swarm.mission import ControllerSpec, Mission, formation_at, reference_at
+from swarm.mission import ControllerSpec, Mission, formation_at, reference_along
 from swarm.wire import Broadcast, Command, FormationEntry, Message, pack_plan
 
 
@@ -424,8 +424,8 @@ class AuvAgent:
             command = self.knowledge.command
             if command is None:
                 return self._hold_target(xi_fb), None, "hold", float("nan")
-            poses, rates = zip(*(reference_at(list(command.reference), tk)[:2] for tk in times), strict=True)
-            target = self._pose_target(np.array(poses), np.array(rates), xi_fb)
+            poses, rates = reference_along(list(command.reference), times)
+            target = self._pose_target(poses, rates, xi_fb)
             self.knowledge.hold_pose = None
             return target, None, "track", float("nan")
 

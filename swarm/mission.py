@@ -547,25 +547,42 @@ class Mission(Strict):
         return int(round(self.duration_s / self.timing.control_dt_s))
 
 
+def _affine_schedule_along(
+    segments: list[tuple[Segment, AffineVector]], times: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Values (M, 6), rates (M, 6) and segment indices (M,) in force at each of ``times`` (M,).
+    A segment covers (start, end] (Table 1's "30 < t ≤ 70"); the first also covers its start.
+    Between or after segments the last value reached is held."""
+    times = np.asarray(times, dtype=float)
+    index = np.zeros(len(times), dtype=int)
+    for i, (segment, _) in enumerate(segments[1:], start=1):
+        index[times > segment.start_s] = i
+    a = np.array([vector.a for _, vector in segments], dtype=float)[index]
+    b = np.array([vector.b for _, vector in segments], dtype=float)[index]
+    end = np.array([segment.end_s for segment, _ in segments])[index]
+    held = times > end
+    values = a + b * np.where(held, end, times)[:, None]
+    rates = np.where(held[:, None], 0.0, b)
+    return values, rates, index
+
+
 def _affine_schedule_at(
     segments: list[tuple[Segment, AffineVector]], t: float
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """Value, rate and index of the segment in force at t. A segment covers (start, end]
-    (Table 1's "30 < t ≤ 70"); the first also covers its start. Between or after segments the
-    last value reached is held."""
-    index = 0
-    for i, (segment, _) in enumerate(segments):
-        if t > segment.start_s or i == 0:
-            index = i
-    segment, vector = segments[index]
-    if t > segment.end_s:
-        return vector.value(segment.end_s), np.zeros(6), index
-    return vector.value(t), vector.rate(), index
+    """Value, rate and index of the segment in force at t (``_affine_schedule_along``)."""
+    values, rates, index = _affine_schedule_along(segments, np.array([t]))
+    return values[0], rates[0], int(index[0])
 
 
 def reference_at(segments: list[ReferenceSegment], t: float) -> tuple[np.ndarray, np.ndarray, int]:
     """η_r(t), its rate and the segment index, from a list of reference segments."""
     return _affine_schedule_at([(s, s.pose) for s in segments], t)
+
+
+def reference_along(segments: list[ReferenceSegment], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """η_r and its rate at each of ``times`` [s], shapes (M, 6): ``reference_at`` at once."""
+    values, rates, _ = _affine_schedule_along([(s, s.pose) for s in segments], times)
+    return values, rates
 
 
 def formation_at(
