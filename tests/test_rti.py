@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from agents import blasfeo
+from agents import blasfeo, codegen
 from agents.codegen import compiled, library_key
 from agents.controller import NmpcController
 from agents.model import N_STATE, VehicleModel
@@ -395,6 +395,23 @@ def test_compiled_function_is_cached_and_equal(tmp_path) -> None:
     np.testing.assert_allclose(np.asarray(second(value)).ravel(), expected, rtol=1e-14)
     changed = ca.Function("cache_probe", [x], [ca.cos(x) * ca.sumsqr(x)])
     assert library_key(changed) != library_key(function)
+
+
+def test_vector_flags_only_where_the_cpu_has_avx2(monkeypatch: pytest.MonkeyPatch) -> None:
+    """-mavx2 only on an x86-64 CPU that reports AVX2, and a library built with it is not the
+    one a CPU without AVX2 would load (the flags are in its name)."""
+    x = ca.SX.sym("x", 2)
+    function = ca.Function("flag_probe", [x], [x * x])
+    monkeypatch.setattr(codegen.platform, "machine", lambda: "x86_64")
+    monkeypatch.setattr(codegen, "_cpu_flags", lambda: {"sse2", "avx", "avx2"})
+    assert codegen.compiler_flags() == codegen.COMPILER_FLAGS + codegen.VECTOR_FLAGS
+    with_avx2 = library_key(function)
+    monkeypatch.setattr(codegen, "_cpu_flags", lambda: {"sse2", "avx"})
+    assert codegen.compiler_flags() == codegen.COMPILER_FLAGS
+    assert library_key(function) != with_avx2
+    monkeypatch.setattr(codegen, "_cpu_flags", lambda: {"avx2"})
+    monkeypatch.setattr(codegen.platform, "machine", lambda: "aarch64")
+    assert codegen.compiler_flags() == codegen.COMPILER_FLAGS
 
 
 def test_unknown_solver_is_rejected_with_the_choices() -> None:
