@@ -32,7 +32,9 @@ COPY mission_files ./mission_files
 
 # The fast solver path's stage functions, compiled now for the shipped missions into a cache in
 # the image, so that a container never compiles at start-up (the compiler is removed again: a
-# mission with other settings then evaluates its stage functions uncompiled, more slowly).
+# mission with other settings then evaluates its stage functions uncompiled, more slowly). They
+# are built with -mavx2 where the building CPU has AVX2 (agents/codegen.py), and that is in the
+# libraries' names: on a CPU without AVX2 a container finds none and evaluates uncompiled too.
 ENV SWARM_CACHE_DIR=/opt/dnmpc-swarm/cache
 RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev \
     && swarm compile mission_files/*.yaml mission_files/faults/*.yaml \
