@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -56,6 +57,10 @@ from swarm.mission import ControllerSpec
 
 log = logging.getLogger(__name__)
 
+QP_WORKSPACES = 16
+"""HPIPM workspaces an rti controller keeps, one per set of CBF slots in use that it meets (1–4
+MB each, 3–5 ms to set up): each vehicle of the paper mission meets 5 or 6; a large team with many
+vehicle slots could meet hundreds."""
 QP_INFINITY = 1.0e4
 """HPIPM's stand-in for an absent bound (CasADi's default 1e8 runs HPIPM into its iteration
 limit; shared/notes/solver-measurements.md)."""
@@ -414,8 +419,9 @@ class RtiController:
         self._convexify = BlockConvexifier(self._hessian_pattern, floor)
         self._speed_box = np.flatnonzero(np.isfinite(self._lbw[:N_STATE]))
         self._direct: OcpQpSolver | None = None
-        self._direct_qps: dict[tuple[bytes, bytes], _ReducedQp] = {}
-        """HPIPM workspaces by the columns and rows they keep (``_reduced_qp``)."""
+        self._direct_qps: OrderedDict[tuple[bytes, bytes], _ReducedQp] = OrderedDict()
+        """HPIPM workspaces by the columns and rows they keep (``_reduced_qp``), the most
+        recently used last, at most ``QP_WORKSPACES``."""
         self._reduced: _ReducedQp | None = None
         """The workspace of the QP being solved."""
         if qp_solver and options.qp_interface == "direct":
@@ -654,7 +660,9 @@ class RtiController:
             columns = np.setdiff1d(columns, layout.cbf_slack_columns.start - N_STATE + empty)
         key = (columns.tobytes(), rows.tobytes())
         reduced = self._direct_qps.get(key)
-        if reduced is None:
+        if reduced is not None:
+            self._direct_qps.move_to_end(key)
+        else:
             if len(columns) == dims.n_z and len(rows) == dims.n_c and self._direct is not None:
                 solver = self._direct
             else:
@@ -667,6 +675,8 @@ class RtiController:
             convexifier = BlockConvexifier(pattern, self.spec.solver_options.hessian_floor)
             reduced = _ReducedQp(solver, N_STATE + columns, rows, dropped, convexifier)
             self._direct_qps[key] = reduced
+            if len(self._direct_qps) > QP_WORKSPACES:
+                self._direct_qps.popitem(last=False)
         return reduced
 
     def _fill_direct(

@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from agents import blasfeo, codegen
+from agents import blasfeo, codegen, rti
 from agents.codegen import compiled, library_key
 from agents.controller import NmpcController
 from agents.model import N_STATE, VehicleModel
@@ -246,6 +246,25 @@ def test_qp_without_the_empty_slots_takes_the_same_step(model: VehicleModel, nam
     np.testing.assert_allclose(narrow["x"], whole["x"], atol=1e-5 * max(1.0, np.abs(whole["x"]).max()))
     scale = max(1.0, np.abs(whole["lam_a"]).max())
     np.testing.assert_allclose(narrow["lam_a"], whole["lam_a"], atol=1e-4 * scale)
+
+
+def test_qp_workspaces_are_kept_to_their_bound(model: VehicleModel, monkeypatch: pytest.MonkeyPatch) -> None:
+    """One workspace per set of slots in use, the least recently used given up beyond
+    ``QP_WORKSPACES`` and set up again when that set comes back."""
+    monkeypatch.setattr(rti, "QP_WORKSPACES", 2)
+    controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+    workspaces = {}
+    for name in INSTANCES:
+        workspaces[name] = controller._reduced_qp(*controller._constraint_bounds(INSTANCES[name]()))
+    assert len({id(w.solver) for w in workspaces.values()}) == 3  # three different sets in use
+    assert len(controller._direct_qps) == 2
+    first = next(iter(INSTANCES))
+    again = controller._reduced_qp(*controller._constraint_bounds(INSTANCES[first]()))
+    assert again is not workspaces[first]  # it had been given up
+    np.testing.assert_array_equal(again.columns, workspaces[first].columns)
+    last = list(INSTANCES)[-1]
+    assert controller._reduced_qp(*controller._constraint_bounds(INSTANCES[last]())) is workspaces[last]
+    assert len(controller._direct_qps) == 2
 
 
 QP_SOLUTION_SCRIPT = """
