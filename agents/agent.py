@@ -424,7 +424,7 @@ class AuvAgent:
             command = self.knowledge.command
             if command is None:
                 return self._hold_target(xi_fb), None, "hold", float("nan")
-            poses, rates = reference_along(list(command.reference), times)
+            poses, rates, _ = reference_along(list(command.reference), times)
             target = self._pose_target(poses, rates, xi_fb)
             self.knowledge.hold_pose = None
             return target, None, "track", float("nan")

@@ -517,6 +517,14 @@ class Mission(Strict):
         and the segment index. Past the last segment the final pose is held (rate zero)."""
         return reference_at(self.reference, t)
 
+    def reference_along(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``reference_at`` at each of ``times`` [s] (M,) at once: shapes (M, 6), (M, 6), (M,)."""
+        return reference_along(self.reference, times)
+
+    def formation_along(self, agent_id: str, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``formation_at`` at each of ``times`` [s] (M,) at once: shapes (M, 6), (M, 6), (M,)."""
+        return formation_along(self.formation, agent_id, times)
+
     def formation_at(self, agent_id: str, t: float) -> tuple[np.ndarray, np.ndarray, int]:
         """A_i(t) of a follower [m; NED, rad], its rate, and the formation segment index (−1 with
         no segment yet: a zero vector). Past the last segment that names it, the last value is held."""
@@ -579,20 +587,33 @@ def reference_at(segments: list[ReferenceSegment], t: float) -> tuple[np.ndarray
     return _affine_schedule_at([(s, s.pose) for s in segments], t)
 
 
-def reference_along(segments: list[ReferenceSegment], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """η_r and its rate at each of ``times`` [s], shapes (M, 6): ``reference_at`` at once."""
-    values, rates, _ = _affine_schedule_along([(s, s.pose) for s in segments], times)
-    return values, rates
+def reference_along(
+    segments: list[ReferenceSegment], times: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``reference_at`` at each of ``times`` [s] (M,) at once: shapes (M, 6), (M, 6), (M,)."""
+    return _affine_schedule_along([(s, s.pose) for s in segments], times)
 
 
 def formation_at(
     segments: list[FormationSegment], agent_id: str, t: float
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """A_i(t), its rate and the segment index (−1 before any segment names the agent: zero)."""
+    values, rates, index = formation_along(segments, agent_id, np.array([t]))
+    return values[0], rates[0], int(index[0])
+
+
+def formation_along(
+    segments: list[FormationSegment], agent_id: str, times: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``formation_at`` at each of ``times`` [s] (M,) at once: shapes (M, 6), (M, 6), (M,)."""
+    times = np.asarray(times, dtype=float)
     named = [(s, s.vectors[agent_id]) for s in segments if agent_id in s.vectors]
-    if not named or t < named[0][0].start_s:
-        return np.zeros(6), np.zeros(6), -1
-    return _affine_schedule_at(named, t)
+    if not named:
+        return np.zeros((len(times), 6)), np.zeros((len(times), 6)), np.full(len(times), -1)
+    values, rates, index = _affine_schedule_along(named, times)
+    before = times < named[0][0].start_s
+    values[before], rates[before], index[before] = 0.0, 0.0, -1
+    return values, rates, index
 
 
 class MissionError(Exception):

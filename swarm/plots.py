@@ -106,7 +106,7 @@ def _trajectories_3d(run: Run, geometry: TeamGeometry, colours: dict[str, str], 
 
     head_t = run.agents[head]["t"]
     times = head_t if len(head_t) else np.linspace(0.0, run.mission.duration_s, 200)
-    reference = np.array([run.mission.reference_at(float(t))[0][:3] for t in times])
+    reference = run.mission.reference_along(np.asarray(times, dtype=float))[0][:, :3]
     extent.append(reference)
     (line,) = ax.plot(
         reference[:, 0], reference[:, 1], reference[:, 2],

@@ -372,7 +372,7 @@ class SceneBuilder:
         samples = np.arange(0.0, mission.duration_s + 1e-9, REFERENCE_SAMPLE_S)
         if samples[-1] < mission.duration_s:
             samples = np.append(samples, mission.duration_s)
-        self.reference_path = [_point(mission.reference_at(float(t))[0][:3]) for t in samples]
+        self.reference_path = [_point(pose[:3]) for pose in mission.reference_along(samples)[0]]
         self.links = [f"{a}->{b}" for a in self.order for b in self.order if a != b]
 
     # -- inputs --

@@ -434,13 +434,8 @@ def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str,
     mission = run.mission
     metrics = mission.metrics
     t = geometry.t
-    n = len(t)
-    reference = np.zeros((n, 3))
-    reference_index = np.zeros(n, dtype=int)
-    for k, tk in enumerate(t):
-        pose, _, index = mission.reference_at(float(tk))
-        reference[k] = pose[:3]
-        reference_index[k] = index
+    poses, _, reference_index = mission.reference_along(t)
+    reference = poses[:, :3]
     reference_switch = _switch_mask(t, reference_index, metrics.transient_s)
     settled = t >= metrics.settle_s
     reach = geometry.obstacle_radii + mission.controller.safety_radius_m + metrics.obstacle_margin_m
@@ -452,12 +447,8 @@ def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str,
             target = reference
             excluded = reference_switch.copy()
         else:
-            offset = np.zeros((n, 3))
-            formation_index = np.zeros(n, dtype=int)
-            for k, tk in enumerate(t):
-                vector, _, index = mission.formation_at(agent_id, float(tk))
-                offset[k] = vector[:3]
-                formation_index[k] = index
+            vectors, _, formation_index = mission.formation_along(agent_id, t)
+            offset = vectors[:, :3]
             target = geometry.positions[leader] + offset
             # The head's path switching moves every follower's target too.
             excluded = reference_switch | _switch_mask(t, formation_index, metrics.transient_s)

@@ -22,7 +22,14 @@ import yaml
 from typer.testing import CliRunner
 
 from swarm.cli import app
-from swarm.mission import FormationSegment, Mission, MissionError, formation_at, load_mission
+from swarm.mission import (
+    FormationSegment,
+    Mission,
+    MissionError,
+    formation_along,
+    formation_at,
+    load_mission,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "mission_files" / "paper.yaml"
@@ -430,6 +437,31 @@ def test_formation_before_an_agents_first_segment_is_zero() -> None:
     a, _, index = formation_at(segments, "auv3", 15.0)
     np.testing.assert_array_equal(a, np.zeros(6))
     assert index == -1
+
+
+def test_schedules_along_many_times_are_the_schedules_at_each() -> None:
+    """``reference_along`` / ``formation_along`` (the vehicles' horizon, the results, the plots)
+    give at each time what ``reference_at`` / ``formation_at`` give there alone: segment ends,
+    the held value after the last segment, and before a follower's first segment included."""
+    paper = load_mission(PAPER)
+    segments = [
+        FormationSegment(start_s=10, end_s=20, vectors={"auv2": {"a": [1, 0, 0, 0, 0, 0], "b": [0.1] * 6}}),
+        FormationSegment(start_s=40, end_s=60, vectors={"auv2": {"a": [-5, 0, 0, 0, 0, 0]}}),
+    ]
+    times = np.concatenate([np.linspace(-1.0, 130.0, 263), [0.0, 10.0, 20.0, 30.0, 40.0, 70.0, 110.0]])
+    schedules = [
+        (paper.reference_along(times), lambda t: paper.reference_at(t)),
+        (paper.formation_along("auv3", times), lambda t: paper.formation_at("auv3", t)),
+        (formation_along(segments, "auv2", times), lambda t: formation_at(segments, "auv2", t)),
+        (formation_along(segments, "auv3", times), lambda t: formation_at(segments, "auv3", t)),
+    ]
+    for (values, rates, indices), at in schedules:
+        for k, t in enumerate(times):
+            value, rate, index = at(float(t))
+            np.testing.assert_array_equal(values[k], value)
+            np.testing.assert_array_equal(rates[k], rate)
+            assert indices[k] == index
+    assert formation_along(segments, "auv2", np.array([5.0, 15.0]))[2].tolist() == [-1, 0]
 
 
 @pytest.mark.parametrize("field,value", [("version", True), ("version", 1.0), ("seed", True)])
