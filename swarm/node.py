@@ -32,6 +32,11 @@ message. BLOCK waits for room instead and, only after the transport's ``wait_bef
 closes the connection (zenoh#2587), which the peers see as a lost process."""
 
 
+DIRECT_CALLBACKS = True
+"""Whether subscription callbacks run in Zenoh's own receiving thread (``indirect=False``)
+rather than in a Python thread of their own, which every sample has to wake."""
+
+
 class Stopped(Exception):
     """The process was asked to stop (SIGTERM/SIGINT) or a wait ran out."""
 
@@ -104,7 +109,11 @@ class Node:
                 return
             self.inbox.put((key, message))
 
-        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+        self._subscribers.append(
+            self.session.declare_subscriber(
+                key_expr, zenoh.handlers.Callback(on_sample, indirect=not DIRECT_CALLBACKS)
+            )
+        )
 
     def watch_liveliness(self, key_expr: str) -> None:
         """Liveliness tokens under ``key_expr`` appearing or disappearing arrive in the inbox as

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from swarm.priority import yield_cpu
 from swarm.results import TeamGeometry, team_geometry
 
 if TYPE_CHECKING:
@@ -37,6 +38,9 @@ READY = "ready"
 def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
     """A plot worker: import the figures, say which there are, then draw them as asked
     (``(name, run, out_dir, geometry)``) until told ``None``."""
+    # A session of its own, at a low priority: under autogroups a nice value counts only within
+    # the session, which is the launcher's, router included (swarm.priority).
+    yield_cpu(WORKER_NICENESS, own_session=True)
     from swarm import plots  # the import the worker is started early for
 
     results.put((READY, list(plots.FIGURES), list(plots.SLOWEST_FIRST)))

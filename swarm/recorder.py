@@ -33,7 +33,6 @@ of samples, still queued) is lost.
 from __future__ import annotations
 
 import math
-import os
 import queue
 import sys
 import time
@@ -44,13 +43,15 @@ from typing import IO, Any
 
 import numpy as np
 import orjson
+import zenoh
 from mcap.writer import CompressionType, Writer
 
 from swarm import wire
 from swarm.bus import BusConfig
 from swarm.keys import Keys
 from swarm.mission import Mission
-from swarm.node import Node
+from swarm.node import DIRECT_CALLBACKS, Node
+from swarm.priority import yield_cpu
 from swarm.world import obstacles_at
 
 RECORDER_ID = "recorder"
@@ -762,11 +763,9 @@ back (paper mission: about 0.5 s of the recorder's 4-5 s). Samples wait in its q
 def _yield_cpu() -> None:
     """Once subscribed, run at a lower CPU priority: nobody waits for the recorder after the first
     tick, so on a busy machine it takes the gaps the lockstep leaves (it needs a few ms a step)
-    rather than time from the solvers. Its queue absorbs the delay."""
-    try:
-        os.nice(RECORDER_NICENESS)
-    except (AttributeError, OSError):  # no nice on this platform, or not allowed: run as is
-        pass
+    rather than time from the solvers. Its queue absorbs the delay. The recorder is a session
+    leader (``swarm run`` starts it in a session of its own), so its autogroup is lowered too."""
+    yield_cpu(RECORDER_NICENESS)
 
 
 def run_recorder(
@@ -789,7 +788,11 @@ def run_recorder(
         handover = keys.recorder_summary
         summary_done = False
         subscriber = node.session.declare_subscriber(
-            keys.all, lambda s: samples.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns()))
+            keys.all,
+            zenoh.handlers.Callback(
+                lambda s: samples.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns())),
+                indirect=not DIRECT_CALLBACKS,
+            ),
         )
         reason = "stopped by signal"
 
