@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -114,14 +115,20 @@ def _finish_run(
     plots: bool = True,
     written: tuple | None = None,
     plot_workers: PlotWorkers | None = None,
+    drawn: list[Path] | Exception | None = None,
 ) -> dict:
     """summary.json (unless ``written`` already holds the run and its summary), the plots (in
-    ``plot_workers`` when given, else here), and the summary table."""
+    ``plot_workers`` when given, else here; ``drawn``: already drawn, or what stopped them), and
+    the summary table."""
     from swarm.results import print_summary_table
 
     run, summary = written if written is not None else _write_run_summary(out, extra)
     if plots:
-        if plot_workers is not None:
+        if isinstance(drawn, Exception):
+            raise drawn
+        if drawn is not None:
+            paths = drawn
+        elif plot_workers is not None:
             paths = plot_workers.draw(run, out)
         else:
             from swarm.plots import make_plots  # matplotlib: only where this process draws
@@ -547,6 +554,16 @@ def run(
                 if plot_workers is not None:
                     plot_workers.start(series[0], out)
 
+            drawn: list[list[Path] | Exception] = []
+
+            def while_recording_ends() -> None:
+                # The figures are collected while the recorder finishes run.mcap.
+                if plot_workers is not None and series:
+                    try:
+                        drawn.append(plot_workers.draw(series[0], out))
+                    except Exception as exc:  # raised where the plots are reported, as before
+                        drawn.append(exc)
+
             def finalize(outcome) -> None:  # noqa: ANN001 - swarm.run.RunOutcome
                 # Before the recorder ends: it attaches this summary.json to run.mcap. The recorder's
                 # own exit code cannot be in it (see swarm.run).
@@ -577,6 +594,7 @@ def run(
                 finalize=finalize,
                 run_id=run_id,
                 series_written=series_written,
+                while_recording_ends=while_recording_ends,
             )
         console.print(
             f"ran {max(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
@@ -586,7 +604,13 @@ def run(
             for name, code in outcome.exit_codes.items()
             if code not in (0, None) and name not in outcome.killed
         }
-        _finish_run(out, plots=plots, written=written[0] if written else None, plot_workers=plot_workers)
+        _finish_run(
+            out,
+            plots=plots,
+            written=written[0] if written else None,
+            plot_workers=plot_workers,
+            drawn=drawn[0] if drawn else None,
+        )
         if not no_record:
             console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
         if failed or outcome.live_steps < mission.n_steps:
@@ -596,9 +620,34 @@ def run(
             raise typer.Exit(code=1)
 
 
+PROCESS_COMMANDS = frozenset({"agent", "link-emulator", "coordinator", "record"})
+"""The commands of the processes ``swarm run`` starts. Run as a process of their own (``swarm
+...``, ``python -m swarm.cli ...``), they end with ``os._exit`` once done: each has closed its
+Zenoh session and every file it writes by then, and the interpreter's own teardown of casadi,
+numpy and Zenoh took 90–240 ms a process (measured), which at the end of a run five processes
+spend at once while the launcher waits for their exit codes and the plots are drawn. ``run``
+itself ends as usual: its multiprocessing queues (the plot workers') are released by the
+interpreter's exit handlers."""
+
+
 def main() -> None:  # pragma: no cover - console entry point
-    app()
+    """The ``swarm`` command: ``app`` as a process."""
+    command = next((arg for arg in sys.argv[1:] if not arg.startswith("-")), None)
+    try:
+        app()
+    except SystemExit as done:
+        if command not in PROCESS_COMMANDS:
+            raise
+        code = done.code
+        if code is None:
+            code = 0
+        elif not isinstance(code, int):
+            print(code, file=sys.stderr)
+            code = 1
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+    main()

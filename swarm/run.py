@@ -131,12 +131,16 @@ def run_swarm(
     finalize: Callable[[RunOutcome], None] | None = None,
     run_id: str | None = None,
     series_written: Callable[[], None] | None = None,
+    while_recording_ends: Callable[[], None] | None = None,
 ) -> RunOutcome:
     """Run the mission's processes to the end. ``series_written`` is called as soon as the time
     series are complete and closed, before the processes are waited for (``swarm run`` starts the
     plots there); an exception in it is reported, not raised. ``finalize`` is called once the
     run's processes (all but the recorder) have ended, with the session still open: it writes
-    summary.json, which is then handed to the recorder for run.mcap."""
+    summary.json, which is then handed to the recorder for run.mcap. ``while_recording_ends`` is
+    called once the recorder has the summary, before it is waited for (``swarm run`` collects
+    the plots there, as the recorder finishes run.mcap); an exception in it is reported, not
+    raised."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
     # Every process loads the run's own copy: the effective mission, overrides included.
@@ -267,6 +271,11 @@ def run_swarm(
             finalize(outcome)
         if RECORDER in children:
             _hand_over_summary(session, keys, out_dir / SUMMARY_FILE if finalize else None)
+            if while_recording_ends is not None:
+                try:
+                    while_recording_ends()
+                except Exception as exc:  # the recording must still be waited for
+                    print(f"run: while the recording ends: {type(exc).__name__}: {exc}", file=sys.stderr)
             try:
                 children[RECORDER].wait(timeout=RECORDER_FINISH_S)
             except subprocess.TimeoutExpired:

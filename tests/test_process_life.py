@@ -1,0 +1,126 @@
+"""How a run's processes yield the CPU and how they end, each checked in a fresh interpreter.
+
+- ``swarm.priority.yield_cpu``: the nice value, a session of its own where asked, and (where the
+  kernel has autogroups) the session's autogroup priority, which is what lowers the process
+  against the vehicles' sessions.
+- ``swarm.cli.main``: the run's process commands end with ``os._exit`` once done, with their exit
+  code and their last words on stderr intact; other commands end as usual.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+AUTOGROUPS = Path("/proc/sys/kernel/sched_autogroup_enabled")
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False
+    )
+
+
+PROBE = """
+import json, os
+from swarm.priority import yield_cpu
+before = os.getsid(0)
+lowered = yield_cpu({niceness}, own_session={own_session})
+autogroup = open("/proc/self/autogroup").read() if os.path.exists("/proc/self/autogroup") else ""
+print(json.dumps({{"lowered": lowered, "nice": os.getpriority(os.PRIO_PROCESS, 0),
+    "session_before": before, "session": os.getsid(0), "pid": os.getpid(), "autogroup": autogroup}}))
+"""
+
+
+PARENT = """
+import json, os, subprocess, sys
+def autogroup():
+    return open("/proc/self/autogroup").read() if os.path.exists("/proc/self/autogroup") else ""
+group = autogroup()
+probe = {probe!r}
+child = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+print(json.dumps({{"child": json.loads(child.stdout), "group": group, "after": autogroup()}}))
+"""
+"""Runs ``probe`` in a child of its own session (``yield_cpu`` there without ``own_session``)."""
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="no process priorities on this platform")
+def test_yield_cpu_lowers_the_session_and_not_only_the_thread() -> None:
+    done = _python(PROBE.format(niceness=7, own_session=True))
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout)
+    assert seen["nice"] == 7
+    assert seen["session"] == seen["pid"] != seen["session_before"]
+    if AUTOGROUPS.exists() and AUTOGROUPS.read_text().strip() == "1":
+        assert seen["lowered"] is True
+        assert seen["autogroup"].split()[-1] == "7", seen["autogroup"]
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="no process priorities on this platform")
+def test_yield_cpu_never_raises_a_priority_already_lower() -> None:
+    code = "import os\nos.nice(12)\n" + PROBE.format(niceness=5, own_session=False)
+    seen = json.loads(_python(code).stdout)
+    assert seen["nice"] == 12
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="no process priorities on this platform")
+def test_yield_cpu_leaves_a_shared_session_alone() -> None:
+    """Without ``own_session``, a process that does not lead its session keeps the session's
+    (the caller's) autogroup priority as it is: it is not its own to change."""
+    code = PARENT.format(probe=PROBE.format(niceness=6, own_session=False))
+    done = _python(code)
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout)
+    assert seen["child"]["nice"] == 6
+    assert seen["child"]["lowered"] is False
+    assert seen["after"] == seen["group"]
+
+
+@pytest.mark.parametrize("command", ["agent", "coordinator", "link-emulator", "record"])
+def test_a_process_command_ends_with_its_exit_code_and_its_error_message(
+    command: str, tmp_path: Path
+) -> None:
+    missing = tmp_path / "no-such-mission.yaml"
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", command, "--mission", str(missing), "--run-id", "r1"]
+        + (["--id", "auv1"] if command == "agent" else []),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert "cannot read mission file" in done.stderr
+
+
+def test_process_commands_are_the_ones_a_run_starts() -> None:
+    from swarm.cli import PROCESS_COMMANDS
+    from swarm.mission import load_mission
+    from swarm.run import process_commands
+
+    mission = load_mission(ROOT / "mission_files" / "paper.yaml")
+    commands = process_commands(
+        ROOT / "mission_files" / "paper.yaml", mission, "r1", "tcp/127.0.0.1:1", False, ROOT
+    )
+    started = {argv[argv.index("swarm.cli") + 1] for argv in commands.values()}
+    assert started == PROCESS_COMMANDS
+
+
+def test_other_commands_end_as_usual() -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "validate", str(ROOT / "mission_files" / "paper.yaml")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "valid" in done.stdout + done.stderr
