@@ -163,6 +163,8 @@ class StageProblem:
     constraints: ca.SX
     lbc: np.ndarray
     ubc: np.ndarray
+    hessian_terms: tuple[ca.SX, ca.SX, ca.SX, ca.SX] | None = field(default=None, repr=False, compare=False)
+    """``stage_hessian``'s result, once it has been derived (30 ms each time, three uses)."""
 
 
 def build_stage_problem(stage: StageFunctions, n_slots: int) -> StageProblem:
@@ -1012,12 +1014,14 @@ def plan_is_plausible(states: np.ndarray, spec: ControllerSpec) -> bool:
 
 def stage_hessian(problem: StageProblem) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
     """y_k, the multipliers λ_k (gap) and μ_k (constraints), and ∇²_yy (ℓ + λᵀF + μᵀc)."""
-    y = ca.vertcat(problem.x, problem.z)
-    lam = ca.SX.sym("lam", N_STATE)
-    mu = ca.SX.sym("mu", problem.dims.n_c)
-    lagrangian = problem.cost + ca.dot(lam, problem.x_next) + ca.dot(mu, problem.constraints)
-    hessian, _ = ca.hessian(lagrangian, y)
-    return y, lam, mu, hessian
+    if problem.hessian_terms is None:
+        y = ca.vertcat(problem.x, problem.z)
+        lam = ca.SX.sym("lam", N_STATE)
+        mu = ca.SX.sym("mu", problem.dims.n_c)
+        lagrangian = problem.cost + ca.dot(lam, problem.x_next) + ca.dot(mu, problem.constraints)
+        hessian, _ = ca.hessian(lagrangian, y)
+        problem.hessian_terms = (y, lam, mu, hessian)
+    return problem.hessian_terms
 
 
 def stage_hessian_pattern(problem: StageProblem) -> np.ndarray:
