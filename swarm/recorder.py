@@ -763,8 +763,8 @@ back (paper mission: about 0.5 s of the recorder's 4-5 s). Samples wait in its q
 def _yield_cpu() -> None:
     """Once subscribed, run at a lower CPU priority: nobody waits for the recorder after the first
     tick, so on a busy machine it takes the gaps the lockstep leaves (it needs a few ms a step)
-    rather than time from the solvers. Its queue absorbs the delay. The recorder is a session
-    leader (``swarm run`` starts it in a session of its own), so its autogroup is lowered too."""
+    rather than time from the solvers. Its queue absorbs the delay. Where it leads its session
+    (``swarm run`` starts it in one of its own), the session's autogroup is lowered too."""
     yield_cpu(RECORDER_NICENESS)
 
 
