@@ -35,6 +35,13 @@ def test_paper_run_times_a_whole_swarm_run_and_splits_it_at_its_first_and_stop_t
     assert min(run["start_s"], run["loop_s"], run["end_s"]) > 0
     assert abs(run["start_s"] + run["loop_s"] + run["end_s"] - run["wall_s"]) < 1e-6
     assert (tmp_path / "run" / "summary.json").exists()
+    # The figures, collected from the plot workers while the recorder finished run.mcap, and
+    # reported.
+    from swarm.plots import FIGURES
+
+    assert sorted(path.name for path in (tmp_path / "run").glob("*.png")) == sorted(FIGURES)
+    log = "".join(Path(run["log"]).read_text().split())  # rich wraps long lines in a log
+    assert all(f"plot:{tmp_path / 'run' / name}" in log for name in FIGURES), log[-2000:]
 
 
 def test_paper_run_reports_a_failed_command_without_phases(tmp_path: Path) -> None:
