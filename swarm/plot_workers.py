@@ -33,18 +33,31 @@ WORKER_NICENESS = 10
 PLOT_TIMEOUT_S = 300.0
 """How long ``PlotWorkers.draw`` waits for the workers before it draws what is missing itself."""
 READY = "ready"
+PARENT_CHECK_S = 1.0
+"""How often an idle worker checks that the process that started it is still there."""
 
 
-def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
+def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue, launcher: int) -> None:
     """A plot worker: import the figures, say which there are, then draw them as asked
-    (``(name, run, out_dir, geometry)``) until told ``None``."""
+    (``(name, run, out_dir, geometry)``) until told ``None`` or until ``launcher`` (the pid of
+    the process that started it) is gone."""
     # A session of its own, at a low priority: under autogroups a nice value counts only within
     # the session, which is the launcher's, router included (swarm.priority).
     yield_cpu(WORKER_NICENESS, own_session=True)
     from swarm import plots  # the import the worker is started early for
 
     results.put((READY, list(plots.FIGURES), list(plots.SLOWEST_FIRST)))
-    while (task := tasks.get()) is not None:
+    while True:
+        try:
+            task = tasks.get(timeout=PARENT_CHECK_S)
+        except queue.Empty:
+            # In a session of its own, a worker gets no hangup from the launcher's terminal: if
+            # the launcher is gone without stopping it (SIGKILL), it stops itself.
+            if os.getppid() != launcher:
+                return
+            continue
+        if task is None:
+            return
         name, run, out_dir, geometry = task
         try:
             results.put((name, plots.draw_figure(name, run, out_dir, geometry), None))
@@ -67,7 +80,7 @@ class PlotWorkers:
         yet collected (``draw``)."""
         self._submitted = False
         self._workers = [
-            context.Process(target=_serve, args=(self._tasks, self._results), daemon=True)
+            context.Process(target=_serve, args=(self._tasks, self._results, os.getpid()), daemon=True)
             for _ in range(workers)
         ]
         for worker in self._workers:
@@ -76,6 +89,11 @@ class PlotWorkers:
                 os.setpriority(os.PRIO_PROCESS, worker.pid, WORKER_NICENESS)
             except (AttributeError, OSError):  # no priorities here, or not allowed: run as is
                 pass
+
+    @property
+    def pids(self) -> list[int]:
+        """The workers' OS pids."""
+        return [worker.pid for worker in self._workers if worker.pid is not None]
 
     def __enter__(self) -> PlotWorkers:
         return self

@@ -13,6 +13,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -124,3 +125,42 @@ def test_other_commands_end_as_usual() -> None:
     )
     assert done.returncode == 0, done.stderr
     assert "valid" in done.stdout + done.stderr
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (a zombie, or no process, is not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
+def test_plot_workers_stop_themselves_when_their_launcher_is_killed() -> None:
+    """The workers run in a session of their own, out of reach of the launcher's terminal: a
+    launcher killed outright must not leave them behind."""
+    launcher = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import time\nfrom swarm.plot_workers import PlotWorkers\nworkers = PlotWorkers()\n"
+            "print(*workers.pids, flush=True)\ntime.sleep(120)",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        pids = [int(pid) for pid in launcher.stdout.readline().split()]
+        assert len(pids) == 2 and all(_running(pid) for pid in pids)
+    finally:
+        launcher.kill()
+        launcher.wait()
+    deadline = time.monotonic() + 30.0
+    while any(_running(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = [pid for pid in pids if _running(pid)]
+    for pid in left:  # stop what the test started, by pid, before failing
+        os.kill(pid, 9)
+    assert not left
