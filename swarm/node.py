@@ -32,9 +32,11 @@ message. BLOCK waits for room instead and, only after the transport's ``wait_bef
 closes the connection (zenoh#2587), which the peers see as a lost process."""
 
 
-DIRECT_CALLBACKS = True
-"""Whether subscription callbacks run in Zenoh's own receiving thread (``indirect=False``)
-rather than in a Python thread of their own, which every sample has to wake."""
+def in_receiving_thread(callback: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback:
+    """``callback`` as a subscription handler run in Zenoh's own receiving thread
+    (``indirect=False``), not in a Python thread of its own that every sample has to wake. The
+    callback must only take the sample and return: it holds up that thread meanwhile."""
+    return zenoh.handlers.Callback(callback, indirect=False)
 
 
 class Stopped(Exception):
@@ -109,11 +111,7 @@ class Node:
                 return
             self.inbox.put((key, message))
 
-        self._subscribers.append(
-            self.session.declare_subscriber(
-                key_expr, zenoh.handlers.Callback(on_sample, indirect=not DIRECT_CALLBACKS)
-            )
-        )
+        self._subscribers.append(self.session.declare_subscriber(key_expr, in_receiving_thread(on_sample)))
 
     def watch_liveliness(self, key_expr: str) -> None:
         """Liveliness tokens under ``key_expr`` appearing or disappearing arrive in the inbox as

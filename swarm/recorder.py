@@ -43,14 +43,13 @@ from typing import IO, Any
 
 import numpy as np
 import orjson
-import zenoh
 from mcap.writer import CompressionType, Writer
 
 from swarm import wire
 from swarm.bus import BusConfig
 from swarm.keys import Keys
 from swarm.mission import Mission
-from swarm.node import DIRECT_CALLBACKS, Node
+from swarm.node import Node, in_receiving_thread
 from swarm.priority import yield_cpu
 from swarm.world import obstacles_at
 
@@ -789,9 +788,8 @@ def run_recorder(
         summary_done = False
         subscriber = node.session.declare_subscriber(
             keys.all,
-            zenoh.handlers.Callback(
-                lambda s: samples.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns())),
-                indirect=not DIRECT_CALLBACKS,
+            in_receiving_thread(
+                lambda s: samples.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns()))
             ),
         )
         reason = "stopped by signal"
