@@ -18,13 +18,16 @@ from pathlib import Path
 
 import pytest
 
+from swarm.plot_workers import PLOT_WORKERS
+
 ROOT = Path(__file__).resolve().parent.parent
 AUTOGROUPS = Path("/proc/sys/kernel/sched_autogroup_enabled")
 
 
-def _python(code: str) -> subprocess.CompletedProcess:
+def _python(*args: str) -> subprocess.CompletedProcess:
+    """A fresh interpreter with ``args`` (``-c CODE`` or ``-m MODULE ...``), run to its end."""
     return subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False
+        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False
     )
 
 
@@ -53,7 +56,7 @@ print(json.dumps({{"child": json.loads(child.stdout), "group": group, "after": a
 
 @pytest.mark.skipif(not hasattr(os, "setpriority"), reason="no process priorities on this platform")
 def test_yield_cpu_lowers_the_session_and_not_only_the_thread() -> None:
-    done = _python(PROBE.format(niceness=7, own_session=True))
+    done = _python("-c", PROBE.format(niceness=7, own_session=True))
     assert done.returncode == 0, done.stderr
     seen = json.loads(done.stdout)
     assert seen["nice"] == 7
@@ -66,7 +69,7 @@ def test_yield_cpu_lowers_the_session_and_not_only_the_thread() -> None:
 @pytest.mark.skipif(not hasattr(os, "setpriority"), reason="no process priorities on this platform")
 def test_yield_cpu_never_raises_a_priority_already_lower() -> None:
     code = "import os\nos.nice(12)\n" + PROBE.format(niceness=5, own_session=False)
-    seen = json.loads(_python(code).stdout)
+    seen = json.loads(_python("-c", code).stdout)
     assert seen["nice"] == 12
 
 
@@ -75,7 +78,7 @@ def test_yield_cpu_leaves_a_shared_session_alone() -> None:
     """Without ``own_session``, a process that does not lead its session keeps the session's
     (the caller's) autogroup priority as it is: it is not its own to change."""
     code = PARENT.format(probe=PROBE.format(niceness=6, own_session=False))
-    done = _python(code)
+    done = _python("-c", code)
     assert done.returncode == 0, done.stderr
     seen = json.loads(done.stdout)
     assert seen["child"]["nice"] == 6
@@ -88,15 +91,8 @@ def test_a_process_command_ends_with_its_exit_code_and_its_error_message(
     command: str, tmp_path: Path
 ) -> None:
     missing = tmp_path / "no-such-mission.yaml"
-    done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", command, "--mission", str(missing), "--run-id", "r1"]
-        + (["--id", "auv1"] if command == "agent" else []),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    agent = ["--id", "auv1"] if command == "agent" else []
+    done = _python("-m", "swarm.cli", command, "--mission", str(missing), "--run-id", "r1", *agent)
     assert done.returncode == 2
     assert "cannot read mission file" in done.stderr
 
@@ -115,14 +111,7 @@ def test_process_commands_are_the_ones_a_run_starts() -> None:
 
 
 def test_other_commands_end_as_usual() -> None:
-    done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "validate", str(ROOT / "mission_files" / "paper.yaml")],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    done = _python("-m", "swarm.cli", "validate", str(ROOT / "mission_files" / "paper.yaml"))
     assert done.returncode == 0, done.stderr
     assert "valid" in done.stdout + done.stderr
 
@@ -153,7 +142,7 @@ def test_plot_workers_stop_themselves_when_their_launcher_is_killed() -> None:
     )
     try:
         pids = [int(pid) for pid in launcher.stdout.readline().split()]
-        assert len(pids) == 2 and all(_running(pid) for pid in pids)
+        assert len(pids) == PLOT_WORKERS and all(_running(pid) for pid in pids)
     finally:
         launcher.kill()
         launcher.wait()
