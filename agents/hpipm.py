@@ -36,6 +36,27 @@ STATUS_NAMES = {0: "success", 1: "max_iterations", 2: "min_step", 3: "nan", 4: "
 """HPIPM's return codes (``hpipm_status``)."""
 
 
+class _IpmArg(ctypes.Structure):
+    """``struct d_ocp_qp_ipm_arg`` as ``casadi/include/hpipm_d_ocp_qp_ipm.h`` lays it out: for the
+    fields the library has no setter for (``itref_corr_max``). ``OcpQpSolver`` checks the layout
+    against the library's own setters before it writes through it."""
+
+    _fields_ = [
+        (name, ctypes.c_double)
+        for name in (
+            "mu0 alpha_min res_g_max res_b_max res_d_max res_m_max dual_gap_max reg_prim lam_min "
+            "t_min tau_min lam0_min t0_min"
+        ).split()
+    ] + [
+        (name, ctypes.c_int)
+        for name in (
+            "iter_max stat_max pred_corr cond_pred_corr itref_pred_max itref_corr_max warm_start "
+            "square_root_alg lq_fact abs_form comp_dual_sol_eq comp_res_exit comp_res_pred split_step "
+            "var_init_scheme t_lam_min t0_init update_fact_exit mode"
+        ).split()
+    ]
+
+
 class HpipmUnavailable(RuntimeError):
     """libhpipm could not be loaded from CasADi's folder."""
 
@@ -82,7 +103,10 @@ class OcpQpSolver:
         tol_eq: float = 1e-8,
         tol_ineq: float = 1e-8,
         tol_comp: float = 1e-8,
+        refinement_steps: int | None = None,
     ) -> None:
+        """``refinement_steps``: HPIPM's iterative refinement steps of each corrector step
+        (``itref_corr_max``); ``None`` keeps the preset's (``balance``: 2, ``robust``: 4)."""
         if mode not in MODES:
             raise ValueError(f"unknown HPIPM mode {mode!r}; choose from {', '.join(MODES)}")
         self.dims = dims
@@ -132,6 +156,8 @@ class OcpQpSolver:
             ("tol_comp", tol_comp),
         ):
             getattr(lib, f"d_ocp_qp_ipm_arg_set_{name}")(ctypes.byref(ctypes.c_double(value)), self._arg)
+        if refinement_steps is not None:
+            self._set_refinement_steps(mode, iter_max, tol_stat, refinement_steps)
         self._ws = block(lib.d_ocp_qp_ipm_ws_strsize())
         lib.d_ocp_qp_ipm_ws_create(
             self._dim, self._arg, self._ws, block(lib.d_ocp_qp_ipm_ws_memsize(self._dim, self._arg))
@@ -219,6 +245,23 @@ class OcpQpSolver:
         ]
         self._iter = ctypes.c_int(0)
         self._status = ctypes.c_int(0)
+
+    def _set_refinement_steps(self, mode: str, iter_max: int, tol_stat: float, steps: int) -> None:
+        if steps < 0:
+            raise ValueError(f"refinement_steps must be non-negative, got {steps}")
+        arg = _IpmArg.from_address(self._arg.value)
+        # What the setters wrote must read back through the mirrored layout, or it is not this one.
+        if (arg.mode, arg.iter_max, arg.res_g_max) != (MODES.index(mode), iter_max, tol_stat):
+            raise RuntimeError(
+                "this libhpipm's d_ocp_qp_ipm_arg is not laid out as agents.hpipm expects: "
+                "leave qp_refinement_steps unset (null) to use the preset's"
+            )
+        arg.itref_corr_max = steps
+
+    @property
+    def refinement_steps(self) -> int:
+        """HPIPM's iterative refinement steps per corrector step, as set in its options."""
+        return _IpmArg.from_address(self._arg.value).itref_corr_max
 
     def solve(self) -> bool:
         """Hand the data to HPIPM, solve, read the solution; True on HPIPM's success."""

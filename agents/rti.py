@@ -465,6 +465,7 @@ class RtiController:
             tol_eq=options.qp_feasibility_tolerance,
             tol_ineq=options.qp_feasibility_tolerance,
             tol_comp=options.qp_feasibility_tolerance,
+            refinement_steps=options.qp_refinement_steps,
         )
         solver.data["Q"][spec.horizon] = floor * np.eye(N_STATE)  # ξ_N: no cost of its own
         return solver
@@ -494,6 +495,11 @@ class RtiController:
                     "res_b_max": options.qp_feasibility_tolerance,
                     "res_d_max": options.qp_feasibility_tolerance,
                     "res_m_max": options.qp_feasibility_tolerance,
+                    **(
+                        {}
+                        if options.qp_refinement_steps is None
+                        else {"itref_corr_max": options.qp_refinement_steps}
+                    ),
                 },
             },
         )

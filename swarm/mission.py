@@ -171,6 +171,12 @@ class SolverOptions(Strict):
     ``robust`` always takes LQ. Measured side by side in the bench scenario (optimized BLASFEO):
     step median 2.9 ms (11 interior-point iterations) against 3.6 ms (9), RMS 1.2053 against
     1.2044 m, the same single fallback."""
+    qp_refinement_steps: Annotated[int, Field(ge=0, le=10)] | None = 0
+    """``rti``: HPIPM's iterative refinement steps after each corrector step (``itref_corr_max``);
+    ``null``: the preset's own (``balance``: 2, ``robust``: 4). Measured side by side in the
+    bench scenario: QP median 1.24 → 1.08 ms and step median 2.59 → 2.37 ms with none, and a
+    closed loop the same to the last digit (RMS 1.18975 m, clearance 0.0191 m, one fallback): at
+    the QP tolerances above, the refinement never changed a step."""
     qp_drop_empty_slots: bool = True
     """``rti`` (``qp_interface: direct``): leave an empty CBF slot's row and slack, and an unused
     range row, out of the QP HPIPM is given. They are decoupled from the rest (a zero row without

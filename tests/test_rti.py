@@ -306,6 +306,25 @@ def test_optimized_blasfeo_solves_the_same_qp_as_casadis_generic_build() -> None
     np.testing.assert_allclose(optimized["lam_a"], lam, atol=1e-6 * max(1.0, np.abs(lam).max()))
 
 
+@pytest.mark.parametrize("name", list(INSTANCES))
+def test_qp_without_iterative_refinement_takes_the_same_step(model: VehicleModel, name: str) -> None:
+    """HPIPM's corrector refinement (``qp_refinement_steps``) reaches its options, and leaving
+    it out (the default) takes the step the preset's two refinements take."""
+    results = {}
+    for steps in (None, 0):
+        controller, results[steps] = solve_one_qp(model, name, qp_refinement_steps=steps)
+        assert controller._direct.refinement_steps == (2 if steps is None else 0)
+    (refined, ok_refined, _, _), (plain, ok_plain, status, _) = results[None], results[0]
+    assert ok_refined and ok_plain, status
+    np.testing.assert_allclose(plain["x"], refined["x"], atol=1e-5 * max(1.0, np.abs(refined["x"]).max()))
+
+
+def test_refinement_steps_are_bounded() -> None:
+    with pytest.raises(ValueError, match="greater than or equal to 0"):
+        SolverOptions(qp_refinement_steps=-1)
+    assert SolverOptions(qp_refinement_steps=None).qp_refinement_steps is None
+
+
 def test_warm_start_needs_casadis_interface() -> None:
     with pytest.raises(ValueError, match="qp_interface: casadi"):
         SolverOptions(qp_warm_start=True)
