@@ -284,10 +284,10 @@ def paper_run(
         env[CACHE_ENV] = str(cache)
     folder = cache if cache is not None else cache_dir()
     held = "warm" if folder.is_dir() and any(folder.glob(f"*{LIBRARY_SUFFIX}")) else "empty"
+    console_script = Path(sys.executable).with_name("swarm")  # what `swarm` is, in this environment
+    command = [str(console_script)] if console_script.is_file() else [sys.executable, "-m", "swarm.cli"]
     argv = [
-        sys.executable,
-        "-m",
-        "swarm.cli",
+        *command,
         "run",
         str(mission_path),
         "--set",

@@ -142,13 +142,13 @@ def _finish_run(
 
 
 @contextlib.contextmanager
-def _plot_workers(plots: bool) -> Iterator[PlotWorkers | None]:
+def _plot_workers(plots: bool, launch: bool = True) -> Iterator[PlotWorkers | None]:
     if not plots:
         yield None
         return
     from swarm.plot_workers import PlotWorkers
 
-    with PlotWorkers() as workers:
+    with PlotWorkers(launch=launch) as workers:
         yield workers
 
 
@@ -516,12 +516,24 @@ def run(
         help="Inject a fault (repeatable), added to the mission's own: kill:AGENT@T, freeze:AGENT@T+D, "
         "link-down:A-B@T+D, solver-fail:AGENT@T+D, drop-coordinator@T (seconds of mission time).",
     ),
+    spawn: str = typer.Option(
+        "fork-server",
+        "--spawn",
+        help="How the processes start: fork-server (forked from one process that has done the "
+        "imports, 0.3-0.5 s of CPU saved per process) or exec (a fresh interpreter each).",
+    ),
 ) -> None:
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,
     and the recorder (DIR/run.mcap)."""
     from swarm.faults import fault_report
     from swarm.run import run_swarm
+    from swarm.spawner import SPAWN_METHODS, start_fork_server
 
+    if spawn not in SPAWN_METHODS:
+        _error(f"--spawn {spawn!r}: choose one of {', '.join(SPAWN_METHODS)}")
+        raise typer.Exit(code=2)
+    if spawn == "fork-server":
+        start_fork_server()  # it imports on the other core while this one loads the mission
     if credentials is not None:
         overrides = [
             *(overrides or []),
@@ -539,9 +551,16 @@ def run(
             raise typer.Exit(code=2) from None
     router = router or mission.network.router
     dt = mission.timing.control_dt_s
-    # The plot workers start now, to import matplotlib while the run goes (swarm.plot_workers).
-    with _plot_workers(plots) as plot_workers:
-        with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
+    # The plot workers start with the mission clock, to import matplotlib while the run goes
+    # (swarm.plot_workers), not in the start-up, where it took CPU from the converged first solves.
+    with _plot_workers(plots, launch=False) as plot_workers:
+        with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as show_progress:
+
+            def progress(done: int, total: int, wall_s: float) -> None:
+                if plot_workers is not None:
+                    plot_workers.launch()
+                show_progress(done, total, wall_s)
+
             written: list[tuple] = []
             series: list[object] = []
 
@@ -595,6 +614,7 @@ def run(
                 run_id=run_id,
                 series_written=series_written,
                 while_recording_ends=while_recording_ends,
+                spawn_method=spawn,
             )
         console.print(
             f"ran {max(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
 import time
 from typing import Any
@@ -25,13 +24,14 @@ import numpy as np
 
 from agents.controller import INJECTED_FAILURE
 from swarm.mission import PROCESS_FAULT_KINDS, FaultSpec, Mission
+from swarm.spawner import Child
 
 
 class ProcessFaults:
     """The launcher's part: SIGKILL for ``kill``; SIGSTOP, then SIGCONT ``duration_s`` seconds of
     wall time later, for ``freeze`` (in lockstep the mission clock waits for a frozen vehicle)."""
 
-    def __init__(self, mission: Mission, children: dict[str, subprocess.Popen]) -> None:
+    def __init__(self, mission: Mission, children: dict[str, Child]) -> None:
         self.pending = sorted(mission.process_faults(), key=lambda f: f.at_s)
         self.children = children
         self.killed: set[str] = set()

@@ -1,7 +1,9 @@
 """Worker processes that draw a run's figures (``swarm.plots``) side by side at the end of a run.
 
-``swarm run`` starts them with the run: each imports matplotlib (about 0.6 s, with ``swarm.plots``)
-while the run goes, at a low CPU priority so as not to take time from the vehicles. The figures
+``swarm run`` starts them with the mission clock (``launch``): each imports matplotlib (about
+0.6 s, with ``swarm.plots``) while the run goes, at a low CPU priority so as not to take time from
+the vehicles; started with the launcher, they took CPU from the vehicles' converged first solves
+(paper mission: start-up 2.46 → 2.09 s, medians of 6 runs each). The figures
 are handed over (``start``) as soon as the time series are complete, and drawn while the
 processes exit, the summary is written and the recording ends; the end of the run then waits for
 the slowest worker's share of the figures (``draw``) instead of the import and every figure in
@@ -68,10 +70,11 @@ def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue, launche
 class PlotWorkers:
     """``PLOT_WORKERS`` processes that draw a run's figures when asked (``draw``)."""
 
-    def __init__(self, workers: int = PLOT_WORKERS) -> None:
-        context = multiprocessing.get_context("spawn")
-        self._tasks: multiprocessing.Queue = context.Queue()
-        self._results: multiprocessing.Queue = context.Queue()
+    def __init__(self, workers: int = PLOT_WORKERS, launch: bool = True) -> None:
+        """``launch=False``: the processes start at ``launch`` (or ``start``), not now."""
+        self._context = multiprocessing.get_context("spawn")
+        self._tasks: multiprocessing.Queue = self._context.Queue()
+        self._results: multiprocessing.Queue = self._context.Queue()
         self._figures: list[str] | None = None
         """Every figure's file name in ``swarm.plots.FIGURES`` order, once a worker is ready."""
         self._slowest_first: list[str] = []
@@ -79,9 +82,18 @@ class PlotWorkers:
         """The run, output folder and geometry of the figures handed over (``start``) and not
         yet collected (``draw``)."""
         self._submitted = False
+        self._n_workers = workers
+        self._workers: list[multiprocessing.process.BaseProcess] = []
+        if launch:
+            self.launch()
+
+    def launch(self) -> None:
+        """Start the worker processes, unless they are started already."""
+        if self._workers:
+            return
         self._workers = [
-            context.Process(target=_serve, args=(self._tasks, self._results, os.getpid()), daemon=True)
-            for _ in range(workers)
+            self._context.Process(target=_serve, args=(self._tasks, self._results, os.getpid()), daemon=True)
+            for _ in range(self._n_workers)
         ]
         for worker in self._workers:
             worker.start()
@@ -126,6 +138,7 @@ class PlotWorkers:
         """Hand ``run``'s figures to the workers now, if one is ready, without waiting for them:
         the caller goes on (``swarm run``: with its processes' exit, the summary and the
         recording's end) while they draw. ``draw`` with the same ``run`` collects them."""
+        self.launch()
         geometry = team_geometry(run)  # once, for every figure and both workers
         self._job = (run, Path(out_dir), geometry)
         self._submitted = self._take_ready(time.monotonic())

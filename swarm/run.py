@@ -1,8 +1,9 @@
 """The launcher (``swarm run``): start every process of a run, watch it, stop it, keep its results.
 
 It hosts the run's Zenoh router (a router-mode session on 127.0.0.1, unless ``--router`` names an
-existing network to join), starts the coordinator, the link emulator and one process per AUV as
-fresh OS processes (never forked with a session open), writes the agents' telemetry to the time
+existing network to join), starts the coordinator, the link emulator and one process per AUV,
+each an OS process of its own (forked from a fork server that has done the imports and never
+opens a session, or fresh interpreters: ``swarm.spawner``), writes the agents' telemetry to the time
 series as it arrives, and when the coordinator is done collects every process's counters, stops
 whatever is still running (SIGTERM, then SIGKILL, by pid) and writes the summary.
 
@@ -16,7 +17,6 @@ the recorder is the one process that outlives the summary.)
 
 from __future__ import annotations
 
-import os
 import queue
 import signal
 import subprocess
@@ -38,12 +38,16 @@ from swarm.node import DELIVERY
 from swarm.results import SUMMARY_FILE, TimeSeriesWriter
 from swarm.security import LAUNCHER, secured_client_config, secured_router_config
 from swarm.simulate import write_run_mission
+from swarm.spawner import COMMAND_PREFIX, DEFAULT_SPAWN, Child, SpawnMethod, spawn, start_fork_server
 from swarm.world import obstacles_at
 
 STOP_GRACE_S = 10.0
 EXIT_GRACE_S = 10.0
 """After a complete run, how long the processes get to close their sessions and exit on their own."""
 DRAIN_TIMEOUT_S = 30.0
+CHILD_CHECK_S = 0.1
+"""How often, during the run, the launcher looks for a process that exited with an error: not at
+every batch of telemetry (a few hundred a second, each a poll of every process)."""
 RECORDER_FINISH_S = 30.0
 """How long the recorder may take to finish run.mcap once it has the summary."""
 AWAIT_SUMMARY_S = 300.0
@@ -82,19 +86,6 @@ def new_run_id() -> str:
     return uuid.uuid4().hex[:12]
 
 
-CHILD_ENVIRONMENT = {"PYTHONUNBUFFERED": "1"}
-SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-"""Given to every child unless the user's environment sets them: a run is already one process
-per role, and BLAS threads in each of them only contend for the same cores (measured on the paper
-mission, 2 cores: 1.5 s less CPU in a run of about 25 s)."""
-
-
-def _spawn(argv: list[str], log_path: Path) -> subprocess.Popen:
-    log = open(log_path, "wb")  # noqa: SIM115 - handed to the child, closed when it ends
-    env = {**SINGLE_THREADED_BLAS, **os.environ, **CHILD_ENVIRONMENT}
-    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-
-
 def process_commands(
     mission_path: Path,
     mission: Mission,
@@ -105,7 +96,7 @@ def process_commands(
 ) -> dict[str, list[str]]:
     """The command line of every process of the run, by role name (same flags as typed by hand),
     in start order: the recorder first when ``record_to`` names its output directory."""
-    base = [sys.executable, "-m", "swarm.cli"]
+    base = list(COMMAND_PREFIX)
     common = ["--mission", str(mission_path), "--run-id", run_id, "--connect", endpoint]
     if realtime:
         common.append("--realtime")
@@ -132,6 +123,7 @@ def run_swarm(
     run_id: str | None = None,
     series_written: Callable[[], None] | None = None,
     while_recording_ends: Callable[[], None] | None = None,
+    spawn_method: SpawnMethod = DEFAULT_SPAWN,
 ) -> RunOutcome:
     """Run the mission's processes to the end. ``series_written`` is called as soon as the time
     series are complete and closed, before the processes are waited for (``swarm run`` starts the
@@ -141,6 +133,8 @@ def run_swarm(
     called once the recorder has the summary, before it is waited for (``swarm run`` collects
     the plots there, as the recorder finishes run.mcap); an exception in it is reported, not
     raised."""
+    if spawn_method == "fork-server":
+        start_fork_server()  # it imports on the other core while this one sets the run up
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "logs").mkdir(exist_ok=True)
     # Every process loads the run's own copy: the effective mission, overrides included.
@@ -167,7 +161,7 @@ def run_swarm(
             f"{keys.prefix}/stats/**", lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
         ),
     ]
-    children: dict[str, subprocess.Popen] = {}
+    children: dict[str, Child] = {}
     recorded = {agent_id: 0 for agent_id in order}
     stats: dict[str, dict] = {}
     dropped = 0
@@ -219,7 +213,7 @@ def run_swarm(
     try:
         with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
             for name, argv in commands.items():
-                children[name] = _spawn(argv, out_dir / "logs" / f"{name}.log")
+                children[name] = spawn(argv, out_dir / "logs" / f"{name}.log", spawn_method)
             run_processes = {n: p for n, p in children.items() if n != RECORDER}
             coordinator = children["coordinator"]
             crashed: list[str] = []
@@ -230,9 +224,13 @@ def run_swarm(
                 expected = len(run_processes) - len(faults.killed)  # the recorder reports in run.mcap
                 return live_steps(recorded, faults.killed) >= mission.n_steps and len(stats) >= expected
 
+            next_check = 0.0
             while coordinator.poll() is None and not all_in():
                 drain(writer, 0.1)
                 faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
+                if time.monotonic() < next_check:
+                    continue
+                next_check = time.monotonic() + CHILD_CHECK_S
                 crashed = [
                     n for n, p in children.items() if p.poll() not in (None, 0) and n not in faults.killed
                 ]
@@ -299,7 +297,7 @@ def _hand_over_summary(session: zenoh.Session, keys: Keys, summary_path: Path | 
     session.put(keys.recorder_summary, payload, congestion_control=DELIVERY)
 
 
-def _stop_all(children: dict[str, subprocess.Popen], exit_grace_s: float = 0.0) -> dict[str, int | None]:
+def _stop_all(children: dict[str, Child], exit_grace_s: float = 0.0) -> dict[str, int | None]:
     """Give the children ``exit_grace_s`` to end by themselves (a process that has reported its
     counters is on its way out: a signal then would only turn its clean exit into −15), SIGTERM
     whatever still runs, then SIGKILL what has not ended after a grace period."""

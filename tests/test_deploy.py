@@ -299,7 +299,8 @@ def test_dockerfile_installs_the_package_only_with_swarm_as_entrypoint() -> None
                 assert not dockerignored(source), f"COPY {source}: excluded by .dockerignore"
                 copied.add(source.rstrip("/"))
     assert needed <= copied, f"not copied into the image: {needed - copied}"
-    assert project["project"]["scripts"]["swarm"] == "swarm.cli:main"  # app, as a process (swarm.cli.main)
+    # app, as a process (swarm.cli.main), behind the entry that starts the fork server early
+    assert project["project"]["scripts"]["swarm"] == "swarm.entry:main"
 
 
 def test_dockerignore_keeps_the_context_small() -> None:

@@ -5,6 +5,9 @@
   against the vehicles' sessions.
 - ``swarm.cli.main``: the run's process commands end with ``os._exit`` once done, with their exit
   code and their last words on stderr intact; other commands end as usual.
+- ``swarm.spawner``: a process forked from the fork server is a session of its own, titled by its
+  command line, with its output in its log, the environment of its start and its exit code (a
+  signal's as ``subprocess`` gives it).
 """
 
 from __future__ import annotations
@@ -153,3 +156,96 @@ def test_plot_workers_stop_themselves_when_their_launcher_is_killed() -> None:
     for pid in left:  # stop what the test started, by pid, before failing
         os.kill(pid, 9)
     assert not left
+
+
+def _wait_until(condition, timeout_s: float = 30.0) -> bool:  # noqa: ANN001 - a callable
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
+def test_a_forked_process_is_a_session_of_its_own_titled_by_its_command(tmp_path: Path) -> None:
+    """The link emulator, forked, against a router of the test's own: it waits there for vehicles
+    that never come, until the test kills it by pid."""
+    from swarm.bus import free_loopback_port, open_session, router_config
+    from swarm.spawner import COMMAND_PREFIX, spawn
+
+    port = free_loopback_port()
+    router = open_session(router_config(port))
+    log = tmp_path / "emulator.log"
+    argv = [
+        *COMMAND_PREFIX,
+        "link-emulator",
+        "--mission",
+        str(ROOT / "mission_files" / "paper.yaml"),
+        "--run-id",
+        "forked",
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+    ]
+    child = spawn(argv, log, "fork-server")
+    try:
+        assert child.poll() is None
+        assert _wait_until(lambda: " ".join(argv) in Path(f"/proc/{child.pid}/cmdline").read_text())
+        assert os.getsid(child.pid) == child.pid != os.getsid(0)
+        with pytest.raises(subprocess.TimeoutExpired):
+            child.wait(timeout=0.5)
+    finally:
+        child.kill()
+        code = child.wait(timeout=30)
+        router.close()
+    assert code == child.returncode == -9
+    assert not _running(child.pid)
+
+
+@pytest.mark.parametrize("method", ["fork-server", "exec"])
+def test_a_spawned_command_writes_its_log_and_takes_the_environment_of_its_start(
+    method: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Rich sizes the help to ``COLUMNS``, read in the child when it runs: set after the fork
+    server has started, it must still reach the forked process. A missing mission file: exit 2,
+    the error in the log."""
+    from swarm.spawner import COMMAND_PREFIX, spawn, start_fork_server
+
+    start_fork_server()
+    widths = {}
+    for columns in ("44", "120"):
+        monkeypatch.setenv("COLUMNS", columns)
+        log = tmp_path / f"help-{columns}.log"
+        assert spawn([*COMMAND_PREFIX, "record", "--help"], log, method).wait(timeout=60) == 0
+        lines = log.read_text().splitlines()
+        assert any("--mission" in line for line in lines)
+        widths[columns] = max(len(line) for line in lines)
+    assert widths["44"] <= 44 < widths["120"] <= 120
+    log = tmp_path / "missing.log"
+    missing = [*COMMAND_PREFIX, "coordinator", "--mission", str(tmp_path / "none.yaml")]
+    assert spawn(missing, log, method).wait(timeout=60) == 2
+    assert "cannot read mission file" in log.read_text()
+
+
+def test_only_swarm_command_lines_are_forked(tmp_path: Path) -> None:
+    from swarm.spawner import spawn
+
+    with pytest.raises(ValueError, match="not a swarm command line"):
+        spawn([sys.executable, "-c", "print(1)"], tmp_path / "x.log", "fork-server")
+
+
+def test_the_console_entry_starts_light_and_reads_the_spawn_method() -> None:
+    """``swarm.entry`` starts the fork server before the CLI's imports: it must not make them."""
+    code = (
+        "import sys\nimport swarm.entry, swarm.spawner\n"
+        "heavy = ('typer', 'rich', 'pydantic', 'numpy', 'casadi', 'zenoh')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))"
+    )
+    done = _python("-c", code)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+    from swarm.entry import _spawn_method
+
+    assert _spawn_method(["run", "m.yaml", "--spawn", "exec"]) == "exec"
+    assert _spawn_method(["run", "--spawn=exec", "m.yaml"]) == "exec"
+    assert _spawn_method(["run", "m.yaml"]) is None

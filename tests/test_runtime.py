@@ -320,7 +320,8 @@ def test_ideal_lockstep_run_reproduces_simulate_and_is_deterministic(
     mission = load_mission(short_paper)
     simulate(mission, tmp_path / "simulate", mission_path=short_paper)
     first = run_swarm(mission, short_paper, tmp_path / "run1")
-    second = run_swarm(mission, short_paper, tmp_path / "run2")
+    # Fresh interpreters instead of the fork server: the same run, to the bit.
+    second = run_swarm(mission, short_paper, tmp_path / "run2", spawn_method="exec")
     for outcome in (first, second):
         assert all(code == 0 for code in outcome.exit_codes.values()), outcome.exit_codes
         assert outcome.steps_recorded == {a: mission.n_steps for a in mission.chain_order()}
