@@ -311,7 +311,7 @@ def paper_run(
             "end_s": (ended_ns - ticks[-1]) / 1e9,
         }
     return {
-        "command": " ".join(["swarm", *argv[3:]]),
+        "command": " ".join(["swarm", *argv[len(command) :]]),
         "solver": solver,
         "cache": held,
         "cache_dir": str(folder),

@@ -27,7 +27,7 @@ def test_paper_run_times_a_whole_swarm_run_and_splits_it_at_its_first_and_stop_t
     assert run["exit_code"] == 0, Path(run["log"]).read_text()
     assert run["cache"] == held and run["cache_dir"] == str(cache_dir())
     assert run["solver"] == "rti"
-    assert "--set controller.solver=rti" in run["command"]
+    assert run["command"] == f"swarm run {mission_path} --set controller.solver=rti"
     ticks = tick_log_times(tmp_path / "run" / "run.mcap")
     assert run["ticks"] == len(ticks) == mission.n_steps + 1  # every step's tick and the stop tick
     assert ticks == sorted(ticks)
