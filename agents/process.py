@@ -2,7 +2,8 @@
 
 Owns the vehicle's plant (the truth simulation) and its ``AuvAgent``. Each control step, on the
 coordinator's tick: publish the true state (simulation only) and the acoustic broadcast, read
-what the link emulator delivered, decide, integrate the plant, publish telemetry and ``done``.
+what the link emulator delivered, decide, integrate the plant, publish ``done`` and telemetry
+(in lockstep, step k+1's true state, sent at once, says that step k is done, but for the last).
 
 Lockstep: the step waits for its delivery, so a run is deterministic. The true state and the
 broadcast of step k+1 go out as soon as step k is done (the plant is then at t_{k+1}), before
@@ -81,15 +82,17 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         team: tuple[str, ...] = ()
         """The live team as the last tick gave it."""
 
-        def send_step(k: int, t: float) -> None:
-            """Step k's true state and (when due) broadcast, the team updated first."""
+        def send_step(k: int, t: float, finished_previous: bool = False) -> None:
+            """Step k's true state and (when due) broadcast, the team updated first;
+            ``finished_previous``: the true state also says that step k − 1 is done."""
             nonlocal sent_step
             state = plant.state.copy()
             agent.update_team(team, t, state)
             transmitting = agent.transmits_at(k)
             if transmitting:
                 node.put(keys.tx(agent_id), agent.transmit(k, t, state))
-            node.put(keys.truth(agent_id), wire.Truth(agent_id, k, t, tuple(state.tolist()), transmitting))
+            truth = wire.Truth(agent_id, k, t, tuple(state.tolist()), transmitting, finished_previous)
+            node.put(keys.truth(agent_id), truth)
             sent_step = k
 
         def pump(timeout_s: float) -> bool:
@@ -173,11 +176,13 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 last_tau = decision.tau
                 last_decision = decision
                 # ``done`` and the next step's state first: the next tick and delivery wait for
-                # them, the time series does not.
-                node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
+                # them, the time series does not. In lockstep the next step's true state says
+                # ``done`` itself, but for the last step.
                 next_step = k + 1
                 if not realtime and next_step < mission.n_steps:
-                    send_step(next_step, next_step * dt)
+                    send_step(next_step, next_step * dt, finished_previous=True)
+                else:
+                    node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
                 row = telemetry_row(k, t, state, decision, plant)
                 node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
         except Stopped as reason:

@@ -118,12 +118,17 @@ def run_coordinator(
                 if not message.alive:
                     lose(Keys.last_chunk(key), step, t, "liveliness token gone")
             elif isinstance(message, wire.Done) and message.sender in agents:
-                done.setdefault(message.step, set()).add(message.sender)
-                last_heard[message.sender] = time.monotonic()
-                last_step[message.sender] = max(last_step[message.sender], message.step)
+                finished(message.sender, message.step)
             elif isinstance(message, wire.Truth) and message.sender in agents:
                 started_step.setdefault(message.step, set()).add(message.sender)
                 last_heard[message.sender] = time.monotonic()
+                if message.finished_previous:  # lockstep: step k+1's true state says k is done
+                    finished(message.sender, message.step - 1)
+
+        def finished(agent_id: str, step: int) -> None:
+            done.setdefault(step, set()).add(agent_id)
+            last_heard[agent_id] = time.monotonic()
+            last_step[agent_id] = max(last_step[agent_id], step)
 
         def silent(step: int) -> list[str]:
             """Agents alive by their token but silent too long: lockstep, for ``silence_s`` of

@@ -3,11 +3,13 @@
 Every key starts with ``swarm/<run_id>/`` so that two runs on one machine never hear each other.
 
     swarm/<run>/clock/tick              coordinator → all      Tick: step k may start (lockstep), world truth
-    swarm/<run>/clock/done/<id>         agent → coordinator    Done: agent finished step k
+    swarm/<run>/clock/done/<id>         agent → coordinator    Done: agent finished step k (lockstep:
+                                                               the last step; before, truth k+1 says it)
     swarm/<run>/cmd/<id>                coordinator → head     Command: reference + formation schedule
     swarm/<run>/acoustic/tx/<id>        agent → emulator       Broadcast (the acoustic transmission)
     swarm/<run>/acoustic/rx/<id>        emulator → agent       Delivery: what reached agent <id>
-    swarm/<run>/truth/<id>              agent → emulator       Truth: true state (simulation only)
+    swarm/<run>/truth/<id>              agent → emulator,      Truth: true state (simulation only)
+                                        coordinator
     swarm/<run>/telemetry/<id>          agent → launcher       Telemetry: one time-series row
     swarm/<run>/stats/<role>/<id>       Stats: a process's counters when it ends
     swarm/<run>/alive/<role>/<id>       liveliness token of every process

@@ -127,6 +127,11 @@ class Truth:
     state: tuple[float, ...]
     transmitted: bool = True
     """The sender also transmitted at this step (the emulator then waits for that broadcast too)."""
+    finished_previous: bool = False
+    """The sender had finished step − 1 when it sent this: in lockstep an agent sends step k+1's
+    true state as soon as step k is done, and this says so in place of a ``Done`` of its own (one
+    message fewer a vehicle and step, for the coordinator, the router and the recorder). On the
+    wire only when true; absent, it is false."""
     kind: str = "truth"
 
 
@@ -203,6 +208,8 @@ def encode(message: RuntimeMessage) -> bytes:
         body = {"commands": message.commands, "stop": message.stop, "active": list(message.active)}
     elif isinstance(message, Truth):
         body = {"state": list(message.state), "transmitted": message.transmitted}
+        if message.finished_previous:
+            body["finished_previous"] = True
     elif isinstance(message, Delivery):
         body = {
             "receiver": message.receiver,
@@ -327,10 +334,15 @@ def decode(payload: bytes) -> RuntimeMessage:
         active = tuple(_identifier(a, f"active[{i}]") for i, a in enumerate(data["active"]))
         return Tick(sender, step, t, _count(data["commands"], "commands"), data["stop"], active)
     if kind == "truth":
-        _fields(data, kind, {"state", "transmitted"})
+        _fields(data, kind, {"state", "transmitted"} | ({"finished_previous"} & set(data)))
         if not isinstance(data["transmitted"], bool):
             raise WireError("transmitted: expected a boolean")
-        return Truth(sender, step, t, _floats(data["state"], 12, "state"), data["transmitted"])
+        finished = data.get("finished_previous", False)
+        if finished is not True and "finished_previous" in data:
+            raise WireError("finished_previous: expected true, or no such field")
+        if finished and step == 0:
+            raise WireError("finished_previous: step 0 follows no step")
+        return Truth(sender, step, t, _floats(data["state"], 12, "state"), data["transmitted"], finished)
     if kind == "delivery":
         _fields(data, kind, {"receiver", "items"})
         receiver = _identifier(data["receiver"], "receiver")

@@ -387,12 +387,32 @@ def test_runtime_messages_round_trip() -> None:
     assert telemetry.row["status"] == "Solve_Succeeded" and math.isnan(telemetry.row["leader_msg_age_s"])
 
 
+def test_truth_says_the_step_before_it_is_done_only_when_it_is() -> None:
+    """``finished_previous`` is on the wire only when true, so a truth without it (a sender that
+    reports ``done`` on its own) reads as before; step 0 follows no step."""
+    import msgpack
+
+    from swarm.wire import Truth
+
+    state = tuple(float(i) for i in range(12))
+    finished = Truth("auv2", 7, 0.7, state, transmitted=False, finished_previous=True)
+    assert decode(encode(finished)) == finished
+    plain = Truth("auv2", 7, 0.7, state)
+    assert "finished_previous" not in msgpack.unpackb(encode(plain))
+    assert decode(encode(plain)).finished_previous is False
+    with pytest.raises(WireError, match="step 0"):
+        decode(encode(Truth("auv2", 0, 0.0, state, finished_previous=True)))
+
+
 @pytest.mark.parametrize(
     "payload",
     [
         {"kind": "tick", "commands": -1, "stop": False},
         {"kind": "tick", "commands": 0, "stop": "no"},
         {"kind": "truth", "state": [0.0] * 11},
+        {"kind": "truth", "state": [0.0] * 12, "transmitted": True, "finished_previous": False},
+        {"kind": "truth", "state": [0.0] * 12, "transmitted": True, "finished_previous": 1},
+        {"kind": "truth", "state": [0.0] * 12, "transmitted": True, "finished": True},
         {"kind": "delivery", "receiver": "auv2", "items": [["auv1", "not-bytes"]]},
         {"kind": "delivery", "receiver": "Bad Id", "items": []},
         {"kind": "telemetry", "row": {"x": [1, 2]}},
