@@ -15,6 +15,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from swarm.mission import Mission, MissionError, load_mission
+from swarm.spawner import DEFAULT_SPAWN
 
 if TYPE_CHECKING:
     from swarm.plot_workers import PlotWorkers
@@ -517,7 +518,7 @@ def run(
         "link-down:A-B@T+D, solver-fail:AGENT@T+D, drop-coordinator@T (seconds of mission time).",
     ),
     spawn: str = typer.Option(
-        "fork-server",
+        DEFAULT_SPAWN,
         "--spawn",
         help="How the processes start: fork-server (forked from one process that has done the "
         "imports, 0.3-0.5 s of CPU saved per process) or exec (a fresh interpreter each).",

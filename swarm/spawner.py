@@ -165,6 +165,8 @@ def _run_forked(argv: list[str], log_path: str, environment: dict[str, str]) -> 
 def spawn(argv: list[str], log_path: Path, method: SpawnMethod = DEFAULT_SPAWN) -> Child:
     """Start the command line ``argv`` (``COMMAND_PREFIX`` + a command) with stdout and stderr
     to ``log_path``, in a session of its own."""
+    if method not in SPAWN_METHODS:
+        raise ValueError(f"unknown spawn method {method!r}; choose from {', '.join(SPAWN_METHODS)}")
     if method == "exec":
         log = open(log_path, "wb")  # noqa: SIM115 - handed to the child, closed when it ends
         return subprocess.Popen(

@@ -232,6 +232,8 @@ def test_only_swarm_command_lines_are_forked(tmp_path: Path) -> None:
 
     with pytest.raises(ValueError, match="not a swarm command line"):
         spawn([sys.executable, "-c", "print(1)"], tmp_path / "x.log", "fork-server")
+    with pytest.raises(ValueError, match="fork-server, exec"):
+        spawn([sys.executable, "-m", "swarm.cli", "validate"], tmp_path / "x.log", "vfork")  # type: ignore[arg-type]
 
 
 def test_the_console_entry_starts_light_and_reads_the_spawn_method() -> None:
