@@ -70,11 +70,12 @@ class Inbox:
         return payload in self.payloads()
 
 
-def deliver(put: object, key: str, payload: bytes, inbox: Inbox) -> None:
-    """Put ``payload`` on ``key`` (``put`` is a session or a declared publisher) until ``inbox``
-    has it: a subscription takes a moment to reach the router, so the first puts may miss it."""
+def deliver(put: object, key: str, payload: bytes, *inboxes: Inbox) -> None:
+    """Put ``payload`` on ``key`` (``put`` is a session or a declared publisher) until every one
+    of ``inboxes`` has it: a subscription takes a moment to reach the router, so the first puts
+    may miss it (and one inbox may have it while another's subscription is still on its way)."""
     deadline = time.monotonic() + DEADLINE_S
-    while not inbox.has(payload):
+    while not all(inbox.has(payload) for inbox in inboxes):
         assert time.monotonic() < deadline, f"{payload!r} on {key} never arrived"
         if isinstance(put, zenoh.Session):
             put.put(key, payload)
@@ -153,11 +154,13 @@ def test_legitimate_flows_reach_their_subscribers(bus: SecureBus) -> None:
     everything = Inbox(recorder, keys.all)
     launcher_telemetry = Inbox(bus.router, keys.telemetry())
 
-    deliver(coordinator, keys.command("auv1"), b"command", command)
-    deliver(auv2, keys.tx("auv2"), b"broadcast", broadcasts)
-    deliver(emulator, keys.rx("auv2"), b"delivery", deliveries)
-    deliver(coordinator, keys.tick, b"tick", tick)
-    deliver(auv2, keys.telemetry("auv2"), b"telemetry", launcher_telemetry)
+    # Each until the recorder has it too: its subscription to everything may reach the router
+    # after the first puts (seen once in CI, under load: the recorder lacked the first command).
+    deliver(coordinator, keys.command("auv1"), b"command", command, everything)
+    deliver(auv2, keys.tx("auv2"), b"broadcast", broadcasts, everything)
+    deliver(emulator, keys.rx("auv2"), b"delivery", deliveries, everything)
+    deliver(coordinator, keys.tick, b"tick", tick, everything)
+    deliver(auv2, keys.telemetry("auv2"), b"telemetry", launcher_telemetry, everything)
     deliver(bus.router, keys.recorder_summary, b"summary", everything)  # the launcher's hand-over
     assert {b"command", b"broadcast", b"delivery", b"tick", b"telemetry"} <= everything.payloads()
 
