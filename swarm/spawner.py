@@ -136,12 +136,26 @@ def _main_module_left_out() -> Iterator[None]:
         main.__dict__.update(saved)
 
 
+_fork_server_started = False
+"""Whether ``start_fork_server`` has started this interpreter's fork server."""
+
+
 def start_fork_server() -> None:
     """Start the fork server if this interpreter has none yet. It returns at once: the server
-    imports ``PRELOADED_MODULES`` meanwhile, and the first ``spawn`` waits for it."""
+    imports ``PRELOADED_MODULES`` meanwhile, and the first ``spawn`` waits for it.
+
+    The server takes the process's environment as it starts, so the children's defaults are put
+    into ``os.environ`` for that moment: call this before the launcher has threads that may read
+    the environment (the ``swarm`` entry point and ``swarm run`` do). Later calls leave the
+    environment alone and do nothing; a server that has died is started again by
+    multiprocessing at the next ``spawn``, in the environment as it is then."""
+    global _fork_server_started
+    if _fork_server_started:
+        return
     multiprocessing.set_forkserver_preload(list(PRELOADED_MODULES))
     with _environment(child_environment()):
         multiprocessing.forkserver.ensure_running()
+    _fork_server_started = True
 
 
 def _run_forked(argv: list[str], log_path: str, environment: dict[str, str]) -> None:

@@ -17,6 +17,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -128,6 +129,16 @@ def _running(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
+def _wait_until(condition: Callable[[], bool], timeout_s: float = 30.0) -> bool:
+    """Whether ``condition`` came true within ``timeout_s``, looked at every 50 ms."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
 def test_plot_workers_stop_themselves_when_their_launcher_is_killed() -> None:
     """The workers run in a session of their own, out of reach of the launcher's terminal: a
@@ -149,22 +160,11 @@ def test_plot_workers_stop_themselves_when_their_launcher_is_killed() -> None:
     finally:
         launcher.kill()
         launcher.wait()
-    deadline = time.monotonic() + 30.0
-    while any(_running(pid) for pid in pids) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    _wait_until(lambda: not any(_running(pid) for pid in pids))
     left = [pid for pid in pids if _running(pid)]
     for pid in left:  # stop what the test started, by pid, before failing
         os.kill(pid, 9)
     assert not left
-
-
-def _wait_until(condition, timeout_s: float = 30.0) -> bool:  # noqa: ANN001 - a callable
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
@@ -251,3 +251,22 @@ def test_the_console_entry_starts_light_and_reads_the_spawn_method() -> None:
     assert _spawn_method(["run", "m.yaml", "--spawn", "exec"]) == "exec"
     assert _spawn_method(["run", "--spawn=exec", "m.yaml"]) == "exec"
     assert _spawn_method(["run", "m.yaml"]) is None
+
+
+def test_only_the_fork_servers_first_start_sets_the_environment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Once the server runs, starting it again or spawning must not touch ``os.environ``: the
+    launcher's Zenoh and progress threads are running by then."""
+    from swarm import spawner
+
+    spawner.start_fork_server()
+
+    def environment_touched(values: object) -> None:
+        raise AssertionError("os.environ set again after the fork server had started")
+
+    monkeypatch.setattr(spawner, "_environment", environment_touched)
+    spawner.start_fork_server()
+    log = tmp_path / "help.log"
+    assert spawner.spawn([*spawner.COMMAND_PREFIX, "record", "--help"], log).wait(timeout=60) == 0
+    assert "--mission" in log.read_text()
