@@ -8,8 +8,9 @@ are handed over (``start``) as soon as the time series are complete, and drawn w
 processes exit, the summary is written and the recording ends; the end of the run then waits for
 the slowest worker's share of the figures (``draw``) instead of the import and every figure in
 turn (paper mission: about 1.0 s against 1.8 s). This module does not import
-matplotlib itself: the launcher needs it only if the workers fail. Workers are fresh interpreters
-(spawn, never fork: the launcher holds a Zenoh session). A figure a worker fails to draw, or does
+matplotlib itself: the launcher needs it only if the workers fail. Workers are forked from the
+run's fork server when it runs, else fresh interpreters (``swarm.spawner.helper_context``; never
+forked from the launcher, which holds a Zenoh session). A figure a worker fails to draw, or does
 not draw within ``PLOT_TIMEOUT_S``, is drawn in the caller instead, so nothing is lost, and a
 figure that cannot be drawn at all fails as it would there.
 """
@@ -17,6 +18,7 @@ figure that cannot be drawn at all fails as it would there.
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.connection
 import os
 import queue
 import sys
@@ -26,6 +28,7 @@ from typing import TYPE_CHECKING
 
 from swarm.priority import yield_cpu
 from swarm.results import TeamGeometry, team_geometry
+from swarm.spawner import helper_context, start_helper
 
 if TYPE_CHECKING:
     from swarm.results import Run
@@ -39,10 +42,16 @@ PARENT_CHECK_S = 1.0
 """How often an idle worker checks that the process that started it is still there."""
 
 
-def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue, launcher: int) -> None:
+def _serve(
+    tasks: multiprocessing.Queue,
+    results: multiprocessing.Queue,
+    launcher_alive: multiprocessing.connection.Connection,
+) -> None:
     """A plot worker: import the figures, say which there are, then draw them as asked
-    (``(name, run, out_dir, geometry)``) until told ``None`` or until ``launcher`` (the pid of
-    the process that started it) is gone."""
+    (``(name, run, out_dir, geometry)``) until told ``None`` or until the process that started
+    it is gone: ``launcher_alive``, the read end of a pipe that only that process holds open for
+    writing and never writes to, then reads as ended (the kernel closes the write end however
+    the process dies, and whether the worker is its child or the fork server's)."""
     # A session of its own, at a low priority: under autogroups a nice value counts only within
     # the session, which is the launcher's, router included (swarm.priority).
     yield_cpu(WORKER_NICENESS, own_session=True)
@@ -55,7 +64,7 @@ def _serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue, launche
         except queue.Empty:
             # In a session of its own, a worker gets no hangup from the launcher's terminal: if
             # the launcher is gone without stopping it (SIGKILL), it stops itself.
-            if os.getppid() != launcher:
+            if launcher_alive.poll():
                 return
             continue
         if task is None:
@@ -72,9 +81,10 @@ class PlotWorkers:
 
     def __init__(self, workers: int = PLOT_WORKERS, launch: bool = True) -> None:
         """``launch=False``: the processes start at ``launch`` (or ``start``), not now."""
-        self._context = multiprocessing.get_context("spawn")
+        self._context = helper_context()
         self._tasks: multiprocessing.Queue = self._context.Queue()
         self._results: multiprocessing.Queue = self._context.Queue()
+        self._launcher_alive_read, self._launcher_alive = self._context.Pipe(duplex=False)
         self._figures: list[str] | None = None
         """Every figure's file name in ``swarm.plots.FIGURES`` order, once a worker is ready."""
         self._slowest_first: list[str] = []
@@ -91,12 +101,12 @@ class PlotWorkers:
         """Start the worker processes, unless they are started already."""
         if self._workers:
             return
+        args = (self._tasks, self._results, self._launcher_alive_read)
         self._workers = [
-            self._context.Process(target=_serve, args=(self._tasks, self._results, os.getpid()), daemon=True)
-            for _ in range(self._n_workers)
+            self._context.Process(target=_serve, args=args, daemon=True) for _ in range(self._n_workers)
         ]
         for worker in self._workers:
-            worker.start()
+            start_helper(worker)
             try:  # at once, before the worker has imported much
                 os.setpriority(os.PRIO_PROCESS, worker.pid, WORKER_NICENESS)
             except (AttributeError, OSError):  # no priorities here, or not allowed: run as is
@@ -199,6 +209,8 @@ class PlotWorkers:
         self._tasks.cancel_join_thread()
         self._tasks.close()
         self._results.close()
+        self._launcher_alive.close()
+        self._launcher_alive_read.close()
 
 
 def _draw_here(name: str, run: Run, out_dir: Path, geometry: TeamGeometry) -> Path:

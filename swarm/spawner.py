@@ -158,6 +158,25 @@ def start_fork_server() -> None:
     _fork_server_started = True
 
 
+def fork_server_running() -> bool:
+    """Whether this interpreter has started its fork server (``start_fork_server``)."""
+    return _fork_server_started
+
+
+def helper_context() -> multiprocessing.context.BaseContext:
+    """Where the launcher's helper processes (the plot workers) come from: the fork server when
+    it runs (they then start with numpy and this project imported: 0.4 s of CPU less each, on
+    the paper mission), else fresh interpreters (``spawn``; never ``fork``: the caller may hold
+    a Zenoh session). Start them with ``start_helper``."""
+    return multiprocessing.get_context("forkserver" if fork_server_running() else "spawn")
+
+
+def start_helper(process: multiprocessing.process.BaseProcess) -> None:
+    """Start a process of ``helper_context`` without the caller's ``__main__``."""
+    with _main_module_left_out():
+        process.start()
+
+
 def _run_forked(argv: list[str], log_path: str, environment: dict[str, str]) -> None:
     """In the forked process: what the command line ``argv`` does, in a session of its own, with
     stdout and stderr to the log, and ``argv`` as its title in ``ps`` (else it would read as the

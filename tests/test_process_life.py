@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.plot_workers import PLOT_WORKERS
+from swarm.plot_workers import PARENT_CHECK_S, PLOT_WORKERS
 
 ROOT = Path(__file__).resolve().parent.parent
 AUTOGROUPS = Path("/proc/sys/kernel/sched_autogroup_enabled")
@@ -139,27 +139,42 @@ def _wait_until(condition: Callable[[], bool], timeout_s: float = 30.0) -> bool:
     return True
 
 
+def _parent_pid(pid: int) -> int:
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return int(stat[stat.rindex(")") + 2 :].split()[1])
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
-def test_plot_workers_stop_themselves_when_their_launcher_is_killed() -> None:
+@pytest.mark.parametrize("from_fork_server", [False, True], ids=["spawned", "forked"])
+def test_plot_workers_stop_themselves_when_their_launcher_is_killed(from_fork_server: bool) -> None:
     """The workers run in a session of their own, out of reach of the launcher's terminal: a
-    launcher killed outright must not leave them behind."""
-    launcher = subprocess.Popen(
-        [
-            sys.executable,
-            "-c",
-            "import time\nfrom swarm.plot_workers import PlotWorkers\nworkers = PlotWorkers()\n"
-            "print(*workers.pids, flush=True)\ntime.sleep(120)",
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        text=True,
+    launcher killed outright must not leave them behind, whether they are its own children
+    (fresh interpreters) or the fork server's (``swarm run``), nor the fork server."""
+    script = (
+        "import time\nfrom swarm.plot_workers import PlotWorkers\n"
+        + (
+            "import multiprocessing.forkserver\nfrom swarm.spawner import start_fork_server\n"
+            "start_fork_server()\nmultiprocessing.forkserver.ensure_running()\n"
+            "server = [multiprocessing.forkserver._forkserver._forkserver_pid]\n"
+            if from_fork_server
+            else "server = []\n"
+        )
+        + "workers = PlotWorkers()\nprint(*workers.pids, flush=True)\nprint(*server, flush=True)\n"
+        + "time.sleep(120)"
     )
+    launcher = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     try:
         pids = [int(pid) for pid in launcher.stdout.readline().split()]
+        server = [int(pid) for pid in launcher.stdout.readline().split()]
         assert len(pids) == PLOT_WORKERS and all(_running(pid) for pid in pids)
+        assert len(server) == int(from_fork_server)
+        assert {_parent_pid(pid) for pid in pids} == ({server[0]} if from_fork_server else {launcher.pid})
+        time.sleep(2 * PARENT_CHECK_S)  # idle, with their launcher there: they stay
+        assert all(_running(pid) for pid in pids)
     finally:
         launcher.kill()
         launcher.wait()
+    pids += server
     _wait_until(lambda: not any(_running(pid) for pid in pids))
     left = [pid for pid in pids if _running(pid)]
     for pid in left:  # stop what the test started, by pid, before failing
