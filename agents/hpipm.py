@@ -38,8 +38,9 @@ STATUS_NAMES = {0: "success", 1: "max_iterations", 2: "min_step", 3: "nan", 4: "
 
 class _IpmArg(ctypes.Structure):
     """``struct d_ocp_qp_ipm_arg`` as ``casadi/include/hpipm_d_ocp_qp_ipm.h`` lays it out: for the
-    fields the library has no setter for (``itref_corr_max``). ``OcpQpSolver`` checks the layout
-    against the library's own setters before it writes through it."""
+    fields the library has no setter for (``itref_corr_max``), and to read options back.
+    ``OcpQpSolver`` checks the layout against the library's own setters before it writes
+    through it."""
 
     _fields_ = [
         (name, ctypes.c_double)
@@ -104,9 +105,11 @@ class OcpQpSolver:
         tol_ineq: float = 1e-8,
         tol_comp: float = 1e-8,
         refinement_steps: int | None = None,
+        initial_barrier: float | None = None,
     ) -> None:
         """``refinement_steps``: HPIPM's iterative refinement steps of each corrector step
-        (``itref_corr_max``); ``None`` keeps the preset's (``balance``: 2, ``robust``: 4)."""
+        (``itref_corr_max``); ``None`` keeps the preset's (``balance``: 2, ``robust``: 4).
+        ``initial_barrier``: HPIPM's ``mu0``; ``None`` keeps the preset's (``balance``: 10)."""
         if mode not in MODES:
             raise ValueError(f"unknown HPIPM mode {mode!r}; choose from {', '.join(MODES)}")
         self.dims = dims
@@ -158,6 +161,10 @@ class OcpQpSolver:
             getattr(lib, f"d_ocp_qp_ipm_arg_set_{name}")(ctypes.byref(ctypes.c_double(value)), self._arg)
         if refinement_steps is not None:
             self._set_refinement_steps(mode, iter_max, tol_stat, refinement_steps)
+        if initial_barrier is not None:
+            if not initial_barrier > 0:
+                raise ValueError(f"initial_barrier must be positive, got {initial_barrier}")
+            lib.d_ocp_qp_ipm_arg_set_mu0(ctypes.byref(ctypes.c_double(initial_barrier)), self._arg)
         self._ws = block(lib.d_ocp_qp_ipm_ws_strsize())
         lib.d_ocp_qp_ipm_ws_create(
             self._dim, self._arg, self._ws, block(lib.d_ocp_qp_ipm_ws_memsize(self._dim, self._arg))
@@ -262,6 +269,11 @@ class OcpQpSolver:
     def refinement_steps(self) -> int:
         """HPIPM's iterative refinement steps per corrector step, as set in its options."""
         return _IpmArg.from_address(self._arg.value).itref_corr_max
+
+    @property
+    def initial_barrier(self) -> float:
+        """HPIPM's initial barrier parameter (``mu0``), as set in its options."""
+        return _IpmArg.from_address(self._arg.value).mu0
 
     def solve(self) -> bool:
         """Hand the data to HPIPM, solve, read the solution; True on HPIPM's success."""

@@ -466,6 +466,7 @@ class RtiController:
             tol_ineq=options.qp_feasibility_tolerance,
             tol_comp=options.qp_feasibility_tolerance,
             refinement_steps=options.qp_refinement_steps,
+            initial_barrier=options.qp_initial_barrier,
         )
         solver.data["Q"][spec.horizon] = floor * np.eye(N_STATE)  # ξ_N: no cost of its own
         return solver
@@ -500,6 +501,7 @@ class RtiController:
                         if options.qp_refinement_steps is None
                         else {"itref_corr_max": options.qp_refinement_steps}
                     ),
+                    **({} if options.qp_initial_barrier is None else {"mu0": options.qp_initial_barrier}),
                 },
             },
         )

@@ -319,6 +319,26 @@ def test_qp_without_iterative_refinement_takes_the_same_step(model: VehicleModel
     np.testing.assert_allclose(plain["x"], refined["x"], atol=1e-5 * max(1.0, np.abs(refined["x"]).max()))
 
 
+@pytest.mark.parametrize("name", list(INSTANCES))
+def test_initial_barrier_reaches_hpipm_and_takes_the_same_step(model: VehicleModel, name: str) -> None:
+    """HPIPM's initial barrier parameter (``qp_initial_barrier``) reaches its options (``null``:
+    the ``balance`` preset's 10), and the QP it starts solves to the step the preset's does, at
+    tight tolerances: it changes the path of the interior-point iterations, not their end."""
+    results = {}
+    for barrier in (None, 100.0):
+        controller, results[barrier] = solve_one_qp(model, name, qp_initial_barrier=barrier)
+        assert controller._direct.initial_barrier == (10.0 if barrier is None else barrier)
+    (preset, ok_preset, _, _), (raised, ok_raised, status, _) = results[None], results[100.0]
+    assert ok_preset and ok_raised, status
+    np.testing.assert_allclose(raised["x"], preset["x"], atol=1e-5 * max(1.0, np.abs(preset["x"]).max()))
+
+
+def test_initial_barrier_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="greater than 0"):
+        SolverOptions(qp_initial_barrier=0.0)
+    assert SolverOptions(qp_initial_barrier=None).qp_initial_barrier is None
+
+
 def test_refinement_steps_are_bounded() -> None:
     with pytest.raises(ValueError, match="greater than or equal to 0"):
         SolverOptions(qp_refinement_steps=-1)
