@@ -177,13 +177,14 @@ class SolverOptions(Strict):
     bench scenario: QP median 1.24 → 1.08 ms and step median 2.59 → 2.37 ms with none, and a
     closed loop the same to the last digit (RMS 1.18975 m, clearance 0.0191 m, one fallback): at
     the QP tolerances above, the refinement never changed a step."""
-    qp_initial_barrier: PositiveFloat | None = 100.0
+    qp_initial_barrier: PositiveFloat | None = 300.0
     """``rti``: HPIPM's initial barrier parameter (``mu0``); ``null``: the preset's own
-    (``balance``: 10; 100 is the ``robust`` preset's). Measured side by side in the bench
-    scenario, twice each: 8.95 against 11.33 interior-point iterations a QP, QP median 1.28 /
-    1.34 against 1.53 / 1.65 ms, step median 2.84 / 2.94 against 3.15 / 3.23 ms, RMS 1.1923
-    against 1.1898 m, the same clearance (0.0191 m) and single fallback (30: 10.3 iterations;
-    300: 8.9; 1000: 10.1)."""
+    (``balance``: 10, ``robust``: 100). Measured in the bench scenario: 8.85 interior-point
+    iterations a QP against 11.33 with the preset's (30: 10.3; 100: 8.95; 1000: 10.1), RMS
+    1.1905 against 1.1898 m, the same clearance (0.0191 m) and single fallback; side by side,
+    100 against the preset's, twice each: QP median 1.28 / 1.34 against 1.53 / 1.65 ms, step
+    median 2.84 / 2.94 against 3.15 / 3.23 ms. On the paper mission (three vehicles) 300 gave
+    1 and 5 fallbacks to auv2 and auv3, against 1 and 4 with the preset's and 2 and 7 with 100."""
     qp_drop_empty_slots: bool = True
     """``rti`` (``qp_interface: direct``): leave an empty CBF slot's row and slack, and an unused
     range row, out of the QP HPIPM is given. They are decoupled from the rest (a zero row without
