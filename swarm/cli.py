@@ -565,12 +565,10 @@ def run(
             written: list[tuple] = []
             series: list[object] = []
 
-            def series_written() -> None:
+            def series_written(run: object) -> None:  # swarm.results.Run
                 # The figures need only the time series: the workers draw them while the
                 # processes exit, the summary is written and the recording ends.
-                from swarm.results import load_run
-
-                series.append(load_run(out))
+                series.append(run)
                 if plot_workers is not None:
                     plot_workers.start(series[0], out)
 

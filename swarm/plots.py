@@ -10,6 +10,7 @@ figure state.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -55,8 +56,40 @@ def _new_figure(width: float, height: float) -> Figure:
     return figure
 
 
-def _save(figure: Figure, path: Path) -> Path:
-    figure.tight_layout()
+@dataclass(frozen=True)
+class Margins:
+    """Space around the axes [in] and between stacked axes [fraction of an axes' height], fixed
+    per figure instead of ``tight_layout``, which lays out every text once more before the save:
+    0.48 s of CPU for the five figures of the paper mission, a quarter of their drawing. The
+    values are what ``tight_layout`` chose there (left 0.53–0.79 in, hspace 0.11–0.18), widened
+    so that tick labels two characters longer still fit."""
+
+    left: float
+    right: float = 0.2
+    top: float = 0.4
+    bottom: float = 0.62
+    hspace: float = 0.0
+
+    def apply(self, figure: Figure) -> None:
+        width, height = figure.get_size_inches()
+        figure.subplots_adjust(
+            left=self.left / width,
+            right=1.0 - self.right / width,
+            top=1.0 - self.top / height,
+            bottom=self.bottom / height,
+            hspace=self.hspace,
+        )
+
+
+STACKED = Margins(left=0.95, hspace=0.16)
+"""Stacked time plots whose y tick labels are up to about four characters (poses, forces)."""
+TITLED_STACKS = Margins(left=0.8, hspace=0.24)
+"""Stacked plots with a title over every axes and short y tick labels (tracking errors)."""
+THREE_D = Margins(left=0.15, right=0.15, top=0.4, bottom=0.15)
+
+
+def _save(figure: Figure, path: Path, margins: Margins) -> Path:
+    margins.apply(figure)
     figure.savefig(path, dpi=DPI)
     return path
 
@@ -156,7 +189,7 @@ def _trajectories_3d(run: Run, geometry: TeamGeometry, colours: dict[str, str], 
     ax.set_zlabel("z down [m]")
     ax.set_title(f"Trajectories — {run.mission.name}")
     ax.legend(handles=handles, loc="upper left", fontsize=8)
-    return _save(figure, path)
+    return _save(figure, path, THREE_D)
 
 
 def _poses(run: Run, geometry: TeamGeometry, colours: dict[str, str], path: Path) -> Path:
@@ -175,7 +208,7 @@ def _poses(run: Run, geometry: TeamGeometry, colours: dict[str, str], path: Path
     axes[0].legend(loc="upper left", ncol=len(run.agents), fontsize=8)
     axes[0].set_title("Pose (solid) and the controller's own target (dashed)")
     axes[-1].set_xlabel("t [s]")
-    return _save(figure, path)
+    return _save(figure, path, STACKED)
 
 
 def _controls(run: Run, geometry: TeamGeometry, colours: dict[str, str], path: Path) -> Path:
@@ -194,7 +227,7 @@ def _controls(run: Run, geometry: TeamGeometry, colours: dict[str, str], path: P
     axes[0].legend(loc="upper right", ncol=len(run.agents) + 1, fontsize=8)
     axes[0].set_title("Commanded generalized force after the safety filter")
     axes[-1].set_xlabel("t [s]")
-    return _save(figure, path)
+    return _save(figure, path, STACKED)
 
 
 def _leader_distances(run: Run, geometry: TeamGeometry, colours: dict[str, str], path: Path) -> Path:
@@ -228,7 +261,7 @@ def _leader_distances(run: Run, geometry: TeamGeometry, colours: dict[str, str],
     bottom.set_title("Min over obstacles of ‖p − o‖ − r_rb − r_ob")
     bottom.set_xlabel("t [s]")
     bottom.grid(True, alpha=0.3)
-    return _save(figure, path)
+    return _save(figure, path, STACKED)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -272,7 +305,7 @@ def _tracking_errors(run: Run, geometry: TeamGeometry, colours: dict[str, str], 
             fontsize=8,
         )
     axes[-1].set_xlabel("t [s]")
-    return _save(figure, path)
+    return _save(figure, path, TITLED_STACKS)
 
 
 FigureDrawer = Callable[[Run, TeamGeometry, dict[str, str], Path], Path]
@@ -285,14 +318,14 @@ FIGURES: dict[str, FigureDrawer] = {
 }
 """Every figure of a run: its file name and what draws it, in the order they are listed."""
 SLOWEST_FIRST = (
-    "poses.png",
     "controls.png",
+    "poses.png",
     "tracking_errors.png",
     "leader_distances.png",
     "trajectories_3d.png",
 )
-"""The order the workers take the figures in (paper mission, measured: 0.43, 0.34, 0.31, 0.21,
-0.19 s), so that two workers end at about the same time."""
+"""The order the workers take the figures in (paper mission, measured: 0.36, 0.33, 0.25, 0.18,
+0.18 s of CPU), so that two workers end at about the same time."""
 
 
 def draw_figure(name: str, run: Run, out_dir: Path, geometry: TeamGeometry | None = None) -> Path:

@@ -134,7 +134,10 @@ class TimeSeriesWriter:
         agent_ids: list[str],
         n_obstacles: int,
         flush_every: int = FLUSH_EVERY_ROWS,
+        keep_rows: bool = False,
     ) -> None:
+        """``keep_rows``: also keep every row in memory, for ``run`` (the figures of ``swarm
+        run`` without reading the files back)."""
         if flush_every < 1:
             raise ValueError(f"flush_every must be at least 1, got {flush_every}")
         if len(set(agent_ids)) != len(agent_ids):
@@ -149,6 +152,9 @@ class TimeSeriesWriter:
         self.n_obstacles = n_obstacles
         self._agents: dict[str, _CsvStream] = {}
         self._obstacles: _CsvStream | None = None
+        self._kept: dict[str, list[list[Any]]] | None = (
+            {name: [] for name in [*agent_ids, OBSTACLES_FILE]} if keep_rows else None
+        )
         try:
             for agent_id in agent_ids:
                 self._agents[agent_id] = _CsvStream(
@@ -170,13 +176,17 @@ class TimeSeriesWriter:
             missing = [c for c in AGENT_COLUMNS if c not in row]
             extra = sorted(set(row) - set(AGENT_COLUMNS))
             raise ValueError(f"{agent_id} row: missing columns {missing}, unknown columns {extra}")
-        fields = []
-        for column in AGENT_COLUMNS:
-            if column in STRING_COLUMNS:
-                fields.append(_format_string(row[column]))
-            else:
-                fields.append(_format_number(row[column], column in INTEGER_COLUMNS))
-        stream.write(fields)
+        values = [
+            _format_string(row[column]) if column in STRING_COLUMNS else float(row[column])
+            for column in AGENT_COLUMNS
+        ]
+        stream.write(
+            [
+                value if column in STRING_COLUMNS else _format_number(value, column in INTEGER_COLUMNS)
+                for column, value in zip(AGENT_COLUMNS, values, strict=True)
+            ]
+        )
+        self._keep(agent_id, values)
 
     def add_obstacle_row(self, step: int, t: float, obstacles: list[tuple[np.ndarray, float]]) -> None:
         """True obstacle centres [m; NED world] and radii [m] at step ``step`` (mission order)."""
@@ -184,14 +194,34 @@ class TimeSeriesWriter:
             raise RuntimeError("writer is closed")
         if len(obstacles) != self.n_obstacles:
             raise ValueError(f"expected {self.n_obstacles} obstacles, got {len(obstacles)}")
-        fields = [_format_number(step, integer=True), _format_number(t, integer=False)]
+        values = [float(step), float(t)]
         for centre, radius in obstacles:
             centre = np.asarray(centre, dtype=float).reshape(-1)
             if centre.shape != (3,):
                 raise ValueError(f"obstacle centre must be a 3-vector, got shape {centre.shape}")
-            fields += [_format_number(c, integer=False) for c in centre]
-            fields.append(_format_number(radius, integer=False))
-        self._obstacles.write(fields)
+            values += [*centre.tolist(), float(radius)]
+        self._obstacles.write([_format_number(v, integer=i == 0) for i, v in enumerate(values)])
+        self._keep(OBSTACLES_FILE, values)
+
+    def _keep(self, name: str, values: list[Any]) -> None:
+        # What the file reads back as: numbers as floats (repr round-trips them exactly), strings
+        # as written.
+        if self._kept is not None:
+            self._kept[name].append(values)
+
+    def run(self, run_dir: Path, mission: Mission) -> Run:
+        """What ``load_run(run_dir)`` reads once the files are closed, from the rows kept in
+        memory (``keep_rows``), without reading the files and the mission back (0.22 s for the
+        paper mission)."""
+        if self._kept is None:
+            raise RuntimeError("this writer keeps no rows (keep_rows=False)")
+        agents = {
+            agent_id: _columns(AGENT_COLUMNS, self._kept[agent_id], STRING_COLUMNS)
+            for agent_id in self._agents
+        }
+        obstacle_header = obstacle_columns(self.n_obstacles)
+        obstacles = _columns(obstacle_header, self._kept[OBSTACLES_FILE])
+        return Run(run_dir=Path(run_dir), mission=mission, agents=agents, obstacles=obstacles)
 
     def flush(self) -> None:
         for stream in self._streams():
@@ -252,15 +282,25 @@ def read_csv_columns(path: Path, string_columns: Sequence[str] = ()) -> dict[str
     for number, r in enumerate(body, start=2):
         if len(r) != len(header):
             raise ValueError(f"{path}: line {number} has {len(r)} fields, the header {len(header)}")
+    return _columns(header, body, string_columns)
+
+
+def _columns(
+    header: Sequence[str], body: Sequence[Sequence[Any]], string_columns: Sequence[str] = ()
+) -> dict[str, np.ndarray]:
+    """Rows of a time series (the fields of its CSV, or the values ``TimeSeriesWriter`` kept)
+    as column → array; an empty field is NaN."""
     columns: dict[str, np.ndarray] = {}
-    for i, name in enumerate(header):
-        values = [r[i] for r in body]
+    by_column = list(zip(*body, strict=True)) if body else [() for _ in header]
+    for name, values in zip(header, by_column, strict=True):
         if name in string_columns:
             columns[name] = np.array(values, dtype=str)
-        elif name == "step":
-            columns[name] = np.array([int(float(v)) for v in values], dtype=np.int64)
-        else:
-            columns[name] = np.array([float(v) if v != "" else math.nan for v in values], dtype=float)
+            continue
+        try:  # NumPy parses the decimal strings as float() does, and much faster
+            numbers = np.array(values, dtype=float)
+        except ValueError:
+            numbers = np.array([float(v) if v != "" else math.nan for v in values], dtype=float)
+        columns[name] = numbers.astype(np.int64) if name == "step" else numbers
     return columns
 
 

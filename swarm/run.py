@@ -35,7 +35,7 @@ from swarm.faults import ProcessFaults
 from swarm.keys import Keys
 from swarm.mission import Mission
 from swarm.node import DELIVERY
-from swarm.results import SUMMARY_FILE, TimeSeriesWriter
+from swarm.results import SUMMARY_FILE, Run, TimeSeriesWriter
 from swarm.security import LAUNCHER, secured_client_config, secured_router_config
 from swarm.simulate import write_run_mission
 from swarm.spawner import COMMAND_PREFIX, DEFAULT_SPAWN, Child, SpawnMethod, spawn, start_fork_server
@@ -121,13 +121,14 @@ def run_swarm(
     record: bool = True,
     finalize: Callable[[RunOutcome], None] | None = None,
     run_id: str | None = None,
-    series_written: Callable[[], None] | None = None,
+    series_written: Callable[[Run], None] | None = None,
     while_recording_ends: Callable[[], None] | None = None,
     spawn_method: SpawnMethod = DEFAULT_SPAWN,
 ) -> RunOutcome:
     """Run the mission's processes to the end. ``series_written`` is called as soon as the time
-    series are complete and closed, before the processes are waited for (``swarm run`` starts the
-    plots there); an exception in it is reported, not raised. ``finalize`` is called once the
+    series are complete and closed, before the processes are waited for, with what
+    ``load_run(out_dir)`` would read (``swarm run`` starts the plots there); an exception in it
+    is reported, not raised. ``finalize`` is called once the
     run's processes (all but the recorder) have ended, with the session still open: it writes
     summary.json, which is then handed to the recorder for run.mcap. ``while_recording_ends`` is
     called once the recorder has the summary, before it is waited for (``swarm run`` collects
@@ -211,7 +212,9 @@ def run_swarm(
     )
     outcome: RunOutcome | None = None
     try:
-        with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
+        with TimeSeriesWriter(
+            out_dir, order, len(mission.obstacles), keep_rows=series_written is not None
+        ) as writer:
             for name, argv in commands.items():
                 children[name] = spawn(argv, out_dir / "logs" / f"{name}.log", spawn_method)
             run_processes = {n: p for n, p in children.items() if n != RECORDER}
@@ -250,7 +253,7 @@ def run_swarm(
                 drain(writer, 0.0)
         if series_written is not None:
             try:
-                series_written()
+                series_written(writer.run(out_dir, mission))
             except Exception as exc:  # the run's end must go on: summary, recording, exit codes
                 print(f"run: after the time series: {type(exc).__name__}: {exc}", file=sys.stderr)
         if dropped:

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 import yaml
 
-from swarm.mission import mission_from_dict
+from swarm.mission import load_mission, mission_from_dict
 from swarm.plot_workers import PlotWorkers
 from swarm.plots import FIGURES, SLOWEST_FIRST, make_plots
 from swarm.results import (
@@ -156,6 +156,43 @@ def test_writer_round_trips_numbers_and_strings_exactly(tmp_path: Path) -> None:
     assert list(obstacles) == ["step", "t", "o0_x", "o0_y", "o0_z", "o0_r", "o1_x", "o1_y", "o1_z", "o1_r"]
     assert obstacles["o0_x"].tolist() == awkward
     assert obstacles["o1_r"].tolist() == awkward
+
+
+def test_kept_rows_are_what_load_run_reads_back(tmp_path: Path) -> None:
+    """``swarm run`` draws its figures and writes its summary from the rows the writer kept:
+    they must be the files' content, array for array (dtype, NaN, strings as written)."""
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "mission.yaml").write_text(yaml.safe_dump(mission_dict(), sort_keys=False))
+    mission = load_mission(run_dir / "mission.yaml")
+    awkward = [0.1 + 0.2, -1e-300, 123456789.123456789, 5e-324, math.inf, 2.0**60]
+    with TimeSeriesWriter(run_dir, ["auv1", "auv2"], n_obstacles=1, keep_rows=True) as writer:
+        for step in range(N_STEPS):
+            t = step * DT
+            for agent_id in ("auv1", "auv2"):
+                row = agent_row(step, t, np.array([t, awkward[step % len(awkward)], 0.0]))
+                row["status"] = 'odd, "quoted"\nstatus' if step == 3 else row["status"]
+                row["iterations"] = math.nan if step == 4 else row["iterations"]
+                writer.add_agent_row(agent_id, row)
+            writer.add_obstacle_row(step, t, [(OBSTACLE.copy(), awkward[step % len(awkward)])])
+    kept = writer.run(run_dir, mission)
+    read = load_run(run_dir)
+    assert kept.run_dir == read.run_dir and kept.mission == read.mission
+    for kept_columns, read_columns in [
+        *((kept.agents[a], read.agents[a]) for a in ("auv1", "auv2")),
+        (kept.obstacles, read.obstacles),
+    ]:
+        assert list(kept_columns) == list(read_columns)
+        for name, array in read_columns.items():
+            assert kept_columns[name].dtype == array.dtype, name
+            assert np.array_equal(kept_columns[name], array, equal_nan=array.dtype.kind == "f"), name
+    assert read.agents["auv1"]["status"][3] == 'odd, "quoted" status'
+    assert np.isnan(read.agents["auv1"]["iterations"][4])
+
+    with TimeSeriesWriter(tmp_path / "other", ["auv1"], n_obstacles=0) as plain:
+        pass
+    with pytest.raises(RuntimeError, match="keeps no rows"):
+        plain.run(tmp_path / "other", mission)
 
 
 def test_writer_rejects_malformed_rows(tmp_path: Path) -> None:
