@@ -163,6 +163,7 @@ class AcadosRtiController:
         self._w: np.ndarray | None = None
         self._last_parameters: OcpParameters | None = None
         self.solves = 0
+        self.first_solve_cached = False
         self.failures = 0
         self.resets = 0
         """Steps whose QP failed from the shifted plan and was solved again from a rollout."""
@@ -175,6 +176,7 @@ class AcadosRtiController:
     def prepare(self, parameters: OcpParameters) -> None:
         """The rti path's converged solve from the vehicle at rest: acados' first iterate."""
         self._initial.prepare(parameters)
+        self.first_solve_cached = self._initial.first_solve_cached
         self._w = self._initial._w.copy()
         self._load_iterate(self._w, self._initial._lam)
 

@@ -83,15 +83,19 @@ def library_key(function: ca.Function) -> str:
     return digest.hexdigest()[:20]
 
 
-def compiled(function: ca.Function, directory: Path | None = None) -> tuple[ca.Function, bool]:
+def compiled(
+    function: ca.Function, directory: Path | None = None, key: str | None = None
+) -> tuple[ca.Function, bool]:
     """The compiled twin of ``function`` and whether it was built now (False: from the cache).
+    ``key``: ``library_key(function)``, where the caller has it already (0.1 s for the rti
+    path's stage derivatives).
 
     Raises ``CompilationError`` when no library can be built; callers may then keep ``function``
     itself, which gives the same numbers more slowly."""
     directory = directory or cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
     name = function.name()
-    library = directory / f"{name}_{library_key(function)}{LIBRARY_SUFFIX}"
+    library = directory / f"{name}_{key or library_key(function)}{LIBRARY_SUFFIX}"
     built = False
     with open(directory / f".{library.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)

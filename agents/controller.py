@@ -107,6 +107,7 @@ class NmpcController:
         }
         self._w: np.ndarray | None = None
         self.solves = 0
+        self.first_solve_cached = False  # the baseline always solves
         self.failures = 0
         self.solve_times_ms: list[float] = []
 
@@ -225,6 +226,8 @@ class Controller(Protocol):
     solves: int
     failures: int
     solve_times_ms: list[float]
+    first_solve_cached: bool
+    """Whether ``prepare`` took its converged solve from the solver cache."""
 
     def prepare(self, parameters: OcpParameters) -> None: ...
 

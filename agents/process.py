@@ -193,6 +193,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
             "dropped": dict(node.dropped),
             "solver_failures": agent.controller.failures,
             "briefing_ms": agent.briefing_ms,
+            "first_solve_cached": agent.controller.first_solve_cached,
             "reconfigurations": agent.reconfigurations,
             "steps": next_step,
         }

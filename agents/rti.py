@@ -37,22 +37,26 @@ before the mission clock starts.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import logging
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from agents import blasfeo
-from agents.codegen import CompilationError, compiled
+from agents.codegen import CompilationError, compiled, library_key
 from agents.controller import INJECTED_FAILURE, SUCCESS_STATUSES, ControlStep, control_step, usable_input
 from agents.hpipm import HpipmUnavailable, OcpQpDimensions, OcpQpSolver
 from agents.inplace import InPlaceCall
 from agents.model import N_CURRENT, N_INPUT, N_STATE, VehicleModel
 from agents.ocp import OcpParameters, StageFunctions, build_stage_functions, input_bound, state_bounds
+from agents.solution_cache import StoredSolution, load_solution, solution_key, store_solution
 from swarm.mission import ControllerSpec
 
 log = logging.getLogger(__name__)
@@ -67,6 +71,15 @@ limit; shared/notes/solver-measurements.md)."""
 N_SETTINGS = 2 * N_STATE + N_INPUT + 9
 SOFT_STATES = (3, 4, 9, 10, 11)
 """φ, θ, p, q, r: the state bounds written as soft constraints."""
+FIRST_SOLVE = "rti_first_solve"
+"""The name the converged first solves go under in the solver cache (``agents.solution_cache``)."""
+
+
+@functools.cache
+def _module_digest() -> str:
+    """A hash of this module's source: the converged solve's NLP is assembled here, so any change
+    to it gives the stored first solves new keys."""
+    return hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -399,10 +412,11 @@ class RtiController:
         self._dynamics = stage_functions.dynamics
         self.problem = build_stage_problem(stage_functions, n_slots)
         derivatives = stage_derivatives(self.problem)
+        self._derivatives_key = library_key(derivatives)
         self.compiled = False
         if compile_stages:
             try:
-                derivatives, _ = compiled(derivatives)
+                derivatives, _ = compiled(derivatives, key=self._derivatives_key)
                 self.compiled = True
             except CompilationError as error:
                 log.warning("stage functions not compiled (%s); using CasADi's virtual machine", error)
@@ -435,6 +449,8 @@ class RtiController:
             self._build_conic(floor)
         self._lam_x = np.zeros(layout.n_w)
         self._initial_solver: ca.Function | None = None
+        self.first_solve_cached = False
+        """Whether the converged first solve came from the solver cache (``agents.solution_cache``)."""
         self._last_parameters: OcpParameters | None = None
         self._w: np.ndarray | None = None
         self._lam: np.ndarray | None = None
@@ -821,8 +837,6 @@ class RtiController:
     def _converged_solve(self, parameters: OcpParameters, q: np.ndarray) -> tuple[str, int, bool]:
         """IPOPT to convergence on the stage-wise NLP: the iteration's first iterate, primal and
         dual, from the vehicle at rest at its measured state."""
-        if self._initial_solver is None:
-            self._initial_solver = self._build_initial_solver()
         layout = self.layout
         w0 = np.zeros(layout.n_w)
         stages = layout.stages(w0)
@@ -837,11 +851,24 @@ class RtiController:
         lbg[layout.constraint_rows] = np.tile(lbc, layout.horizon)
         ubg[layout.constraint_rows] = np.tile(ubc, layout.horizon)
         p = np.concatenate([q.ravel(), self.settings])
-        result = self._initial_solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
-        stats = self._initial_solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        w = np.asarray(result["x"]).ravel()
-        lam = np.asarray(result["lam_g"]).ravel()
+        inputs = {"x0": w0, "p": p, "lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg}
+        reuse = self.spec.solver_options.reuse_first_solve
+        key = self._first_solve_key(inputs) if reuse else ""
+        stored = load_solution(FIRST_SOLVE, key, layout.n_w, layout.n_rows) if reuse else None
+        self.first_solve_cached = stored is not None
+        if stored is not None:
+            w, lam, status, iterations = stored.w, stored.lam_g, stored.status, stored.iterations
+        else:
+            if self._initial_solver is None:
+                self._initial_solver = self._build_initial_solver()
+            result = self._initial_solver(**inputs)
+            stats = self._initial_solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            iterations = int(stats.get("iter_count", -1))
+            w = np.asarray(result["x"]).ravel()
+            lam = np.asarray(result["lam_g"]).ravel()
+            if reuse and status in SUCCESS_STATUSES:
+                store_solution(FIRST_SOLVE, key, StoredSolution(w, lam, status, iterations))
         ok = (
             status in SUCCESS_STATUSES
             and np.all(np.isfinite(w))
@@ -851,7 +878,22 @@ class RtiController:
             # With no previous plan there is nothing better to hold than rest at the measured state.
             w, lam = w0, np.zeros(layout.n_rows)
         self._w, self._lam = w, lam
-        return f"initial:{status}", int(stats.get("iter_count", -1)), ok
+        return f"initial:{status}", iterations, ok
+
+    def _first_solve_key(self, inputs: dict[str, np.ndarray]) -> str:
+        """What the converged solve is a function of: the stage derivatives (their library key)
+        and whether they run compiled, this module's code (which assembles the NLP around them),
+        IPOPT's options, the horizon and slots, the first iterate, the bounds and the parameters."""
+        return solution_key(
+            [
+                self._derivatives_key,
+                "compiled" if self.compiled else "casadi",
+                _module_digest(),
+                repr(sorted(self._initial_solver_options().items())),
+                f"{self.layout.horizon} {self.layout.dims.n_slots}",
+                *(inputs[name] for name in sorted(inputs)),
+            ]
+        )
 
     def _build_initial_solver(self) -> ca.Function:
         """IPOPT on the stage-wise NLP: its objective and constraints one mapped stage function
@@ -874,8 +916,11 @@ class RtiController:
         )
         rows = ca.vec(ca.vertcat(x_next - following, constraints))  # per stage: gap, then the rest
         nlp = {"x": w, "p": ca.vertcat(ca.vec(q), settings), "f": ca.sum2(cost), "g": rows}
-        options = {
-            **self._initial_solver_derivatives(),
+        options = {**self._initial_solver_derivatives(), **self._initial_solver_options()}
+        return ca.nlpsol("rti_initial", "ipopt", nlp, options)
+
+    def _initial_solver_options(self) -> dict[str, object]:
+        return {
             "print_time": False,
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
@@ -885,7 +930,6 @@ class RtiController:
             "ipopt.acceptable_tol": 1e-4,
             "ipopt.acceptable_iter": 5,
         }
-        return ca.nlpsol("rti_initial", "ipopt", nlp, options)
 
     def _initial_solver_derivatives(self) -> dict[str, ca.Function]:
         """IPOPT's gradient, constraint Jacobian and Hessian of the Lagrangian, from the same

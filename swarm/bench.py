@@ -109,6 +109,8 @@ def compare_solvers(
     for solver in solvers:
         data = mission.model_dump(mode="json")
         data["controller"]["solver"] = solver
+        # The solve at t = 0 is one of the figures: solved here, never taken from the cache.
+        data["controller"]["solver_options"]["reuse_first_solve"] = False
         variant = mission_from_dict(data)
         run_dir = out_dir / solver
 
@@ -314,6 +316,7 @@ def paper_run(
         "command": " ".join(["swarm", *argv[len(command) :]]),
         "solver": solver,
         "cache": held,
+        "first_solves_cached": _first_solves_cached(out_dir),
         "cache_dir": str(folder),
         "exit_code": exit_code,
         "wall_s": (ended_ns - started_ns) / 1e9,
@@ -321,6 +324,19 @@ def paper_run(
         "ticks": len(ticks),
         "log": str(log),
     }
+
+
+def _first_solves_cached(run_dir: Path) -> str | None:
+    """How many of the run's vehicles took their converged first solve from the solver cache
+    (``solver_options.reuse_first_solve``), as "k/n", from its summary.json; None without one."""
+    import json
+
+    try:
+        stats = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))["process_stats"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    vehicles = [v for k, v in stats.items() if k.startswith("agent/") and isinstance(v, dict)]
+    return f"{sum(bool(v.get('first_solve_cached')) for v in vehicles)}/{len(vehicles)}"
 
 
 def bench(
@@ -428,11 +444,20 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
     if result.get("paper_runs"):
         runs = _figures_table(
             f"paper run: {result['paper_runs'][0]['command']}",
-            ("solver cache", "whole run [s]", "start-up [s]", "mission loop [s]", "end [s]", "exit"),
+            (
+                "solver cache",
+                "first solves cached",
+                "whole run [s]",
+                "start-up [s]",
+                "mission loop [s]",
+                "end [s]",
+                "exit",
+            ),
         )
         for row in result["paper_runs"]:
             runs.add_row(
                 row["cache"],
+                row.get("first_solves_cached") or "—",
                 f"{row['wall_s']:.1f}",
                 *(_fixed(row[phase]) for phase in ("start_s", "loop_s", "end_s")),
                 str(row["exit_code"]),

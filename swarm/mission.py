@@ -152,6 +152,11 @@ class SolverOptions(Strict):
     """IPOPT iteration cap (every mode)."""
     initial_solve_time_s: PositiveFloat = 30.0
     """Cap of the solve at t = 0, before the mission clock starts (cold start)."""
+    reuse_first_solve: bool = True
+    """``rti`` and ``acados``: keep the converged solve at t = 0 in the solver cache, keyed by
+    everything it is computed from (``agents.solution_cache``), and take it from there when a run
+    asks for the very same solve again: the same iterate, without the 0.6–0.9 s the paper
+    mission's head spends on it. ``false``: always solve."""
     sqp_iterations: Annotated[int, Field(ge=1, le=20)] = 1
     """``rti``: QPs per controller step (1 = a real-time iteration)."""
     sqp_iterations_on_change: Annotated[int, Field(ge=1, le=20)] = 3

@@ -6,11 +6,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.codegen import LIBRARY_SUFFIX, cache_dir
 from swarm.bench import DEFAULT_MISSION, bench, excerpt, paper_run, tick_log_times
 from swarm.mission import dump_mission, load_mission
+from swarm.results import STRING_COLUMNS, read_csv_columns
 
 
 def test_paper_run_times_a_whole_swarm_run_and_splits_it_at_its_first_and_stop_ticks(
@@ -42,6 +44,18 @@ def test_paper_run_times_a_whole_swarm_run_and_splits_it_at_its_first_and_stop_t
     assert sorted(path.name for path in (tmp_path / "run").glob("*.png")) == sorted(FIGURES)
     log = "".join(Path(run["log"]).read_text().split())  # rich wraps long lines in a log
     assert all(f"plot:{tmp_path / 'run' / name}" in log for name in FIGURES), log[-2000:]
+
+    # The same run again takes both vehicles' converged first solves from the solver cache, and
+    # flies the same way to the bit (the solve times aside).
+    again = paper_run(mission_path, tmp_path / "again", solver="rti")
+    assert again["exit_code"] == 0 and again["first_solves_cached"] == "2/2"
+    for agent_id in ("auv1", "auv2"):
+        first, second = (
+            read_csv_columns(tmp_path / name / "timeseries" / f"{agent_id}.csv", STRING_COLUMNS)
+            for name in ("run", "again")
+        )
+        for column in set(first) - {"solve_ms"}:
+            assert np.array_equal(first[column], second[column], equal_nan=first[column].dtype.kind == "f")
 
 
 def test_paper_run_reports_a_failed_command_without_phases(tmp_path: Path) -> None:
@@ -116,7 +130,7 @@ def test_cold_paper_run_compiles_into_a_new_empty_cache_each_time(tmp_path: Path
             mission_path, 1.0, ("rti",), scale=(), out_dir=tmp_path / "out", paper_runs=0, cold_paper_run=True
         )
         (run,) = result["paper_runs"]
-        assert run["exit_code"] == 0 and run["cache"] == "empty"
+        assert run["exit_code"] == 0 and run["cache"] == "empty" and run["first_solves_cached"] == "0/2"
         assert run["ticks"] == mission.n_steps + 1
         caches.append({path for path in (tmp_path / "out").glob("empty-cache-*")})
     (first,) = caches[0]

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from agents import blasfeo, codegen, rti
+from agents import solution_cache as solution_cache_module
 from agents.codegen import compiled, library_key
 from agents.controller import NmpcController
 from agents.model import N_STATE, VehicleModel
@@ -44,6 +45,15 @@ HORIZON = 20
 @pytest.fixture(scope="module")
 def model() -> VehicleModel:
     return VehicleModel()
+
+
+@pytest.fixture(autouse=True)
+def solution_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Each test's converged first solves go to a folder of its own, empty at its start: the
+    tests here check IPOPT's solve, not one kept by an earlier run."""
+    folder = tmp_path / "solutions"
+    monkeypatch.setattr(solution_cache_module, "cache_dir", lambda: folder)
+    return folder
 
 
 def cruise_target(t0: float, speed: float = 0.5) -> np.ndarray:
@@ -115,6 +125,45 @@ def test_converged_solve_matches_baseline_optimum(model: VehicleModel, name: str
     assert not step.fallback and step.status == "initial:Solve_Succeeded"
     np.testing.assert_allclose(step.planned_inputs, reference, atol=2e-3 * 50)
     assert np.abs(step.planned_inputs[0] - reference[0]).max() < 0.05
+
+
+def test_first_solve_is_kept_and_taken_back_to_the_bit(model: VehicleModel, solution_cache: Path) -> None:
+    """A converged first solve is stored under a key of everything it is computed from; the same
+    solve asked for again is taken from there, and it is what IPOPT returns; another problem, or
+    a damaged file, is solved."""
+    parameters = INSTANCES["obstacle ahead"]()
+    spec = ControllerSpec(solver="rti")
+    solved = RtiController(model, spec, DT, N_SLOTS)
+    solved.prepare(parameters)
+    assert not solved.first_solve_cached
+    w, lam = solved._w.copy(), solved._lam.copy()
+    (stored,) = solution_cache.glob(f"{rti.FIRST_SOLVE}_*.npz")
+
+    again = RtiController(model, spec, DT, N_SLOTS)
+    again.prepare(parameters)
+    assert again.first_solve_cached
+    assert np.array_equal(again._w, w) and np.array_equal(again._lam, lam)
+    first, second = solved.make_step(parameters), again.make_step(parameters)
+    assert np.array_equal(first.planned_inputs, second.planned_inputs) and not first.fallback
+
+    no_reuse = ControllerSpec(solver="rti", solver_options=SolverOptions(reuse_first_solve=False))
+    fresh = RtiController(model, no_reuse, DT, N_SLOTS)
+    fresh.prepare(parameters)
+    assert not fresh.first_solve_cached
+    assert np.array_equal(fresh._w, w) and np.array_equal(fresh._lam, lam)
+
+    other = RtiController(model, spec, DT, N_SLOTS)
+    other.prepare(INSTANCES["leader cruising"]())
+    assert not other.first_solve_cached
+    assert len(list(solution_cache.glob(f"{rti.FIRST_SOLVE}_*.npz"))) == 2
+
+    stored.write_bytes(b"not an npz file")
+    damaged = RtiController(model, spec, DT, N_SLOTS)
+    damaged.prepare(parameters)
+    assert not damaged.first_solve_cached and np.array_equal(damaged._w, w)
+    mended = RtiController(model, spec, DT, N_SLOTS)
+    mended.prepare(parameters)
+    assert mended.first_solve_cached and np.array_equal(mended._w, w)
 
 
 @pytest.mark.parametrize("name", list(INSTANCES))
