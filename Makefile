@@ -9,10 +9,14 @@ BLASFEO := $(VENV)/.blasfeo
 
 .PHONY: run run-current test acceptance bench lint clean
 
+# compileall: an editable install leaves the project's bytecode to its first import, which never
+# writes it where PYTHONDONTWRITEBYTECODE is set (as on this machine), so every process of a run
+# would compile the project again (about 0.1 s of CPU each).
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/python -m compileall -q swarm agents link_emulator
 	touch $(STAMP)
 
 $(BLASFEO): agents/blasfeo.py | $(STAMP)
