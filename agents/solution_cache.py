@@ -16,6 +16,7 @@ ignored and solved again; a file is written whole or not at all (renamed into pl
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -100,9 +101,11 @@ def store_solution(name: str, key: str, solution: StoredSolution, directory: Pat
     """Keep ``solution`` under ``key``; a failure to write is logged, never raised (the solve
     itself has succeeded)."""
     path = _path(name, key, directory)
+    partial_name: str | None = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=SUFFIX, delete=False) as partial:
+            partial_name = partial.name
             np.savez(
                 partial,
                 w=solution.w,
@@ -110,10 +113,9 @@ def store_solution(name: str, key: str, solution: StoredSolution, directory: Pat
                 status=np.array(solution.status),
                 iterations=np.array(solution.iterations),
             )
-        os.replace(partial.name, path)
+        os.replace(partial_name, path)
     except OSError as error:
         log.warning("could not keep the solve in %s: %s", path, error)
-        try:
-            os.unlink(partial.name)
-        except (OSError, NameError):
-            pass
+        if partial_name is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(partial_name)

@@ -176,16 +176,18 @@ class TimeSeriesWriter:
             missing = [c for c in AGENT_COLUMNS if c not in row]
             extra = sorted(set(row) - set(AGENT_COLUMNS))
             raise ValueError(f"{agent_id} row: missing columns {missing}, unknown columns {extra}")
-        values = [
-            _format_string(row[column]) if column in STRING_COLUMNS else float(row[column])
-            for column in AGENT_COLUMNS
-        ]
-        stream.write(
-            [
-                value if column in STRING_COLUMNS else _format_number(value, column in INTEGER_COLUMNS)
-                for column, value in zip(AGENT_COLUMNS, values, strict=True)
-            ]
-        )
+        values: list[Any] = []
+        fields: list[str] = []
+        for column in AGENT_COLUMNS:
+            if column in STRING_COLUMNS:
+                text = _format_string(row[column])
+                values.append(text)
+                fields.append(text)
+            else:
+                number = float(row[column])
+                values.append(number)
+                fields.append(_format_number(number, column in INTEGER_COLUMNS))
+        stream.write(fields)
         self._keep(agent_id, values)
 
     def add_obstacle_row(self, step: int, t: float, obstacles: list[tuple[np.ndarray, float]]) -> None:
@@ -300,7 +302,11 @@ def _columns(
             numbers = np.array(values, dtype=float)
         except ValueError:
             numbers = np.array([float(v) if v != "" else math.nan for v in values], dtype=float)
-        columns[name] = numbers.astype(np.int64) if name == "step" else numbers
+        if name == "step":
+            if not np.isfinite(numbers).all():  # a row without its step is no row of the series
+                raise ValueError("the step column has an empty or non-finite field")
+            numbers = numbers.astype(np.int64)
+        columns[name] = numbers
     return columns
 
 

@@ -257,6 +257,15 @@ def test_half_written_last_line_is_dropped(tiny_run: Path) -> None:
     assert compute_summary(run)["team"]["steps"] == N_STEPS
 
 
+def test_a_row_without_its_step_is_refused(tiny_run: Path) -> None:
+    path = tiny_run / "timeseries" / "auv1.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    lines[2] = "," + lines[2].split(",", 1)[1]  # the first data row's step left empty
+    path.write_text("".join(lines))
+    with pytest.raises(ValueError, match="step"):
+        load_run(tiny_run)
+
+
 def test_agents_cut_off_at_different_steps_are_aligned(tiny_run: Path) -> None:
     path = tiny_run / "timeseries" / "auv2.csv"
     lines = path.read_text().splitlines(keepends=True)
