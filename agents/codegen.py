@@ -5,7 +5,8 @@ function generated as C and compiled. This module owns that step: the C source i
 from the function, compiled with the system's C compiler into a shared library, and loaded back
 with ``casadi.external``. The library's name carries a hash of the function's serialized
 expression graph and of the compiler command, so that any change to the model or the settings it
-was built from gives a new library, never a stale one.
+was built from gives a new library, never a stale one. Small C helpers of the project's own
+(``compiled_source``) go through the same cache.
 
 Several agent processes of one swarm start at the same moment and ask for the same library: a
 file lock lets the first one compile it while the others wait for it and load it.
@@ -22,6 +23,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
@@ -75,51 +77,104 @@ def _cpu_flags() -> set[str]:
     return set()
 
 
-def library_key(function: ca.Function) -> str:
+def library_key(function: ca.Function, shared_subexpressions: bool = False) -> str:
+    """The hash in the name of ``function``'s library (see ``compiled`` for the flag)."""
     digest = hashlib.sha256()
     digest.update(ca.__version__.encode())
     digest.update(" ".join(compiler_flags()).encode())
+    if shared_subexpressions:
+        digest.update(b"cse")
     digest.update(function.serialize().encode())
     return digest.hexdigest()[:20]
 
 
 def compiled(
-    function: ca.Function, directory: Path | None = None, key: str | None = None
+    function: ca.Function,
+    directory: Path | None = None,
+    key: str | None = None,
+    shared_subexpressions: bool = False,
 ) -> tuple[ca.Function, bool]:
     """The compiled twin of ``function`` and whether it was built now (False: from the cache).
-    ``key``: ``library_key(function)``, where the caller has it already (0.1 s for the rti
-    path's stage derivatives).
+    ``key``: ``library_key(function, shared_subexpressions)``, where the caller has it already
+    (0.1 s for the rti path's stage derivatives).
+
+    ``shared_subexpressions``: an SX function's repeated subexpressions are computed once
+    (``casadi.cse``) in the generated code. Each is the same operations on the same operands, so
+    the outputs are the same to the bit; for the rti path's stage derivatives, whose exact
+    Hessian repeats much of RK4's graph, 70,547 instructions instead of 114,434 and a call 0.44
+    instead of 0.64 ms (20 stages), for a compile of about 55 s instead of 16 s. Done only when
+    the library is built, since it takes about a second.
 
     Raises ``CompilationError`` when no library can be built; callers may then keep ``function``
     itself, which gives the same numbers more slowly."""
+    name = function.name()
+
+    def write_source(work: Path) -> Path:
+        generated = without_repeated_subexpressions(function) if shared_subexpressions else function
+        generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        generator.add(generated)
+        generator.generate(str(work) + os.sep)
+        return work / f"{name}.c"
+
+    stem = f"{name}_{key or library_key(function, shared_subexpressions)}"
+    library, built = _cached_library(stem, write_source, directory)
+    return ca.external(name, str(library)), built
+
+
+def without_repeated_subexpressions(function: ca.Function) -> ca.Function:
+    """``function`` (SX) with each repeated subexpression computed once; same name, inputs and
+    outputs."""
+    inputs = [ca.SX.sym(function.name_in(i), function.sparsity_in(i)) for i in range(function.n_in())]
+    outputs = function.call(inputs)
+    return ca.Function(
+        function.name(), inputs, [ca.cse(out) for out in outputs], function.name_in(), function.name_out()
+    )
+
+
+def compiled_source(name: str, source: str, directory: Path | None = None) -> Path:
+    """The shared library built from the C ``source`` (from the cache when built before), for
+    ``ctypes``; its name carries a hash of the source and the compiler flags. Raises
+    ``CompilationError`` as ``compiled`` does."""
+    digest = hashlib.sha256(f"{' '.join(compiler_flags())}\n{source}".encode()).hexdigest()[:20]
+
+    def write_source(work: Path) -> Path:
+        path = work / f"{name}.c"
+        path.write_text(source, encoding="utf-8")
+        return path
+
+    return _cached_library(f"{name}_{digest}", write_source, directory)[0]
+
+
+def _cached_library(
+    stem: str, write_source: Callable[[Path], Path], directory: Path | None
+) -> tuple[Path, bool]:
+    """``<cache>/<stem>.so``, built from the source that ``write_source(work folder)`` writes if
+    it is not there yet, and whether it was built now. Several processes asking at once: a file
+    lock lets the first build it while the others wait for it."""
     directory = directory or cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
-    name = function.name()
-    library = directory / f"{name}_{key or library_key(function)}{LIBRARY_SUFFIX}"
+    library = directory / f"{stem}{LIBRARY_SUFFIX}"
     built = False
     with open(directory / f".{library.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not library.exists():
-            _build(function, library)
+            _build(write_source, library)
             built = True
-    return ca.external(name, str(library)), built
+    return library, built
 
 
-def _build(function: ca.Function, library: Path) -> None:
+def _build(write_source: Callable[[Path], Path], library: Path) -> None:
     cc = compiler()
     if cc is None:
         raise CompilationError("no C compiler found (set CC, or install gcc)")
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=library.parent) as work:
-        source_name = f"{function.name()}.c"
-        generator = ca.CodeGenerator(source_name, {"with_header": False})
-        generator.add(function)
-        generator.generate(work + os.sep)
+        source = write_source(Path(work))
         partial = Path(work) / library.name
-        command = [cc, *compiler_flags(), str(Path(work) / source_name), "-o", str(partial), "-lm"]
+        command = [cc, *compiler_flags(), str(source), "-o", str(partial), "-lm"]
         result = subprocess.run(command, capture_output=True, text=True)
         if result.returncode != 0:
             raise CompilationError(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
         # Renamed into place only when whole, so a process that dies mid-build leaves no library.
         os.replace(partial, library)
-    log.info("compiled %s in %.1f s → %s", function.name(), time.perf_counter() - started, library)
+    log.info("compiled %s in %.1f s → %s", source.name, time.perf_counter() - started, library)

@@ -21,13 +21,17 @@ Matrices go in column-major, as HPIPM reads them.
 from __future__ import annotations
 
 import ctypes
+import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from agents import blasfeo
+
+log = logging.getLogger(__name__)
 
 MODES = ("speed_abs", "speed", "balance", "robust")
 """HPIPM's presets, in the order of its ``enum hpipm_mode``."""
@@ -74,6 +78,85 @@ def _library() -> ctypes.CDLL:
         return ctypes.CDLL(str(path))
     except OSError as error:
         raise HpipmUnavailable(f"cannot load {path}: {error}") from error
+
+
+STAGE_CALLS_SOURCE = """
+/* HPIPM's per-stage setters and getters, called in a loop from one ctypes call. Every one of
+   them takes (int stage, pointer, pointer); agents/hpipm.py binds which pointer is which. */
+typedef void (*stage_call)(int stage, void *first, void *second);
+
+void call_with_data_first(int count, stage_call *calls, const int *stages, void **data, void *shared)
+{
+    for (int i = 0; i < count; ++i) calls[i](stages[i], data[i], shared);
+}
+
+void call_with_shared_first(int count, stage_call *calls, const int *stages, void *shared, void **data)
+{
+    for (int i = 0; i < count; ++i) calls[i](stages[i], shared, data[i]);
+}
+"""
+"""Why: a QP's data goes to HPIPM through some 400 setter calls a step (20 stages, a dozen
+fields each) and comes back through 100 getters; from Python each is a ctypes call, 0.23 and
+0.04 ms a step together (median, `swarm bench`'s excerpt), against a few microseconds in C."""
+
+
+class _StageCalls:
+    """A fixed list of HPIPM stage calls ``function(stage, …)``, made from C in one ctypes call
+    where the helper ``STAGE_CALLS_SOURCE`` compiles, else one ctypes call each (the same calls
+    in the same order either way)."""
+
+    def __init__(self, calls: list[tuple[Any, int, ctypes.c_void_p]], data_first: bool) -> None:
+        self._calls, self._data_first = calls, data_first
+        helper = _stage_calls_library()
+        self.batched = helper is not None
+        if helper is None:
+            return
+        count = len(calls)
+        self._count = ctypes.c_int(count)
+        self._functions = (ctypes.c_void_p * count)(
+            *(ctypes.cast(f, ctypes.c_void_p).value for f, _, _ in calls)
+        )
+        self._stages = (ctypes.c_int * count)(*(k for _, k, _ in calls))
+        self._data = (ctypes.c_void_p * count)(*(pointer.value for _, _, pointer in calls))
+        self._call = helper.call_with_data_first if data_first else helper.call_with_shared_first
+
+    def __call__(self, shared: ctypes.c_void_p) -> None:
+        if self.batched:
+            if self._data_first:
+                self._call(self._count, self._functions, self._stages, self._data, shared)
+            else:
+                self._call(self._count, self._functions, self._stages, shared, self._data)
+        elif self._data_first:
+            for function, k, data in self._calls:
+                function(k, data, shared)
+        else:
+            for function, k, data in self._calls:
+                function(k, shared, data)
+
+
+_stage_calls: ctypes.CDLL | None | bool = False
+"""The compiled helper, once looked for: the library, None where it cannot be built."""
+
+
+def _stage_calls_library() -> ctypes.CDLL | None:
+    global _stage_calls
+    if _stage_calls is False:
+        from agents.codegen import CompilationError, compiled_source
+
+        try:
+            helper = ctypes.CDLL(str(compiled_source("hpipm_stage_calls", STAGE_CALLS_SOURCE)))
+        except (CompilationError, OSError) as error:
+            log.info("HPIPM's stage calls one by one from Python: %s", str(error).splitlines()[0])
+            _stage_calls = None
+        else:
+            pointers = ctypes.POINTER(ctypes.c_void_p)
+            for name, shared_first in (("call_with_data_first", False), ("call_with_shared_first", True)):
+                call = getattr(helper, name)
+                middle = [ctypes.c_void_p, pointers] if shared_first else [pointers, ctypes.c_void_p]
+                call.argtypes = [ctypes.c_int, pointers, ctypes.POINTER(ctypes.c_int), *middle]
+                call.restype = None
+            _stage_calls = helper
+    return _stage_calls if isinstance(_stage_calls, ctypes.CDLL) else None
 
 
 @dataclass(frozen=True)
@@ -209,29 +292,29 @@ class OcpQpSolver:
         self.iterations = 0
         self.status = -1
 
-        # Every call's arguments bound once: a step is then a few hundred cheap ctypes calls.
+        # Every call's arguments bound once (``_StageCalls``).
         def pointer(array: np.ndarray) -> ctypes.c_void_p:
             return ctypes.c_void_p(array.ctypes.data)
 
         stage_sets = ("A", "B", "b", "S", "R", "r", "C", "D", "lg", "ug", "lbu", "ubu")
-        self._set_calls = [
+        set_calls = [
             (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(self.data[name][k]))
             for k in range(n)
             for name in stage_sets
         ]
-        self._set_calls += [
+        set_calls += [
             (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(self.data[name][k]))
             for k in range(n + 1)
             for name in ("Q", "q")
         ]
-        self._set_calls += [
+        set_calls += [
             (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(vector[k]))
             for k in range(n + 1)
             for name, vector in (("lbx", self.lbx), ("ubx", self.ubx))
             if nbx[k]
         ]
         # The masks after the bounds they mask.
-        self._set_calls += [
+        set_calls += [
             (getattr(lib, f"d_ocp_qp_set_{name}"), k, pointer(self.data[name][k]))
             for k in range(n)
             for name in ("lg_mask", "ug_mask", "lbu_mask", "ubu_mask")
@@ -245,11 +328,15 @@ class OcpQpSolver:
             if k < n and nbu:
                 lib.d_ocp_qp_set_idxbu(k, pointer(self._index_arrays[-1]), self._qp)
         sol = self.solution
-        self._get_calls = [
-            (getattr(lib, f"d_ocp_qp_sol_get_{name}"), k, pointer(sol[name][k]))
-            for name, stages in (("u", n), ("x", n + 1), ("pi", n), ("lam_lg", n), ("lam_ug", n))
-            for k in range(stages)
-        ]
+        self._set_calls = _StageCalls(set_calls, data_first=True)
+        self._get_calls = _StageCalls(
+            [
+                (getattr(lib, f"d_ocp_qp_sol_get_{name}"), k, pointer(sol[name][k]))
+                for name, stages in (("u", n), ("x", n + 1), ("pi", n), ("lam_lg", n), ("lam_ug", n))
+                for k in range(stages)
+            ],
+            data_first=False,
+        )
         self._iter = ctypes.c_int(0)
         self._status = ctypes.c_int(0)
 
@@ -278,13 +365,11 @@ class OcpQpSolver:
     def solve(self) -> bool:
         """Hand the data to HPIPM, solve, read the solution; True on HPIPM's success."""
         qp, sol = self._qp, self._sol
-        for function, k, data in self._set_calls:
-            function(k, data, qp)
+        self._set_calls(qp)
         self._lib.d_ocp_qp_ipm_solve(qp, sol, self._arg, self._ws)
         self._lib.d_ocp_qp_ipm_get_status(self._ws, ctypes.byref(self._status))
         self._lib.d_ocp_qp_ipm_get_iter(self._ws, ctypes.byref(self._iter))
-        for function, k, out in self._get_calls:
-            function(k, sol, out)
+        self._get_calls(sol)
         self.status, self.iterations = self._status.value, self._iter.value
         return self.status == 0
 

@@ -412,11 +412,11 @@ class RtiController:
         self._dynamics = stage_functions.dynamics
         self.problem = build_stage_problem(stage_functions, n_slots)
         derivatives = stage_derivatives(self.problem)
-        self._derivatives_key = library_key(derivatives)
+        self._derivatives_key = library_key(derivatives, shared_subexpressions=True)
         self.compiled = False
         if compile_stages:
             try:
-                derivatives, _ = compiled(derivatives, key=self._derivatives_key)
+                derivatives, _ = compiled(derivatives, key=self._derivatives_key, shared_subexpressions=True)
                 self.compiled = True
             except CompilationError as error:
                 log.warning("stage functions not compiled (%s); using CasADi's virtual machine", error)
@@ -435,8 +435,8 @@ class RtiController:
         self._convexify = BlockConvexifier(self._hessian_pattern, floor)
         self._speed_box = np.flatnonzero(np.isfinite(self._lbw[:N_STATE]))
         self._direct: OcpQpSolver | None = None
-        self._direct_qps: OrderedDict[tuple[bytes, bytes], _ReducedQp] = OrderedDict()
-        """HPIPM workspaces by the columns and rows they keep (``_reduced_qp``), the most
+        self._direct_qps: OrderedDict[bytes, _ReducedQp] = OrderedDict()
+        """HPIPM workspaces by the constraint rows they keep (``_reduced_qp``), the most
         recently used last, at most ``QP_WORKSPACES``."""
         self._reduced: _ReducedQp | None = None
         """The workspace of the QP being solved."""
@@ -678,17 +678,19 @@ class RtiController:
         ``solver_options.qp_drop_empty_slots`` it is given only the columns and rows that remain."""
         layout = self.layout
         dims = layout.dims
-        columns, rows = np.arange(dims.n_z), np.arange(dims.n_c)
-        if self.spec.solver_options.qp_drop_empty_slots:
-            rows = np.flatnonzero(np.isfinite(lbc) | np.isfinite(ubc))
-            slots = np.arange(dims.n_slots)
-            empty = slots[~np.isin(1 + slots, rows)]  # slot j's CBF is row 1 + j
-            columns = np.setdiff1d(columns, layout.cbf_slack_columns.start - N_STATE + empty)
-        key = (columns.tobytes(), rows.tobytes())
+        drop = self.spec.solver_options.qp_drop_empty_slots
+        bounded = np.isfinite(lbc) | np.isfinite(ubc)
+        key = bounded.tobytes() if drop else b""  # the rows kept decide the columns kept
         reduced = self._direct_qps.get(key)
         if reduced is not None:
             self._direct_qps.move_to_end(key)
         else:
+            columns, rows = np.arange(dims.n_z), np.arange(dims.n_c)
+            if drop:
+                rows = np.flatnonzero(bounded)
+                slots = np.arange(dims.n_slots)
+                empty = slots[~np.isin(1 + slots, rows)]  # slot j's CBF is row 1 + j
+                columns = np.setdiff1d(columns, layout.cbf_slack_columns.start - N_STATE + empty)
             if len(columns) == dims.n_z and len(rows) == dims.n_c and self._direct is not None:
                 solver = self._direct
             else:
@@ -1041,7 +1043,7 @@ def compile_stage_library(
     the function's name and whether it was compiled now. ``swarm compile`` calls it, e.g. when an
     image is built, so that a vehicle never waits for a compiler."""
     derivatives = stage_derivatives(build_stage_problem(build_stage_functions(model, spec, dt), n_slots))
-    _, built = compiled(derivatives)
+    _, built = compiled(derivatives, shared_subexpressions=True)
     return derivatives.name(), built
 
 

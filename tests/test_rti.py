@@ -9,6 +9,7 @@ obstacle on its path, with no fallback. No timing is asserted here; ``swarm benc
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import subprocess
@@ -330,6 +331,45 @@ json.dump({"blasfeo": blasfeo.load().name, "optimized": blasfeo.load().library i
 @pytest.mark.skipif(
     blasfeo.load().library is None, reason=f"no optimized BLASFEO here: {blasfeo.load().reason}"
 )
+@pytest.mark.parametrize("name", list(INSTANCES))
+def test_stage_calls_from_c_hand_hpipm_the_same_qp_as_from_python(
+    model: VehicleModel, name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """HPIPM's setters and getters called from the compiled helper (``agents.hpipm``,
+    ``STAGE_CALLS_SOURCE``) and one ctypes call each: the same solution to the bit."""
+    controller, batched = solve_one_qp(model, name)
+    solver = controller._reduced.solver
+    assert solver._set_calls.batched and solver._get_calls.batched
+    monkeypatch.setattr(solver._set_calls, "batched", False)
+    monkeypatch.setattr(solver._get_calls, "batched", False)
+    for key in solver.solution:
+        solver.solution[key][:] = np.nan
+    one_by_one = controller._solve_qp()
+    assert batched[1] and one_by_one[1] and batched[3] == one_by_one[3]
+    for key in ("x", "lam_a"):
+        np.testing.assert_array_equal(one_by_one[0][key], batched[0][key])
+
+
+def test_stage_calls_without_a_compiler_go_one_by_one(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from agents import hpipm
+
+    monkeypatch.setenv(codegen.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(codegen, "compiler", lambda: None)
+    monkeypatch.setattr(hpipm, "_stage_calls", False)
+    assert hpipm._stage_calls_library() is None
+    calls: list[tuple[int, object, object]] = []
+    stage_calls = hpipm._StageCalls(
+        [(lambda k, a, b: calls.append((k, a, b)), k, ctypes.c_void_p(k + 10)) for k in range(3)],
+        data_first=False,
+    )
+    assert not stage_calls.batched
+    shared = ctypes.c_void_p(99)
+    stage_calls(shared)
+    assert [(k, a.value, b.value) for k, a, b in calls] == [(k, 99, k + 10) for k in range(3)]
+
+
 def test_optimized_blasfeo_solves_the_same_qp_as_casadis_generic_build() -> None:
     """The same QP solved in two processes, one on CasADi's generic BLASFEO and one on the
     optimized build loaded under CasADi's HPIPM (``agents.blasfeo``): the same step and
@@ -502,6 +542,30 @@ def test_compiled_function_is_cached_and_equal(tmp_path) -> None:
     np.testing.assert_allclose(np.asarray(second(value)).ravel(), expected, rtol=1e-14)
     changed = ca.Function("cache_probe", [x], [ca.cos(x) * ca.sumsqr(x)])
     assert library_key(changed) != library_key(function)
+
+
+def test_shared_subexpressions_give_the_same_outputs_to_the_bit(tmp_path) -> None:
+    """``compiled(..., shared_subexpressions=True)``: fewer instructions, the same outputs to the
+    bit, compiled and not, and a library of its own."""
+    x = ca.SX.sym("x", 3)
+    repeated = ca.sin(x[0] * x[1]) + ca.exp(x[2])
+    function = ca.Function(
+        "cse_probe", [x], [ca.vertcat(repeated**2, ca.cos(repeated) * x[0], ca.sin(x[0] * x[1]))]
+    )
+    shared = codegen.without_repeated_subexpressions(function)
+    assert shared.n_instructions() < function.n_instructions()
+    assert (shared.name(), shared.name_in(), shared.name_out()) == (
+        function.name(),
+        function.name_in(),
+        function.name_out(),
+    )
+    assert library_key(function, shared_subexpressions=True) != library_key(function)
+    library, built = compiled(function, tmp_path, shared_subexpressions=True)
+    assert built and len(list(tmp_path.glob("cse_probe_*.so"))) == 1
+    for value in (np.array([0.3, -1.2, 2.0]), np.array([-2.5, 0.7, -0.1])):
+        expected = np.asarray(function(value)).ravel()
+        np.testing.assert_array_equal(np.asarray(shared(value)).ravel(), expected)
+        np.testing.assert_array_equal(np.asarray(library(value)).ravel(), expected)
 
 
 def test_vector_flags_only_where_the_cpu_has_avx2(monkeypatch: pytest.MonkeyPatch) -> None:
