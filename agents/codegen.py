@@ -121,6 +121,18 @@ def compiled(
     return ca.external(name, str(library)), built
 
 
+def compiled_if_possible(function: ca.Function) -> ca.Function:
+    """``compiled(function)``, or ``function`` itself (logged once per function) where no library
+    can be built: the same numbers, from CasADi's virtual machine. For the small functions that
+    every control step calls (the plant, the estimator, the safety filter): compiled, 2–8 µs a
+    call instead of 35–105 µs."""
+    try:
+        return compiled(function)[0]
+    except CompilationError as error:
+        log.warning("%s not compiled (%s); using CasADi's virtual machine", function.name(), error)
+        return function
+
+
 def without_repeated_subexpressions(function: ca.Function) -> ca.Function:
     """``function`` (SX) with each repeated subexpression computed once; same name, inputs and
     outputs."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from agents.codegen import compiled_if_possible
 from agents.inplace import InPlaceCall
 from agents.model import ANGLE_INDICES, N_INPUT, N_STATE, VehicleModel, wrap_angle
 
@@ -25,12 +26,14 @@ class CurrentEstimator:
         current = ca.SX.sym("current", 3)
         xi_next = model.discrete_step(dt, 1)(xi, tau, current)
         self._predict = InPlaceCall(
-            ca.Function(
-                "predict",
-                [xi, tau, current],
-                [xi_next, ca.densify(ca.jacobian(xi_next, current))],
-                ["xi", "tau", "current"],
-                ["xi_next", "jacobian"],
+            compiled_if_possible(
+                ca.Function(
+                    "current_estimator_predict",
+                    [xi, tau, current],
+                    [xi_next, ca.densify(ca.jacobian(xi_next, current))],
+                    ["xi", "tau", "current"],
+                    ["xi_next", "jacobian"],
+                )
             )
         )
         self.gain = gain

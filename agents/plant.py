@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.codegen import compiled_if_possible
 from agents.inplace import InPlaceCall
 from agents.model import N_INPUT, N_STATE, VehicleModel
 
@@ -115,7 +116,9 @@ class Plant:
         self._plant_dt = control_dt / substeps
         # One call integrates the whole control period: x accumulates over the substeps, each
         # with its own current (CasADi's mapaccum: the same RK4 step, chained).
-        self._period = InPlaceCall(model.discrete_step(self._plant_dt, 1).mapaccum("plant_period", substeps))
+        self._period = InPlaceCall(
+            compiled_if_possible(model.discrete_step(self._plant_dt, 1).mapaccum("plant_period", substeps))
+        )
         self._period_in = [self._period.io[name] for name in self._period.function.name_in()]
         self._period_out = self._period.io[self._period.function.name_out(0)]
         self.state = np.asarray(initial_state, dtype=float).reshape(N_STATE).copy()

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from agents.codegen import compiled_if_possible
 from agents.inplace import InPlaceCall
 from agents.model import LINEAR_VELOCITY, N_INPUT, N_STATE, VehicleModel, rotation_body_to_ned
 
@@ -114,12 +115,14 @@ class SafetyFilter:
             radii_in,
         )
         self._barriers = InPlaceCall(
-            ca.Function(
-                "cbf_filter_barriers",
-                [xi_in, tau_in, current_in, centres_in, velocities_in, radii_in],
-                [ca.densify(b) for b in barriers],
-                ["xi", "tau", "current", "centres", "velocities", "radii"],
-                ["h_now", "h_next", "grad"],
+            compiled_if_possible(
+                ca.Function(
+                    "cbf_filter_barriers",
+                    [xi_in, tau_in, current_in, centres_in, velocities_in, radii_in],
+                    [ca.densify(b) for b in barriers],
+                    ["xi", "tau", "current", "centres", "velocities", "radii"],
+                    ["h_now", "h_next", "grad"],
+                )
             )
         )
         h_sym = ca.SX.sym("H", N_INPUT + 1, N_INPUT + 1)
