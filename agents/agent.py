@@ -300,23 +300,18 @@ class AuvAgent:
 
     # ---- the step ----------------------------------------------------------------------------
     def brief(self, state: np.ndarray, obstacles: list[SensedObstacle]) -> None:
-        """Before the mission clock starts: the controller's first, converged solve, from what the
-        vehicle is told before launch (its mission file): the head its reference, a follower its
-        leader's starting pose and its formation vector at t = 0. What it learns this way is
-        forgotten again: in the mission it knows only what it receives."""
+        """Before the mission clock starts: the controller's first, converged solve, of the problem
+        the first step will pose. The head is told its reference before launch (its mission file);
+        what it learns this way is forgotten again, since in the mission it knows only what it
+        receives. A follower has heard no leader before the clock starts, so it holds its pose.
+        (Until 2026-12-18 a follower was briefed on its leader's starting pose and formation
+        vector: the fast path's real-time iterations then began from a plan that followed a
+        leader not yet heard, and a follower out of range drifted 0.5 m before it held.)"""
         briefing = Knowledge()
         if self.is_head:
             briefing.command = Command(
                 "briefing", 0, 0.0, tuple(self.mission.reference), tuple(self.mission.formation)
             )
-        else:
-            leader = self.mission.vehicle(str(self.mission_leader))
-            formation = {}
-            for agent_id in (self.id, *self.below):
-                a, rate, _ = formation_at(self.mission.formation, agent_id, 0.0)
-                formation[agent_id] = FormationEntry(tuple(a.tolist()), tuple(rate.tolist()), 0.0)
-            leader_state = tuple(float(v) for v in (*leader.initial_pose, *leader.initial_velocity))
-            briefing.leader = Broadcast(leader.id, 0, 0.0, leader_state, formation)
         told, self.knowledge = self.knowledge, briefing
         try:
             xi_fb = np.asarray(state, dtype=float)

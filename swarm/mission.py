@@ -222,9 +222,11 @@ class ControllerSpec(Strict):
     """NMPC-CLF-CBF settings. The paper gives no dt, N, weights, α, γ or r_rb: these defaults
     are the ones measured in shared/notes/solver-measurements.md and the issue's suggestion."""
 
-    solver: Literal["baseline", "rti", "acados"] = "baseline"
-    """``baseline``: the paper-faithful IPOPT (exact Hessian) through CasADi. ``rti``: real-time
-    iterations on a structured QP (HPIPM) with compiled stage functions (``agents.rti``).
+    solver: Literal["baseline", "rti", "acados"] = "rti"
+    """``rti`` (the default): real-time iterations on a structured QP (HPIPM) with compiled stage
+    functions (``agents.rti``), some 60 times faster than ``baseline`` a step for a closed loop
+    within 5 % of its tracking error (``swarm bench``). ``baseline``: the paper-faithful IPOPT
+    (exact Hessian) through CasADi, the reference the fast path is judged against.
     ``acados``: the same stage-wise OCP by acados' SQP-RTI (``agents.acados_rti``), where the
     optional acados is installed; ``swarm bench``'s peer column."""
     horizon: Annotated[int, Field(ge=2, le=200)] = 20

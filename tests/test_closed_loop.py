@@ -1,4 +1,5 @@
-"""Short closed loops with the real solver: the CBF keeps a vehicle out of an obstacle on its path.
+"""Short closed loops with the paper-faithful solver (``baseline``, IPOPT): the CBF keeps a vehicle
+out of an obstacle on its path. (``tests/test_rti.py`` flies the fast path past an obstacle.)
 
 The second test is the control experiment: the same run without s_h ≥ 0 (and without the
 safety filter, which would otherwise catch it) goes into the obstacle, so the first test's
@@ -25,7 +26,7 @@ def head_on_mission(**controller: object) -> Mission:
 
     Relaxing the CBF's decay rate is made cheap (W2 = 1): with s_h ≥ 0 safety must then come
     from the constraint's form alone, B(k+1) ≥ s_h·(1 − γ)·B(k) ≥ 0, not from the weight."""
-    controller = {"weights": {"cbf_slack": 1.0}, **controller}
+    controller = {"solver": "baseline", "weights": {"cbf_slack": 1.0}, **controller}
     return mission_from_dict(
         {
             "version": 1,
