@@ -30,9 +30,10 @@ RUN python -m agents.blasfeo install
 # without a mount (docker-compose.yml mounts the host's ./mission_files at /missions).
 COPY mission_files ./mission_files
 
-# The fast solver path's stage functions, compiled now for the shipped missions into a cache in
-# the image, so that a container never compiles at start-up (the compiler is removed again: a
-# mission with other settings then evaluates its stage functions uncompiled, more slowly). They
+# The fast solver path's stage functions, and the plant's, estimator's and safety filter's, compiled
+# now for the shipped missions into a cache in the image, so that a container never compiles at
+# start-up (the compiler is removed again: a mission with other settings then evaluates its
+# functions uncompiled, more slowly). They
 # are built with -mavx2 where the building CPU has AVX2 (agents/codegen.py), and that is in the
 # libraries' names: on a CPU without AVX2 a container finds none and evaluates uncompiled too.
 ENV SWARM_CACHE_DIR=/opt/dnmpc-swarm/cache

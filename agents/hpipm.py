@@ -134,6 +134,17 @@ class _StageCalls:
                 function(k, shared, data)
 
 
+def stage_calls_helper() -> Path:
+    """The compiled ``STAGE_CALLS_SOURCE``, built into the solver cache if it is not there;
+    raises ``agents.codegen.CompilationError`` where it cannot be."""
+    from agents.codegen import compiled_source
+
+    return compiled_source(STAGE_CALLS_HELPER, STAGE_CALLS_SOURCE)
+
+
+STAGE_CALLS_HELPER = "hpipm_stage_calls"
+"""The helper library's name in the cache."""
+
 _stage_calls: ctypes.CDLL | None | bool = False
 """The compiled helper, once looked for: the library, None where it cannot be built."""
 
@@ -141,10 +152,10 @@ _stage_calls: ctypes.CDLL | None | bool = False
 def _stage_calls_library() -> ctypes.CDLL | None:
     global _stage_calls
     if _stage_calls is False:
-        from agents.codegen import CompilationError, compiled_source
+        from agents.codegen import CompilationError
 
         try:
-            helper = ctypes.CDLL(str(compiled_source("hpipm_stage_calls", STAGE_CALLS_SOURCE)))
+            helper = ctypes.CDLL(str(stage_calls_helper()))
         except (CompilationError, OSError) as error:
             log.info("HPIPM's stage calls one by one from Python: %s", str(error).splitlines()[0])
             _stage_calls = None

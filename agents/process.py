@@ -41,6 +41,37 @@ STEP_TIMEOUT_S = 120.0
 """Lockstep: how long an agent waits for a tick or a delivery before it gives up."""
 
 
+def compile_step_functions(mission: Mission, model: VehicleModel) -> list[str]:
+    """Build into the solver cache (or find there) the compiled functions that every vehicle's
+    step calls beside its controller: the plant's control period, the current estimator's
+    prediction, the safety filter's barriers and HPIPM's stage-call helper. Returns their names;
+    raises ``CompilationError`` for one that cannot be compiled (``swarm compile``)."""
+    from agents import hpipm
+    from agents.agent import cbf_slots
+    from agents.codegen import CompilationError
+    from agents.estimator import CurrentEstimator
+    from agents.safety_filter import SafetyFilter
+
+    dt = mission.timing.control_dt_s
+    spec = mission.controller
+    calls = {
+        "plant": Plant(
+            model, np.zeros(12), dt, mission.timing.plant_dt_s, ocean_current_for(mission, 0)
+        )._period,
+        "current estimator": CurrentEstimator(model, dt)._predict,
+        "safety filter": SafetyFilter(
+            model, dt, sum(cbf_slots(spec)), spec.force_limit_n, spec.torque_limit_nm
+        )._barriers,
+    }
+    names = []
+    for role, call in calls.items():
+        if not call.function.is_a("External"):
+            raise CompilationError(f"the {role}'s {call.function.name()} could not be compiled (see the log)")
+        names.append(call.function.name())
+    hpipm.stage_calls_helper()
+    return [*names, hpipm.STAGE_CALLS_HELPER]
+
+
 def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realtime: bool = False) -> int:
     order = mission.chain_order()
     if agent_id not in order:

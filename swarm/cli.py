@@ -184,11 +184,13 @@ def compile_solvers(
     mission_files: list[Path] = typer.Argument(..., help="Mission files whose fast-path solvers to build."),
 ) -> None:
     """Compile the fast solver path's stage functions for these missions into the cache
-    ($SWARM_CACHE_DIR, else ~/.cache/dnmpc-swarm), so that no run waits for the C compiler; and,
-    for a mission with ``solver: acados``, acados' generated solver too."""
+    ($SWARM_CACHE_DIR, else ~/.cache/dnmpc-swarm), so that no run waits for the C compiler,
+    and the plant's, the estimator's and the safety filter's functions; and, for a mission with
+    ``solver: acados``, acados' generated solver too."""
     from agents.agent import cbf_slots
     from agents.codegen import CompilationError, cache_dir
     from agents.model import VehicleModel
+    from agents.process import compile_step_functions
     from agents.rti import compile_stage_library
 
     model = VehicleModel()
@@ -211,6 +213,12 @@ def compile_solvers(
             console.print(
                 f"{path}: {name} {'compiled' if built else 'already in'} {cache_dir()}", highlight=False
             )
+        try:
+            names = compile_step_functions(mission, model)
+        except CompilationError as exc:
+            _error(f"{path}: {exc}")
+            raise typer.Exit(code=1) from None
+        console.print(f"{path}: {', '.join(names)} in {cache_dir()}", highlight=False)
 
 
 @app.command()

@@ -601,6 +601,13 @@ def test_swarm_compile_fills_the_cache_once(tmp_path, monkeypatch) -> None:
     assert first.exit_code == 0, first.output
     assert "compiled" in first.output
     assert len(list((tmp_path / "cache").glob("auv_stage_qp_s6_*.so"))) == 1
+    for name in (
+        "bluerov2_rk4_acc10",
+        "current_estimator_predict",
+        "cbf_filter_barriers",
+        "hpipm_stage_calls",
+    ):
+        assert len(list((tmp_path / "cache").glob(f"{name}_*.so"))) == 1, name
     again = runner.invoke(app, ["compile", "mission_files/faults/link_outage.yaml"])
     assert again.exit_code == 0 and "already in" in again.output
     bad = runner.invoke(app, ["compile", "mission_files/nope.yaml"])
