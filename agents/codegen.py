@@ -122,8 +122,8 @@ def compiled(
 
 
 def compiled_if_possible(function: ca.Function) -> ca.Function:
-    """``compiled(function)``, or ``function`` itself (logged once per function) where no library
-    can be built: the same numbers, from CasADi's virtual machine. For the small functions that
+    """``compiled(function)``, or ``function`` itself (with a warning) where no library can be
+    built: the same numbers, from CasADi's virtual machine. For the small functions that
     every control step calls (the plant, the estimator, the safety filter): compiled, 2–8 µs a
     call instead of 35–105 µs."""
     try:

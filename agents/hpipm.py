@@ -21,6 +21,7 @@ Matrices go in column-major, as HPIPM reads them.
 from __future__ import annotations
 
 import ctypes
+import functools
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -98,6 +99,8 @@ void call_with_shared_first(int count, stage_call *calls, const int *stages, voi
 """Why: a QP's data goes to HPIPM through some 400 setter calls a step (20 stages, a dozen
 fields each) and comes back through 100 getters; from Python each is a ctypes call, 0.23 and
 0.04 ms a step together (median, `swarm bench`'s excerpt), against a few microseconds in C."""
+STAGE_CALLS_HELPER = "hpipm_stage_calls"
+"""The helper library's name in the cache."""
 
 
 class _StageCalls:
@@ -142,32 +145,23 @@ def stage_calls_helper() -> Path:
     return compiled_source(STAGE_CALLS_HELPER, STAGE_CALLS_SOURCE)
 
 
-STAGE_CALLS_HELPER = "hpipm_stage_calls"
-"""The helper library's name in the cache."""
-
-_stage_calls: ctypes.CDLL | None | bool = False
-"""The compiled helper, once looked for: the library, None where it cannot be built."""
-
-
+@functools.cache
 def _stage_calls_library() -> ctypes.CDLL | None:
-    global _stage_calls
-    if _stage_calls is False:
-        from agents.codegen import CompilationError
+    """The compiled helper, loaded once a process; None where it cannot be built."""
+    from agents.codegen import CompilationError
 
-        try:
-            helper = ctypes.CDLL(str(stage_calls_helper()))
-        except (CompilationError, OSError) as error:
-            log.info("HPIPM's stage calls one by one from Python: %s", str(error).splitlines()[0])
-            _stage_calls = None
-        else:
-            pointers = ctypes.POINTER(ctypes.c_void_p)
-            for name, shared_first in (("call_with_data_first", False), ("call_with_shared_first", True)):
-                call = getattr(helper, name)
-                middle = [ctypes.c_void_p, pointers] if shared_first else [pointers, ctypes.c_void_p]
-                call.argtypes = [ctypes.c_int, pointers, ctypes.POINTER(ctypes.c_int), *middle]
-                call.restype = None
-            _stage_calls = helper
-    return _stage_calls if isinstance(_stage_calls, ctypes.CDLL) else None
+    try:
+        helper = ctypes.CDLL(str(stage_calls_helper()))
+    except (CompilationError, OSError) as error:
+        log.info("HPIPM's stage calls one by one from Python: %s", str(error).splitlines()[0])
+        return None
+    pointers = ctypes.POINTER(ctypes.c_void_p)
+    for name, shared_first in (("call_with_data_first", False), ("call_with_shared_first", True)):
+        call = getattr(helper, name)
+        middle = [ctypes.c_void_p, pointers] if shared_first else [pointers, ctypes.c_void_p]
+        call.argtypes = [ctypes.c_int, pointers, ctypes.POINTER(ctypes.c_int), *middle]
+        call.restype = None
+    return helper
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from agents.agent import AuvAgent, sense_obstacles
-from agents.model import VehicleModel
+from agents.model import N_STATE, VehicleModel
 from agents.plant import Plant
 from swarm import wire
 from swarm.bus import BusConfig
@@ -56,7 +56,7 @@ def compile_step_functions(mission: Mission, model: VehicleModel) -> list[str]:
     spec = mission.controller
     calls = {
         "plant": Plant(
-            model, np.zeros(12), dt, mission.timing.plant_dt_s, ocean_current_for(mission, 0)
+            model, np.zeros(N_STATE), dt, mission.timing.plant_dt_s, ocean_current_for(mission, 0)
         )._period,
         "current estimator": CurrentEstimator(model, dt)._predict,
         "safety filter": SafetyFilter(

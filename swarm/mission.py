@@ -224,7 +224,7 @@ class ControllerSpec(Strict):
 
     solver: Literal["baseline", "rti", "acados"] = "rti"
     """``rti`` (the default): real-time iterations on a structured QP (HPIPM) with compiled stage
-    functions (``agents.rti``), some 60 times faster than ``baseline`` a step for a closed loop
+    functions (``agents.rti``), some 80 times faster than ``baseline`` a step for a closed loop
     within 5 % of its tracking error (``swarm bench``). ``baseline``: the paper-faithful IPOPT
     (exact Hessian) through CasADi, the reference the fast path is judged against.
     ``acados``: the same stage-wise OCP by acados' SQP-RTI (``agents.acados_rti``), where the

@@ -357,17 +357,20 @@ def test_stage_calls_without_a_compiler_go_one_by_one(
 
     monkeypatch.setenv(codegen.CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(codegen, "compiler", lambda: None)
-    monkeypatch.setattr(hpipm, "_stage_calls", False)
-    assert hpipm._stage_calls_library() is None
-    calls: list[tuple[int, object, object]] = []
-    stage_calls = hpipm._StageCalls(
-        [(lambda k, a, b: calls.append((k, a, b)), k, ctypes.c_void_p(k + 10)) for k in range(3)],
-        data_first=False,
-    )
-    assert not stage_calls.batched
-    shared = ctypes.c_void_p(99)
-    stage_calls(shared)
-    assert [(k, a.value, b.value) for k, a, b in calls] == [(k, 99, k + 10) for k in range(3)]
+    hpipm._stage_calls_library.cache_clear()
+    try:
+        assert hpipm._stage_calls_library() is None
+        calls: list[tuple[int, object, object]] = []
+        stage_calls = hpipm._StageCalls(
+            [(lambda k, a, b: calls.append((k, a, b)), k, ctypes.c_void_p(k + 10)) for k in range(3)],
+            data_first=False,
+        )
+        assert not stage_calls.batched
+        shared = ctypes.c_void_p(99)
+        stage_calls(shared)
+        assert [(k, a.value, b.value) for k, a, b in calls] == [(k, 99, k + 10) for k in range(3)]
+    finally:
+        hpipm._stage_calls_library.cache_clear()  # later callers look again, with a compiler
 
 
 def test_optimized_blasfeo_solves_the_same_qp_as_casadis_generic_build() -> None:
