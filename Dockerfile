@@ -23,8 +23,8 @@ COPY swarm ./swarm
 COPY agents ./agents
 COPY link_emulator ./link_emulator
 RUN pip install . && rm -rf build ./*.egg-info
-# The optimized BLASFEO under the fast path's QP, installed aside (see agents/blasfeo.py).
-RUN python -m agents.blasfeo install
+# The optimized BLASFEO under the fast path's QP, installed aside (see agents/compiled/blasfeo.py).
+RUN python -m agents.compiled.blasfeo install
 
 # The shipped missions, so `docker run dnmpc-swarm simulate mission_files/paper.yaml` works
 # without a mount (docker-compose.yml mounts the host's ./mission_files at /missions).

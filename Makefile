@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# The optimized BLASFEO under the fast path's QP (agents/blasfeo.py): optional, installed aside.
+# The optimized BLASFEO under the fast path's QP (agents/compiled/blasfeo.py): optional, installed aside.
 BLASFEO := $(VENV)/.blasfeo
 
 .PHONY: run run-current test acceptance bench lint clean
@@ -19,8 +19,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m compileall -q swarm agents link_emulator
 	touch $(STAMP)
 
-$(BLASFEO): agents/blasfeo.py | $(STAMP)
-	$(BIN)/python -m agents.blasfeo install
+$(BLASFEO): agents/compiled/blasfeo.py | $(STAMP)
+	$(BIN)/python -m agents.compiled.blasfeo install
 	touch $(BLASFEO)
 
 run: $(STAMP) $(BLASFEO)
@@ -31,6 +31,7 @@ run-current: $(STAMP) $(BLASFEO)
 
 test: $(STAMP) $(BLASFEO)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -m "not acceptance" -q
 
 acceptance: $(STAMP) $(BLASFEO)
@@ -41,6 +42,7 @@ bench: $(STAMP) $(BLASFEO)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 
 clean:
 	rm -rf $(VENV) runs

@@ -19,12 +19,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.controller import Controller, ControlStep, make_controller
-from agents.estimator import CurrentEstimator
-from agents.model import N_STATE, VehicleModel, body_to_ned, body_to_ned_all, wrap_angle
-from agents.ocp import OcpParameters
-from agents.plant import ThrusterAllocation
-from agents.safety_filter import SafetyFilter
+from agents.control.controller import Controller, ControlStep, make_controller
+from agents.control.estimator import CurrentEstimator
+from agents.control.ocp import OcpParameters
+from agents.control.safety_filter import SafetyFilter
+from agents.vehicle.model import N_STATE, VehicleModel, body_to_ned, body_to_ned_all, wrap_angle
+from agents.vehicle.thrusters import ThrusterAllocation
 from swarm.mission import ControllerSpec, Mission, formation_at, reference_along
 from swarm.wire import Broadcast, Command, FormationEntry, Message, pack_plan
 

@@ -11,7 +11,7 @@ tick k+1: the emulator's round trip then overlaps the coordinator's instead of f
 are what the vehicle would send on the tick, unless the tick brings a smaller team (a vehicle
 lost): the team change is then taken on the tick, and a re-attached follower's first relay is one
 step older than it could be. The coordinator may tick step k+1 before every vehicle has done
-step k (``swarm.coordinator.LOCKSTEP_LEAD``): ticks wait in the queue, in order. Real time: the
+step k (``swarm.runtime.coordinator.LOCKSTEP_LEAD``): ticks wait in the queue, in order. Real time: the
 step runs on every tick with whatever has arrived; a tick that comes while the vehicle is still computing
 is a deadline miss, and the plant keeps the last input meanwhile (a busy computer does not stop
 the thrusters), so the plant stays on the mission clock.
@@ -26,16 +26,16 @@ import time
 import numpy as np
 
 from agents.agent import AuvAgent, sense_obstacles
-from agents.model import N_STATE, VehicleModel
-from agents.plant import Plant
+from agents.vehicle.model import N_STATE, VehicleModel
 from swarm import wire
-from swarm.bus import BusConfig
-from swarm.keys import Keys
 from swarm.mission import Mission
-from swarm.node import Node, Stopped
 from swarm.results import DEADLINE_MISS_STATUS
-from swarm.simulate import telemetry_row
-from swarm.world import obstacles_at, ocean_current_for
+from swarm.runtime.bus import BusConfig
+from swarm.runtime.node import Node, Stopped
+from swarm.sim.plant import Plant
+from swarm.sim.simulate import telemetry_row
+from swarm.sim.world import obstacles_at, ocean_current_for
+from swarm.wire.keys import Keys
 
 STEP_TIMEOUT_S = 120.0
 """Lockstep: how long an agent waits for a tick or a delivery before it gives up."""
@@ -46,11 +46,11 @@ def compile_step_functions(mission: Mission, model: VehicleModel) -> list[str]:
     step calls beside its controller: the plant's control period, the current estimator's
     prediction, the safety filter's barriers and HPIPM's stage-call helper. Returns their names;
     raises ``CompilationError`` for one that cannot be compiled (``swarm compile``)."""
-    from agents import hpipm
     from agents.agent import cbf_slots
-    from agents.codegen import CompilationError
-    from agents.estimator import CurrentEstimator
-    from agents.safety_filter import SafetyFilter
+    from agents.compiled.codegen import CompilationError
+    from agents.control import hpipm
+    from agents.control.estimator import CurrentEstimator
+    from agents.control.safety_filter import SafetyFilter
 
     dt = mission.timing.control_dt_s
     spec = mission.controller

@@ -22,12 +22,11 @@ import numpy as np
 
 from link_emulator.channel import AcousticChannel
 from swarm import wire
-from swarm.bus import BusConfig
-from swarm.keys import Keys
 from swarm.mission import Mission
-from swarm.node import LivelinessChange, Node, Stopped
+from swarm.runtime.bus import BusConfig
+from swarm.runtime.node import LivelinessChange, Node, Stopped
+from swarm.wire.keys import EMULATOR_ID, Keys
 
-EMULATOR_ID = "emulator"
 STEP_TIMEOUT_S = 120.0
 
 

@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from agents.model import INPUT_NAMES
-from swarm.keys import TICK_PATH
+from agents.vehicle.model import INPUT_NAMES
 from swarm.mission import Mission, dump_mission, load_mission, mission_from_dict
 from swarm.results import compute_summary, load_run
+from swarm.wire.keys import TICK_PATH
 
 DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_files" / "paper.yaml"
 SOLVERS = ("baseline", "rti")
@@ -43,7 +43,7 @@ OWN_PROCESS_SOLVERS = frozenset({PEER_SOLVER})
 
 
 def default_solvers() -> tuple[str, ...]:
-    from agents.acados_rti import acados_installed
+    from agents.control.acados_rti import acados_installed
 
     return SOLVERS + ((PEER_SOLVER,) if acados_installed() else ())
 
@@ -103,7 +103,7 @@ def compare_solvers(
     progress: Callable[[str, int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Run ``mission`` once per solver path, one after the other, and compare them."""
-    from swarm.simulate import simulate
+    from swarm.sim.simulate import simulate
 
     figures: dict[str, Any] = {}
     for solver in solvers:
@@ -124,7 +124,7 @@ def compare_solvers(
             continue
         result = simulate(variant, run_dir, progress=report)
         figures[solver] = path_figures(run_dir) | simulation_figures(result)
-    from agents import blasfeo
+    from agents.compiled import blasfeo
 
     out: dict[str, Any] = {
         "mission": mission.name,
@@ -181,7 +181,7 @@ def _own_process_main(argv: Sequence[str]) -> int:
     """``python -m swarm.bench MISSION RUN_DIR``: the worker of ``own_process_path``."""
     import json
 
-    from swarm.simulate import simulate
+    from swarm.sim.simulate import simulate
 
     mission_file, run_dir = Path(argv[0]), Path(argv[1])
     result = simulate(load_mission(mission_file), run_dir)
@@ -220,7 +220,7 @@ def scale_run(n: int, duration_s: float, out_dir: Path, solver: str = "rti") -> 
     of its mission loop."""
     import time
 
-    from swarm.run import run_swarm
+    from swarm.runtime.launcher import run_swarm
 
     mission = chain_mission(n, duration_s, solver)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -279,7 +279,7 @@ def paper_run(
     import sys
     import time
 
-    from agents.codegen import CACHE_ENV, LIBRARY_SUFFIX, cache_dir
+    from agents.compiled.codegen import CACHE_ENV, LIBRARY_SUFFIX, cache_dir
 
     env = dict(os.environ)
     if cache is not None:

@@ -15,10 +15,11 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from swarm.mission import Mission, MissionError, load_mission
-from swarm.spawner import DEFAULT_SPAWN
+from swarm.runtime.spawner import DEFAULT_SPAWN
+from swarm.wire.keys import COORDINATOR_ID, EMULATOR_ID, RECORDER_ID
 
 if TYPE_CHECKING:
-    from swarm.plot_workers import PlotWorkers
+    from swarm.runtime.plot_workers import PlotWorkers
 
 app = typer.Typer(
     add_completion=False,
@@ -58,12 +59,12 @@ def _load(
         _error(str(exc), highlight=False)
         raise typer.Exit(code=2) from None
     if runs and mission.controller.solver == "acados":
-        from agents.acados_rti import acados_installed
+        from agents.control.acados_rti import acados_installed
 
         if not acados_installed():
             _error(
                 f"{mission_path}: controller.solver: acados, but acados is not installed here "
-                "(python -m agents.blasfeo install); choose baseline or rti"
+                "(python -m agents.compiled.blasfeo install); choose baseline or rti"
             )
             raise typer.Exit(code=2)
     return mission
@@ -132,7 +133,7 @@ def _finish_run(
         elif plot_workers is not None:
             paths = plot_workers.draw(run, out)
         else:
-            from swarm.plots import make_plots  # matplotlib: only where this process draws
+            from swarm.results.plots import make_plots  # matplotlib: only where this process draws
 
             paths = make_plots(run, out)
         for path in paths:
@@ -147,7 +148,7 @@ def _plot_workers(plots: bool, launch: bool = True) -> Iterator[PlotWorkers | No
     if not plots:
         yield None
         return
-    from swarm.plot_workers import PlotWorkers
+    from swarm.runtime.plot_workers import PlotWorkers
 
     with PlotWorkers(launch=launch) as workers:
         yield workers
@@ -164,7 +165,7 @@ def simulate(
     overrides: list[str] | None = SetOption,
 ) -> None:
     """Run a mission in one process (every agent, its plant, the channel model) and write results."""
-    from swarm.simulate import simulate as run_simulation
+    from swarm.sim.simulate import simulate as run_simulation
 
     mission = _load(mission_file, overrides, runs=True)
     if mission.process_faults():
@@ -188,10 +189,10 @@ def compile_solvers(
     and the plant's, the estimator's and the safety filter's functions; and, for a mission with
     ``solver: acados``, acados' generated solver too."""
     from agents.agent import cbf_slots
-    from agents.codegen import CompilationError, cache_dir
-    from agents.model import VehicleModel
+    from agents.compiled.codegen import CompilationError, cache_dir
+    from agents.control.rti import compile_stage_library
     from agents.process import compile_step_functions
-    from agents.rti import compile_stage_library
+    from agents.vehicle.model import VehicleModel
 
     model = VehicleModel()
     for path in mission_files:
@@ -200,7 +201,7 @@ def compile_solvers(
         builders = [compile_stage_library]
         refused: tuple[type[Exception], ...] = (CompilationError,)
         if mission.controller.solver == "acados":
-            from agents.acados_rti import AcadosUnavailable, compile_acados_solver
+            from agents.control.acados_rti import AcadosUnavailable, compile_acados_solver
 
             builders.append(compile_acados_solver)
             refused += (AcadosUnavailable,)
@@ -229,7 +230,8 @@ def credentials(
 ) -> None:
     """Write a credentials file with a fresh random password for every process of the mission
     (coordinator, emulator, recorder, launcher, each agent), for its ``security:`` section."""
-    from swarm.security import SecurityError, create_credentials, principals
+    from swarm.mission.security import SecurityError
+    from swarm.runtime.security import create_credentials, principals
 
     mission = _load(mission_file)
     try:
@@ -348,8 +350,9 @@ def _process_context(
 ) -> tuple[Mission, object, object]:
     """The mission, the run's keys, and this process's way onto the bus: as ``principal`` (its
     own user, with the mission's ``security:`` on)."""
-    from swarm.keys import Keys
-    from swarm.security import SecurityError, secured_client_config
+    from swarm.mission.security import SecurityError
+    from swarm.runtime.security import secured_client_config
+    from swarm.wire.keys import Keys
 
     mission = _load(mission_file, runs=True)
     try:
@@ -384,7 +387,7 @@ def link_emulator(
     realtime: bool = RealtimeOption,
 ) -> None:
     """The acoustic channel between agents: range, delay, air time, loss."""
-    from link_emulator.process import EMULATOR_ID, run_link_emulator
+    from link_emulator.process import run_link_emulator
 
     mission, keys, bus = _process_context(mission_file, run_id, connect, EMULATOR_ID)
     raise typer.Exit(code=run_link_emulator(mission, keys, bus, realtime))
@@ -403,12 +406,12 @@ def coordinator(
     ),
 ) -> None:
     """The base computer: mission clock, and AUV1's reference and formation schedule."""
-    from swarm.coordinator import COORDINATOR_ID, run_coordinator
+    from swarm.runtime.coordinator import run_coordinator
 
     mission, keys, bus = _process_context(mission_file, run_id, connect, COORDINATOR_ID)
     wait_for = ()
     if with_recorder:
-        from swarm.recorder import RECORDER_ID
+        from swarm.wire.keys import RECORDER_ID
 
         wait_for = (keys.alive("recorder", RECORDER_ID),)
     raise typer.Exit(code=run_coordinator(mission, keys, bus, realtime, wait_for=wait_for))
@@ -429,7 +432,7 @@ def record(
     ),
 ) -> None:
     """Record a run's whole key space to DIR/run.mcap (raw messages + Foxglove scene and plots)."""
-    from swarm.recorder import RECORDER_ID, run_recorder
+    from swarm.runtime.recorder import run_recorder
 
     mission, keys, bus = _process_context(mission_file, run_id, connect, RECORDER_ID)
     raise typer.Exit(code=run_recorder(mission, mission_file, keys, bus, out, realtime, await_summary))
@@ -444,7 +447,7 @@ def replay(
     plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
 ) -> None:
     """Rebuild a run's time series and summary.json from its recording alone."""
-    from swarm.replay import replay_recording, summary_differences
+    from swarm.results.replay import replay_recording, summary_differences
 
     if not recording.is_file():
         _error(f"{recording}: no such file")
@@ -481,7 +484,7 @@ def router(
     import signal
     import threading
 
-    from swarm.bus import BusConfig, open_session
+    from swarm.runtime.bus import BusConfig, open_session
 
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -534,9 +537,9 @@ def run(
 ) -> None:
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,
     and the recorder (DIR/run.mcap)."""
-    from swarm.faults import fault_report
-    from swarm.run import run_swarm
-    from swarm.spawner import SPAWN_METHODS, start_fork_server
+    from swarm.runtime.faults import fault_report
+    from swarm.runtime.launcher import run_swarm
+    from swarm.runtime.spawner import SPAWN_METHODS, start_fork_server
 
     if spawn not in SPAWN_METHODS:
         _error(f"--spawn {spawn!r}: choose one of {', '.join(SPAWN_METHODS)}")
@@ -551,7 +554,7 @@ def run(
         ]
     mission = _load(mission_file, overrides, fault, runs=True)
     if run_id is not None:
-        from swarm.keys import Keys
+        from swarm.wire.keys import Keys
 
         try:
             Keys(run_id)
@@ -561,7 +564,7 @@ def run(
     router = router or mission.network.router
     dt = mission.timing.control_dt_s
     # The plot workers start with the mission clock, to import matplotlib while the run goes
-    # (swarm.plot_workers), not in the start-up, where it took CPU from the converged first solves.
+    # (swarm.runtime.plot_workers), not in the start-up, where it took CPU from the converged first solves.
     with _plot_workers(plots, launch=False) as plot_workers:
         with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as show_progress:
 
@@ -590,9 +593,9 @@ def run(
                     except Exception as exc:  # raised where the plots are reported, as before
                         drawn.append(exc)
 
-            def finalize(outcome) -> None:  # noqa: ANN001 - swarm.run.RunOutcome
+            def finalize(outcome) -> None:  # noqa: ANN001 - swarm.runtime.launcher.RunOutcome
                 # Before the recorder ends: it attaches this summary.json to run.mcap. The recorder's
-                # own exit code cannot be in it (see swarm.run).
+                # own exit code cannot be in it (see swarm.runtime.launcher).
                 emulator_stats = outcome.stats.get("emulator/emulator", {})
                 extra = {
                     "wall_s": outcome.wall_s,

@@ -1,6 +1,6 @@
 """The ``swarm`` console command (``pyproject.toml``), in front of ``swarm.cli.main``.
 
-``swarm run`` forks its processes from a fork server (``swarm.spawner``) that imports numpy,
+``swarm run`` forks its processes from a fork server (``swarm.runtime.spawner``) that imports numpy,
 CasADi, Zenoh and this project once, in 0.4–0.5 s. Started here, before the CLI's own imports
 (typer, rich, pydantic and the mission schema: 0.3 s), the two import side by side on two cores
 instead of one after the other. Every other command goes straight on to ``swarm.cli.main``, as
@@ -26,7 +26,7 @@ def main() -> None:  # pragma: no cover - console entry point
     args = sys.argv[1:]
     command = next((arg for arg in args if not arg.startswith("-")), None)
     if command == "run" and "--help" not in args:
-        from swarm.spawner import DEFAULT_SPAWN, start_fork_server
+        from swarm.runtime.spawner import DEFAULT_SPAWN, start_fork_server
 
         if (_spawn_method(args) or DEFAULT_SPAWN) == "fork-server":
             start_fork_server()

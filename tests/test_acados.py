@@ -1,11 +1,11 @@
-"""The optional acados path (``agents.acados_rti``): the same stage-wise OCP by acados' SQP-RTI.
+"""The optional acados path (``agents.control.acados_rti``): the same stage-wise OCP by acados' SQP-RTI.
 
 acados' HPIPM and the one the rti path loads from CasADi's wheel share their symbols, so the
 acados path always runs in a process of its own: here in subprocesses, as ``swarm bench`` runs
 it. On fixed OCP instances its real-time iterations, repeated, must land on the baseline's
 optimum, as the rti path's do (``tests/test_rti.py``); in the bench it must fly the excerpt with
 a command every step. No timing is asserted; ``swarm bench`` measures speed. Skipped where acados
-is not installed (``python -m agents.blasfeo install``; ``make`` installs it), but for the clear
+is not installed (``python -m agents.compiled.blasfeo install``; ``make`` installs it), but for the clear
 error that a mission asking for it then gets.
 """
 
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.acados_rti import AcadosUnavailable, acados_installed
-from agents.model import VehicleModel
+from agents.control.acados_rti import AcadosUnavailable, acados_installed
+from agents.vehicle.model import VehicleModel
 from swarm.bench import compare_solvers, excerpt, print_bench
 from swarm.mission import ControllerSpec, load_mission
 from tests.test_rti import INSTANCES, baseline_plan
@@ -33,8 +33,8 @@ N_SLOTS = 6
 ITERATED_PLANS_SCRIPT = """
 import json, sys
 import numpy as np
-from agents.acados_rti import AcadosRtiController
-from agents.model import VehicleModel
+from agents.control.acados_rti import AcadosRtiController
+from agents.vehicle.model import VehicleModel
 from swarm.mission import ControllerSpec, SolverOptions
 from tests.test_acados import padded
 from tests.test_rti import DT, INSTANCES, cruise_target
@@ -110,13 +110,13 @@ def test_bench_compares_acados_in_a_process_of_its_own(tmp_path: Path) -> None:
 @needs_acados
 def test_acados_refuses_a_process_that_holds_the_rti_paths_hpipm(monkeypatch) -> None:
     """Loading both HPIPMs would crash the process in its first QP: a clear error instead."""
-    import agents.acados_rti
-    from agents import hpipm
+    import agents.control.acados_rti
+    from agents.control import hpipm
 
     hpipm._library()
-    monkeypatch.setattr(agents.acados_rti, "_template", None)
+    monkeypatch.setattr(agents.control.acados_rti, "_template", None)
     with pytest.raises(AcadosUnavailable, match="process of its own"):
-        agents.acados_rti.acados_template()
+        agents.control.acados_rti.acados_template()
 
 
 @needs_acados
@@ -134,10 +134,10 @@ def test_a_failed_acados_run_is_reported_not_raised(tmp_path: Path) -> None:
 def test_a_mission_asking_for_acados_where_it_is_missing_gets_a_clear_error(monkeypatch) -> None:
     from typer.testing import CliRunner
 
-    import agents.acados_rti
+    import agents.control.acados_rti
     from swarm.cli import app
 
-    monkeypatch.setattr(agents.acados_rti, "acados_installed", lambda: False)
+    monkeypatch.setattr(agents.control.acados_rti, "acados_installed", lambda: False)
     paper = str(ROOT / "mission_files" / "paper.yaml")
     for command in ("simulate", "run"):
         result = CliRunner().invoke(app, [command, paper, "--set", "controller.solver=acados"])

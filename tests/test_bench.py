@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.codegen import LIBRARY_SUFFIX, cache_dir
+from agents.compiled.codegen import LIBRARY_SUFFIX, cache_dir
 from swarm.bench import DEFAULT_MISSION, bench, excerpt, paper_run, tick_log_times
 from swarm.mission import dump_mission, load_mission
 from swarm.results import STRING_COLUMNS, read_csv_columns
@@ -39,7 +39,7 @@ def test_paper_run_times_a_whole_swarm_run_and_splits_it_at_its_first_and_stop_t
     assert (tmp_path / "run" / "summary.json").exists()
     # The figures, collected from the plot workers while the recorder finished run.mcap, and
     # reported.
-    from swarm.plots import FIGURES
+    from swarm.results.plots import FIGURES
 
     assert sorted(path.name for path in (tmp_path / "run").glob("*.png")) == sorted(FIGURES)
     log = "".join(Path(run["log"]).read_text().split())  # rich wraps long lines in a log

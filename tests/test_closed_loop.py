@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 
 from agents.agent import AuvAgent, sense_obstacles
-from agents.model import VehicleModel
-from agents.plant import Plant
-from swarm.coordinator import command_for
+from agents.vehicle.model import VehicleModel
 from swarm.mission import Mission, mission_from_dict
-from swarm.world import obstacles_at, ocean_current_for
+from swarm.sim.commander import command_for
+from swarm.sim.plant import Plant
+from swarm.sim.world import obstacles_at, ocean_current_for
 
 OBSTACLE = (8.0, 0.0, 2.0)
 OBSTACLE_RADIUS = 1.0

@@ -1,5 +1,5 @@
-"""The CLF, CBF and stage cost of the OCP (agents.ocp.build_stage_functions) on states whose
-values can be worked out by hand, and the shapes of the transcribed NLP (agents.ocp.transcribe):
+"""The CLF, CBF and stage cost of the OCP (agents.control.ocp.build_stage_functions) on states whose
+values can be worked out by hand, and the shapes of the transcribed NLP (agents.control.ocp.transcribe):
 its constraint and bound vectors agree in size, and the CBF slack bound s_h ≥ 0 is there by
 default and gone with ``cbf_slack_nonnegative=False``.
 """
@@ -12,8 +12,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from agents.model import N_INPUT, N_STATE, VehicleModel
-from agents.ocp import (
+from agents.control.ocp import (
     OcpDimensions,
     OcpLayout,
     StageFunctions,
@@ -21,6 +20,7 @@ from agents.ocp import (
     parameter_size,
     transcribe,
 )
+from agents.vehicle.model import N_INPUT, N_STATE, VehicleModel
 from swarm.mission import ControllerSpec, Weights
 
 DT = 0.1

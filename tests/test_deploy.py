@@ -198,7 +198,7 @@ def test_compose_runs_what_the_launcher_runs(compose: dict, cli: Any) -> None:
     ``process_commands``): nothing compose-only, and no process that a local run lacks."""
     import inspect
 
-    from swarm.run import process_commands
+    from swarm.runtime.launcher import process_commands
 
     mission = load_mission(PAPER)
     args = (Path("/missions/paper.yaml"), mission, "compose", ENDPOINT, False)
@@ -289,7 +289,7 @@ def test_dockerfile_installs_the_package_only_with_swarm_as_entrypoint() -> None
     import tomllib
 
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    needed = {"pyproject.toml", project["project"]["readme"], *project["tool"]["setuptools"]["packages"]}
+    needed = {"pyproject.toml", project["project"]["readme"], *(p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"])}
     copied: set[str] = set()
     for op, arg in instructions:
         if op == "COPY":
@@ -324,8 +324,8 @@ COLLECTOR = '''
 import argparse, json, queue, signal, threading
 
 from swarm import wire
-from swarm.bus import client_config, open_session
-from swarm.keys import Keys
+from swarm.runtime.bus import client_config, open_session
+from swarm.wire.keys import Keys
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--connect", required=True)

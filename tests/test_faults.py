@@ -19,15 +19,15 @@ import pytest
 import yaml
 
 from agents.agent import AuvAgent
-from agents.controller import INJECTED_FAILURE, usable_input
+from agents.control.controller import INJECTED_FAILURE, usable_input
 from link_emulator.channel import AcousticChannel
 from swarm import wire
-from swarm.bus import client_config, free_loopback_port, open_session, router_config
-from swarm.coordinator import Commander, command_for
-from swarm.keys import Keys
 from swarm.mission import ControllerSpec, MissionError, load_mission, mission_from_dict, reference_at
 from swarm.results import compute_summary, load_run
-from swarm.run import run_swarm
+from swarm.runtime.bus import client_config, free_loopback_port, open_session, router_config
+from swarm.runtime.launcher import run_swarm
+from swarm.sim.commander import Commander, command_for
+from swarm.wire.keys import Keys
 from tests.test_runtime import chain_mission
 
 PAPER = Path("mission_files/paper.yaml")
@@ -199,8 +199,8 @@ def test_head_lost_leaves_its_follower_holding() -> None:
 # ---- solver failures and unusable output -----------------------------------------------------
 @pytest.mark.parametrize("solver", ["baseline", "rti"])
 def test_injected_solver_failure_takes_the_fallback(solver: str) -> None:
-    from agents.controller import make_controller
-    from agents.model import VehicleModel
+    from agents.control.controller import make_controller
+    from agents.vehicle.model import VehicleModel
     from tests.test_rti import INSTANCES
 
     controller = make_controller(VehicleModel(), ControllerSpec(solver=solver), 0.1, 3)
@@ -342,8 +342,13 @@ def test_intruders_change_nothing_when_the_router_enforces_the_rules(tmp_path: P
     the run's states equal those of the same run without intruders."""
     import zenoh
 
-    from swarm.bus import BusConfig
-    from swarm.security import create_credentials, principals, secured_client_config, secured_router_config
+    from swarm.runtime.bus import BusConfig
+    from swarm.runtime.security import (
+        create_credentials,
+        principals,
+        secured_client_config,
+        secured_router_config,
+    )
 
     mission, _ = short_chain(tmp_path)
     agents = mission.chain_order()

@@ -1,5 +1,5 @@
-"""Hand-checked cases of the BlueROV2 6-DOF model (agents.model) and of the plant pieces around it
-(agents.plant: thruster allocation and saturation, the Gauss-Markov ocean current).
+"""Hand-checked cases of the BlueROV2 6-DOF model (agents.vehicle.model) and of the plant pieces around it
+(swarm.sim.plant: thruster allocation and saturation, the Gauss-Markov ocean current).
 
 Each case is one whose answer follows from the equations by hand:
 - at rest, level, no input, the only acceleration is heave from net buoyancy, and with W = B
@@ -21,14 +21,14 @@ import math
 import numpy as np
 import pytest
 
-from agents.model import BlueROV2Parameters, VehicleModel, body_to_ned, wrap_angle
-from agents.plant import (
+from agents.vehicle.model import BlueROV2Parameters, VehicleModel, body_to_ned, wrap_angle
+from agents.vehicle.thrusters import (
     THRUST_FORWARD_MAX_N,
     THRUST_REVERSE_MAX_N,
     THRUSTER_CONFIGURATION,
-    OceanCurrent,
     ThrusterAllocation,
 )
+from swarm.sim.plant import OceanCurrent
 
 NEUTRAL = BlueROV2Parameters(buoyancy_n=112.8)
 """W = B: neutrally buoyant."""

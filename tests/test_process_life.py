@@ -1,11 +1,11 @@
 """How a run's processes yield the CPU and how they end, each checked in a fresh interpreter.
 
-- ``swarm.priority.yield_cpu``: the nice value, a session of its own where asked, and (where the
+- ``swarm.runtime.priority.yield_cpu``: the nice value, a session of its own where asked, and (where the
   kernel has autogroups) the session's autogroup priority, which is what lowers the process
   against the vehicles' sessions.
 - ``swarm.cli.main``: the run's process commands end with ``os._exit`` once done, with their exit
   code and their last words on stderr intact; other commands end as usual.
-- ``swarm.spawner``: a process forked from the fork server is a session of its own, titled by its
+- ``swarm.runtime.spawner``: a process forked from the fork server is a session of its own, titled by its
   command line, with its output in its log, the environment of its start and its exit code (a
   signal's as ``subprocess`` gives it).
 """
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.plot_workers import PARENT_CHECK_S, PLOT_WORKERS
+from swarm.runtime.plot_workers import PARENT_CHECK_S, PLOT_WORKERS
 
 ROOT = Path(__file__).resolve().parent.parent
 AUTOGROUPS = Path("/proc/sys/kernel/sched_autogroup_enabled")
@@ -37,7 +37,7 @@ def _python(*args: str) -> subprocess.CompletedProcess:
 
 PROBE = """
 import json, os
-from swarm.priority import yield_cpu
+from swarm.runtime.priority import yield_cpu
 before = os.getsid(0)
 lowered = yield_cpu({niceness}, own_session={own_session})
 autogroup = open("/proc/self/autogroup").read() if os.path.exists("/proc/self/autogroup") else ""
@@ -104,7 +104,7 @@ def test_a_process_command_ends_with_its_exit_code_and_its_error_message(
 def test_process_commands_are_the_ones_a_run_starts() -> None:
     from swarm.cli import PROCESS_COMMANDS
     from swarm.mission import load_mission
-    from swarm.run import process_commands
+    from swarm.runtime.launcher import process_commands
 
     mission = load_mission(ROOT / "mission_files" / "paper.yaml")
     commands = process_commands(
@@ -151,9 +151,9 @@ def test_plot_workers_stop_themselves_when_their_launcher_is_killed(from_fork_se
     launcher killed outright must not leave them behind, whether they are its own children
     (fresh interpreters) or the fork server's (``swarm run``), nor the fork server."""
     script = (
-        "import time\nfrom swarm.plot_workers import PlotWorkers\n"
+        "import time\nfrom swarm.runtime.plot_workers import PlotWorkers\n"
         + (
-            "import multiprocessing.forkserver\nfrom swarm.spawner import start_fork_server\n"
+            "import multiprocessing.forkserver\nfrom swarm.runtime.spawner import start_fork_server\n"
             "start_fork_server()\nmultiprocessing.forkserver.ensure_running()\n"
             "server = [multiprocessing.forkserver._forkserver._forkserver_pid]\n"
             if from_fork_server
@@ -186,8 +186,8 @@ def test_plot_workers_stop_themselves_when_their_launcher_is_killed(from_fork_se
 def test_a_forked_process_is_a_session_of_its_own_titled_by_its_command(tmp_path: Path) -> None:
     """The link emulator, forked, against a router of the test's own: it waits there for vehicles
     that never come, until the test kills it by pid."""
-    from swarm.bus import free_loopback_port, open_session, router_config
-    from swarm.spawner import COMMAND_PREFIX, spawn
+    from swarm.runtime.bus import free_loopback_port, open_session, router_config
+    from swarm.runtime.spawner import COMMAND_PREFIX, spawn
 
     port = free_loopback_port()
     router = open_session(router_config(port))
@@ -224,7 +224,7 @@ def test_a_spawned_command_writes_its_log_and_takes_the_environment_of_its_start
     """Rich sizes the help to ``COLUMNS``, read in the child when it runs: set after the fork
     server has started, it must still reach the forked process. A missing mission file: exit 2,
     the error in the log."""
-    from swarm.spawner import COMMAND_PREFIX, spawn, start_fork_server
+    from swarm.runtime.spawner import COMMAND_PREFIX, spawn, start_fork_server
 
     start_fork_server()
     widths = {}
@@ -243,7 +243,7 @@ def test_a_spawned_command_writes_its_log_and_takes_the_environment_of_its_start
 
 
 def test_only_swarm_command_lines_are_forked(tmp_path: Path) -> None:
-    from swarm.spawner import spawn
+    from swarm.runtime.spawner import spawn
 
     with pytest.raises(ValueError, match="not a swarm command line"):
         spawn([sys.executable, "-c", "print(1)"], tmp_path / "x.log", "fork-server")
@@ -254,7 +254,7 @@ def test_only_swarm_command_lines_are_forked(tmp_path: Path) -> None:
 def test_the_console_entry_starts_light_and_reads_the_spawn_method() -> None:
     """``swarm.entry`` starts the fork server before the CLI's imports: it must not make them."""
     code = (
-        "import sys\nimport swarm.entry, swarm.spawner\n"
+        "import sys\nimport swarm.entry, swarm.runtime.spawner\n"
         "heavy = ('typer', 'rich', 'pydantic', 'numpy', 'casadi', 'zenoh')\n"
         "print(sorted(m for m in heavy if m in sys.modules))"
     )
@@ -273,7 +273,7 @@ def test_only_the_fork_servers_first_start_sets_the_environment(
 ) -> None:
     """Once the server runs, starting it again or spawning must not touch ``os.environ``: the
     launcher's Zenoh and progress threads are running by then."""
-    from swarm import spawner
+    from swarm.runtime import spawner
 
     spawner.start_fork_server()
 

@@ -15,21 +15,21 @@ import pytest
 from mcap.reader import make_reader
 
 from swarm import wire
-from swarm.keys import Keys
 from swarm.mission import load_mission
-from swarm.recorder import (
+from swarm.results import AGENT_COLUMNS, SUMMARY_FILE, TIMESERIES_DIR
+from swarm.results.recording import McapRecording
+from swarm.results.replay import read_recording
+from swarm.results.scene import (
     FRAME_TRANSFORM_SCHEMA,
     SCENE_TOPIC,
     SCENE_UPDATE_SCHEMA,
-    McapRecording,
     SceneBuilder,
     dumps,
     quaternion_from_euler,
 )
-from swarm.replay import read_recording
-from swarm.results import AGENT_COLUMNS, SUMMARY_FILE, TIMESERIES_DIR
-from swarm.run import RECORDER, process_commands
-from swarm.world import obstacles_at
+from swarm.runtime.launcher import process_commands
+from swarm.sim.world import obstacles_at
+from swarm.wire.keys import RECORDER_ID, Keys
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "mission_files" / "paper.yaml"
@@ -144,8 +144,8 @@ def _matrix(q: dict[str, float]) -> np.ndarray:
 
 
 def test_quaternions_are_the_models_rotation_and_world_is_ned_turned_z_up() -> None:
-    from agents.model import body_to_ned
-    from swarm.recorder import NED_TO_ENU
+    from agents.vehicle.model import body_to_ned
+    from swarm.results.scene import NED_TO_ENU
 
     for angles in [(0.0, 0.0, math.pi / 2), (0.3, -0.2, 2.0), (-1.0, 0.9, -3.0)]:
         q = quaternion_from_euler(*angles)
@@ -187,11 +187,11 @@ def test_the_launcher_starts_the_recorder_first_and_the_coordinator_waits_for_it
     mission = load_mission(PAPER)
     args = (PAPER, mission, "r1", "tcp/127.0.0.1:7447", False)
     recorded = process_commands(*args, record_to=Path("/tmp/out"))
-    assert list(recorded)[0] == RECORDER
-    assert recorded[RECORDER][recorded[RECORDER].index("swarm.cli") + 1] == "record"
+    assert list(recorded)[0] == RECORDER_ID
+    assert recorded[RECORDER_ID][recorded[RECORDER_ID].index("swarm.cli") + 1] == "record"
     assert "--with-recorder" in recorded["coordinator"]
     plain = process_commands(*args)
-    assert RECORDER not in plain and "--with-recorder" not in plain["coordinator"]
+    assert RECORDER_ID not in plain and "--with-recorder" not in plain["coordinator"]
 
 
 @pytest.fixture(scope="module")
@@ -243,7 +243,7 @@ def check_recording(recorded_run: Path) -> None:
         for _, _, message in reader.iter_messages(topics=[SCENE_TOPIC]):
             check_schema(json.loads(message.data), SCENE_UPDATE_SCHEMA)
     live = json.loads((recorded_run / SUMMARY_FILE).read_text())
-    assert RECORDER in live["processes"]
+    assert RECORDER_ID in live["processes"]
 
 
 def test_replay_gives_back_the_time_series_and_summary_and_report_reads_it(
@@ -287,8 +287,8 @@ def test_a_standalone_recorder_ends_on_the_stop_tick_or_sigterm_with_a_finished_
     import signal
     import time
 
-    from swarm.bus import client_config, free_loopback_port, open_session, router_config
-    from swarm.recorder import RECORDER_ID
+    from swarm.runtime.bus import client_config, free_loopback_port, open_session, router_config
+    from swarm.wire.keys import RECORDER_ID
 
     mission = load_mission(PAPER)
     keys = Keys(f"standalone-{ending.split()[0].lower()}")

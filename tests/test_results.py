@@ -1,4 +1,4 @@
-"""Tests of swarm.results (time-series files, summary.json) and swarm.plots, on a tiny synthetic
+"""Tests of swarm.results (time-series files, summary.json) and swarm.results.plots, on a tiny synthetic
 run whose every metric can be worked out by hand.
 
 The synthetic run (dt = 0.5 s, t = 0 … 40 s, 81 steps; r_rb = 0.5 m, d_c = 20 m):
@@ -28,8 +28,6 @@ import pytest
 import yaml
 
 from swarm.mission import load_mission, mission_from_dict
-from swarm.plot_workers import PlotWorkers
-from swarm.plots import FIGURES, SLOWEST_FIRST, make_plots
 from swarm.results import (
     AGENT_COLUMNS,
     STRING_COLUMNS,
@@ -41,6 +39,8 @@ from swarm.results import (
     tracking_series,
     write_summary,
 )
+from swarm.results.plots import FIGURES, SLOWEST_FIRST, make_plots
+from swarm.runtime.plot_workers import PlotWorkers
 
 DT = 0.5
 N_STEPS = 81  # t = 0, 0.5, …, 40

@@ -1,4 +1,4 @@
-"""The fast solver path (``agents.rti``) against the paper-faithful baseline.
+"""The fast solver path (``agents.control.rti``) against the paper-faithful baseline.
 
 On fixed OCP instances, both paths must find the same optimum: the stage-wise NLP's converged
 solve, and the real-time iteration's QP steps repeated to convergence (which only reach the
@@ -20,13 +20,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from agents import blasfeo, codegen, rti
-from agents import solution_cache as solution_cache_module
-from agents.codegen import compiled, library_key
-from agents.controller import NmpcController
-from agents.model import N_STATE, VehicleModel
-from agents.ocp import OcpParameters, build_stage_functions
-from agents.rti import (
+from agents.compiled import blasfeo, codegen
+from agents.compiled.codegen import compiled, library_key
+from agents.control import rti
+from agents.control import solution_cache as solution_cache_module
+from agents.control.controller import NmpcController
+from agents.control.ocp import OcpParameters, build_stage_functions
+from agents.control.rti import (
     BlockConvexifier,
     RtiController,
     StageWiseLayout,
@@ -35,6 +35,7 @@ from agents.rti import (
     stage_hessian_pattern,
     stage_parameters,
 )
+from agents.vehicle.model import N_STATE, VehicleModel
 from swarm.mission import ControllerSpec, SolverOptions
 from tests.test_closed_loop import OBSTACLE, OBSTACLE_RADIUS, fly, head_on_mission
 
@@ -319,8 +320,8 @@ def test_qp_workspaces_are_kept_to_their_bound(model: VehicleModel, monkeypatch:
 
 QP_SOLUTION_SCRIPT = """
 import json, sys
-from agents import blasfeo
-from agents.model import VehicleModel
+from agents.compiled import blasfeo
+from agents.vehicle.model import VehicleModel
 from tests.test_rti import solve_one_qp
 _, (result, ok, _, _) = solve_one_qp(VehicleModel(), "obstacle ahead")
 json.dump({"blasfeo": blasfeo.load().name, "optimized": blasfeo.load().library is not None,
@@ -335,7 +336,7 @@ json.dump({"blasfeo": blasfeo.load().name, "optimized": blasfeo.load().library i
 def test_stage_calls_from_c_hand_hpipm_the_same_qp_as_from_python(
     model: VehicleModel, name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """HPIPM's setters and getters called from the compiled helper (``agents.hpipm``,
+    """HPIPM's setters and getters called from the compiled helper (``agents.control.hpipm``,
     ``STAGE_CALLS_SOURCE``) and one ctypes call each: the same solution to the bit."""
     controller, batched = solve_one_qp(model, name)
     solver = controller._reduced.solver
@@ -353,7 +354,7 @@ def test_stage_calls_from_c_hand_hpipm_the_same_qp_as_from_python(
 def test_stage_calls_without_a_compiler_go_one_by_one(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
-    from agents import hpipm
+    from agents.control import hpipm
 
     monkeypatch.setenv(codegen.CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(codegen, "compiler", lambda: None)
@@ -375,7 +376,7 @@ def test_stage_calls_without_a_compiler_go_one_by_one(
 
 def test_optimized_blasfeo_solves_the_same_qp_as_casadis_generic_build() -> None:
     """The same QP solved in two processes, one on CasADi's generic BLASFEO and one on the
-    optimized build loaded under CasADi's HPIPM (``agents.blasfeo``): the same step and
+    optimized build loaded under CasADi's HPIPM (``agents.compiled.blasfeo``): the same step and
     multipliers, to round-off."""
     solutions = {}
     for choice in (blasfeo.GENERIC, ""):
@@ -509,7 +510,7 @@ def test_block_convexifier_equals_the_whole_block_floor(model: VehicleModel) -> 
 
 
 def test_not_definite_finds_the_same_blocks_batched_and_one_by_one(monkeypatch) -> None:
-    import agents.rti as rti
+    import agents.control.rti as rti
 
     rng = np.random.default_rng(5)
     blocks = rng.normal(size=(12, 8, 8))

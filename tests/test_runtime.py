@@ -21,15 +21,16 @@ import pytest
 import yaml
 
 from agents.agent import AuvAgent
-from link_emulator.process import EMULATOR_ID, run_link_emulator
+from link_emulator.process import run_link_emulator
 from swarm import wire
-from swarm.bus import client_config, free_loopback_port, open_session, router_config
-from swarm.coordinator import command_for, run_coordinator
-from swarm.keys import Keys
 from swarm.mission import Mission, load_mission, mission_from_dict
 from swarm.results import load_run
-from swarm.run import run_swarm
-from swarm.simulate import simulate
+from swarm.runtime.bus import client_config, free_loopback_port, open_session, router_config
+from swarm.runtime.coordinator import run_coordinator
+from swarm.runtime.launcher import run_swarm
+from swarm.sim.commander import command_for
+from swarm.sim.simulate import simulate
+from swarm.wire.keys import EMULATOR_ID, Keys
 
 PAPER = Path("mission_files/paper.yaml")
 

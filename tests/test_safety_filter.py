@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.model import BlueROV2Parameters, VehicleModel
-from agents.plant import OceanCurrent, Plant
-from agents.safety_filter import SafetyFilter
+from agents.control.safety_filter import SafetyFilter
+from agents.vehicle.model import BlueROV2Parameters, VehicleModel
+from swarm.sim.plant import OceanCurrent, Plant
 
 DT = 0.1
 # Neutrally buoyant, centre of gravity at the origin: a pure surge push stays a straight line, so

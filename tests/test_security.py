@@ -1,4 +1,4 @@
-"""Authentication, access control and TLS (``swarm.security``) over real Zenoh sessions on loopback.
+"""Authentication, access control and TLS (``swarm.runtime.security``) over real Zenoh sessions on loopback.
 
 An in-process router opened with ``router_config_entries`` enforces the rules; every other party
 is a client session logging in with ``client_config_entries``. Negative checks never rely on a
@@ -21,13 +21,9 @@ import pydantic
 import pytest
 import zenoh
 
-from swarm.bus import BusConfig, free_loopback_port, open_session
-from swarm.keys import Keys
-from swarm.security import (
-    LAUNCHER,
-    SecurityError,
-    SecuritySpec,
-    TlsSpec,
+from swarm.mission.security import SecurityError, SecuritySpec, TlsSpec
+from swarm.runtime.bus import BusConfig, free_loopback_port, open_session
+from swarm.runtime.security import (
     access_control,
     client_config_entries,
     create_credentials,
@@ -37,6 +33,7 @@ from swarm.security import (
     router_config_entries,
     tls_endpoint,
 )
+from swarm.wire.keys import LAUNCHER_ID, Keys
 
 AGENTS = ["auv1", "auv2", "auv3"]
 HEAD = "auv1"
@@ -404,8 +401,8 @@ def test_access_control_shape() -> None:
 def test_the_launcher_may_hand_the_summary_to_the_recorder() -> None:
     keys = Keys("r")
     table = grants(keys, AGENTS, HEAD)
-    assert keys.recorder_summary in table[LAUNCHER].publish
-    assert all(keys.recorder_summary not in table[p].publish for p in table if p != LAUNCHER)
+    assert keys.recorder_summary in table[LAUNCHER_ID].publish
+    assert all(keys.recorder_summary not in table[p].publish for p in table if p != LAUNCHER_ID)
 
 
 # ---- TLS ---------------------------------------------------------------------------------------

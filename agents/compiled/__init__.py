@@ -1,0 +1,3 @@
+"""Compiled functions and their caches: CasADi code generation (``codegen``), in-place calls
+(``inplace``), the optimized BLASFEO (``blasfeo``).
+"""

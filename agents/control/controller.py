@@ -1,0 +1,260 @@
+"""The NMPC of one vehicle: paper Algorithm 1 around the OCP of ``agents.control.ocp``.
+
+Owns the solver instance (built once, reused every step), the warm start by shifting the
+previous solution, the caps on each solve, the fallback to the shifted previous plan when a
+solve fails, and the solve statistics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import casadi as ca
+import numpy as np
+
+from agents.control.ocp import OcpParameters, TranscribedOcp, input_bound, transcribe
+from agents.vehicle.model import N_INPUT, N_STATE, VehicleModel
+from swarm.mission import ControllerSpec
+
+SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+INJECTED_FAILURE = "injected_failure"
+"""Status of a step whose solve a ``solver-fail`` fault skipped."""
+
+
+def usable_input(tau: np.ndarray, spec: ControllerSpec) -> bool:
+    """A solver's first input may be applied: finite and within the input bounds (to rounding).
+    Anything else is a failed step, whatever status the solver gave."""
+    bound = input_bound(spec)
+    return bool(np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= bound * (1 + 1e-6) + 1e-9))
+
+
+@dataclass
+class ControlStep:
+    """What one controller step decided."""
+
+    tau: np.ndarray
+    """Commanded generalized force τ*(k) [N, N·m; body], shape (6,)."""
+    planned_states: np.ndarray
+    """ξ*(k..k+N) of the plan used, shape (N+1, 12)."""
+    planned_inputs: np.ndarray
+    """τ*(k..k+N−1) [N, N·m; body], shape (N, 6)."""
+    clf_slack: float
+    """s_v(0) of the plan used."""
+    cbf_slack_min: float
+    """min over active slots of s_h(slot, 0); 1.0 with no active slot."""
+    status: str
+    """Solver return status, or ``fallback:<status>`` when the shifted previous plan was used."""
+    solve_ms: float
+    """Wall time of the whole step (parameter packing, solve, extraction) [ms]."""
+    iterations: int
+    fallback: bool
+
+
+class PlanLayout(Protocol):
+    """Where a solver path keeps the plan in its decision vector."""
+
+    def states(self, w: np.ndarray) -> np.ndarray: ...
+    def inputs(self, w: np.ndarray) -> np.ndarray: ...
+    def clf_slacks(self, w: np.ndarray) -> np.ndarray: ...
+    def cbf_slacks(self, w: np.ndarray) -> np.ndarray: ...
+
+
+def control_step(
+    layout: PlanLayout, w: np.ndarray, parameters: OcpParameters, status: str, iterations: int, fallback: bool
+) -> ControlStep:
+    """The step's record from the plan ``w`` it uses (the new solution, or the fallback)."""
+    states = layout.states(w)
+    inputs = layout.inputs(w)
+    active = parameters.sphere_active > 0.5
+    s_h = layout.cbf_slacks(w)
+    return ControlStep(
+        tau=inputs[0].copy(),
+        planned_states=states.copy(),
+        planned_inputs=inputs.copy(),
+        clf_slack=float(layout.clf_slacks(w)[0]),
+        cbf_slack_min=float(s_h[active, 0].min()) if active.any() else 1.0,
+        status=status,
+        solve_ms=0.0,
+        iterations=iterations,
+        fallback=fallback,
+    )
+
+
+class NmpcController:
+    """``make_step(parameters)`` solves OCP_1/OCP_i and returns the first input (Algorithm 1)."""
+
+    def __init__(
+        self,
+        model: VehicleModel,
+        spec: ControllerSpec,
+        dt: float,
+        n_slots: int,
+        cbf_slack_nonnegative: bool = True,
+        wall_time_caps: bool = False,
+    ) -> None:
+        """``wall_time_caps``: cap each solve's wall time (real time, on a vehicle). Off, only the
+        iteration cap applies, so a solve's result never depends on how loaded the machine is:
+        lockstep runs and ``swarm simulate`` stay deterministic."""
+        self.spec = spec
+        self.wall_time_caps = wall_time_caps
+        self.ocp: TranscribedOcp = transcribe(model, spec, dt, n_slots, cbf_slack_nonnegative)
+        self.layout = self.ocp.layout
+        self._solvers = {
+            cap: self._build_solver(cap)
+            for cap in (spec.solver_options.max_solve_time_s, spec.solver_options.initial_solve_time_s)
+        }
+        self._w: np.ndarray | None = None
+        self.solves = 0
+        self.first_solve_cached = False  # the baseline always solves
+        self.failures = 0
+        self.solve_times_ms: list[float] = []
+
+    def _build_solver(self, time_cap_s: float) -> ca.Function:
+        ocp = self.ocp
+        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.objective, "g": ocp.constraints}
+        options = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": self.spec.solver_options.max_iterations,
+            "ipopt.max_wall_time": float(time_cap_s) if self.wall_time_caps else 1e6,
+            "ipopt.tol": 1e-6,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.acceptable_iter": 5,
+        }
+        return ca.nlpsol("ocp", "ipopt", nlp, options)
+
+    def prepare(self, parameters: OcpParameters) -> None:
+        """A converged solve before the mission clock starts: the first step's warm start."""
+        w0 = self._cold_start(parameters)
+        w, _, _, ok = self._solve(w0, parameters, self.spec.solver_options.initial_solve_time_s)
+        self._w = w if ok else w0
+
+    def _solve(
+        self, w0: np.ndarray, parameters: OcpParameters, cap_s: float
+    ) -> tuple[np.ndarray, str, int, bool]:
+        """IPOPT from ``w0`` under the wall-time cap ``cap_s`` (real time only): the solution, its
+        status and iterations, and whether its first input may be applied."""
+        solver = self._solvers[cap_s]
+        try:
+            result = solver(
+                x0=w0,
+                p=parameters.flatten(),
+                lbx=self.ocp.lbw,
+                ubx=self.ocp.ubw,
+                lbg=self.ocp.lbg,
+                ubg=self.ocp.ubg,
+            )
+        except RuntimeError as error:  # CasADi refuses what it finds ill-posed by raising
+            return w0, f"error:{str(error).splitlines()[-1][:120]}", 0, False
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        w = np.asarray(result["x"]).ravel()
+        ok = (
+            status in SUCCESS_STATUSES
+            and bool(np.all(np.isfinite(w)))
+            and usable_input(self.layout.inputs(w)[0], self.spec)
+        )
+        return w, status, int(stats.get("iter_count", -1)), ok
+
+    # ---- Algorithm 1 -----------------------------------------------------------------------
+    def make_step(
+        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
+    ) -> ControlStep:
+        """``injected_failure``: the solve is skipped and counted as failed (a ``solver-fail``
+        fault), so the step takes the fallback."""
+        started = time.perf_counter()
+        if self._w is None:
+            self._w = self._cold_start(parameters)
+            initial = True
+        cap = (
+            self.spec.solver_options.initial_solve_time_s
+            if initial
+            else self.spec.solver_options.max_solve_time_s
+        )
+        # The measured state is pinned by an equality constraint; put it into the guess too.
+        w0 = self._w.copy()
+        w0[:N_STATE] = parameters.state
+        if injected_failure:
+            w, status, iterations, ok = w0, INJECTED_FAILURE, 0, False
+        else:
+            w, status, iterations, ok = self._solve(w0, parameters, cap)
+        self.solves += 1
+        if ok:
+            self._w = w
+            used = w
+        else:
+            # The previous plan, shifted once per step since it was made, is the fallback.
+            self.failures += 1
+            used = self._w
+            status = f"fallback:{status}"
+        step = control_step(self.layout, used, parameters, status, iterations, fallback=not ok)
+        self._shift()
+        step.solve_ms = (time.perf_counter() - started) * 1e3
+        self.solve_times_ms.append(step.solve_ms)
+        return step
+
+    def _shift(self) -> None:
+        """Shift the plan one step: Algorithm 1's Shift(ξ*, τ*), the next warm start."""
+        layout = self.layout
+        w = self._w
+        shifted = w.copy()
+        for sl, width in ((layout.x, N_STATE), (layout.u, N_INPUT)):
+            block = w[sl].reshape(-1, width)
+            shifted[sl] = np.vstack([block[1:], block[-1:]]).ravel()
+        n = layout.dims.horizon
+        for sl, rows in ((layout.s_v, 1), (layout.s_h, layout.dims.n_slots), (layout.s_c, 1)):
+            block = w[sl].reshape(rows, n)
+            shifted[sl] = np.hstack([block[:, 1:], block[:, -1:]]).ravel()
+        self._w = shifted
+
+    def _cold_start(self, parameters: OcpParameters) -> np.ndarray:
+        """First iterate: the vehicle at rest at its measured state, zero input, slacks at rest."""
+        layout = self.layout
+        w = np.zeros(layout.n_w)
+        w[layout.x] = np.tile(parameters.state, layout.dims.horizon + 1)
+        w[layout.s_v] = 0.0
+        w[layout.s_h] = 1.0
+        return w
+
+
+class Controller(Protocol):
+    """What the agent needs of a solver path (``baseline`` here, ``rti`` in ``agents.control.rti``)."""
+
+    solves: int
+    failures: int
+    solve_times_ms: list[float]
+    first_solve_cached: bool
+    """Whether ``prepare`` took its converged solve from the solver cache."""
+
+    def prepare(self, parameters: OcpParameters) -> None: ...
+
+    def make_step(
+        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
+    ) -> ControlStep: ...
+
+
+def make_controller(
+    model: VehicleModel,
+    spec: ControllerSpec,
+    dt: float,
+    n_slots: int,
+    cbf_slack_nonnegative: bool = True,
+    wall_time_caps: bool = False,
+) -> Controller:
+    """The controller that ``spec.solver`` names."""
+    if spec.solver == "rti":
+        if not cbf_slack_nonnegative:
+            raise ValueError("the rti path always bounds s_h ≥ 0; use the baseline to drop the bound")
+        from agents.control.rti import RtiController
+
+        return RtiController(model, spec, dt, n_slots, wall_time_caps=wall_time_caps)
+    if spec.solver == "acados":
+        if not cbf_slack_nonnegative:
+            raise ValueError("the acados path always bounds s_h ≥ 0; use the baseline to drop the bound")
+        from agents.control.acados_rti import AcadosRtiController
+
+        return AcadosRtiController(model, spec, dt, n_slots)
+    return NmpcController(model, spec, dt, n_slots, cbf_slack_nonnegative, wall_time_caps=wall_time_caps)

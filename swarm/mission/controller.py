@@ -1,0 +1,179 @@
+"""The controller's settings in a mission: cost weights, solver path and its options, CLF/CBF gains.
+
+Settings live apart from the solvers (``agents.control``) so that a mission is validated, listing
+the allowed values, before any solver is built.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from swarm.mission.fields import (
+    NonNegativeFloat,
+    PositiveFloat,
+    Vec6,
+    Vec12,
+)
+from swarm.strict import Strict
+
+
+class Weights(Strict):
+    """Cost and CLF weights (paper eq. 9 and 10). Defaults: the measured set in
+    shared/notes/solver-measurements.md (W_x = diag(10,10,10,5,5,5,1,...), W_u = 0.01·I)."""
+
+    state: Vec12 = [10.0, 10.0, 10.0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    """Diagonal of W_ξ (tracking error) [1/m², 1/rad², s²/m², s²/rad²]."""
+    input: Vec6 = [0.01] * 6
+    """Diagonal of W_u [1/N², 1/(N·m)²]."""
+    clf: Vec12 = [1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]
+    """Diagonal of W_v, the CLF V = e^T W_v e."""
+    clf_slack: PositiveFloat = 1.0e3
+    """W1 in Λ(s_v) = W1·s_v²."""
+    cbf_slack: PositiveFloat = 1.0e2
+    """W2 in Γ(s_h) = W2·(s_h − 1)²."""
+    range_slack: PositiveFloat = 1.0e4
+    """Exact-penalty weight on the communication-range slack [1/m²]; see ``ControllerSpec``."""
+    state_bound_slack: PositiveFloat = 1.0e4
+    """``rti``: exact-penalty weight on the slack of the roll, pitch and angular-rate bounds
+    [1/rad, s/rad] (``agents.control.rti``); the baseline keeps those bounds hard."""
+
+
+class SolverOptions(Strict):
+    max_solve_time_s: PositiveFloat = 1.0
+    """Wall-time cap of one solve in real-time runs; past it the step falls back to the shifted
+    previous plan. Lockstep runs and ``swarm simulate`` cap iterations only, so that their results
+    do not depend on the machine's load."""
+    max_iterations: Annotated[int, Field(ge=1)] = 150
+    """IPOPT iteration cap (every mode)."""
+    initial_solve_time_s: PositiveFloat = 30.0
+    """Cap of the solve at t = 0, before the mission clock starts (cold start)."""
+    reuse_first_solve: bool = True
+    """``rti`` and ``acados``: keep the converged solve at t = 0 in the solver cache, keyed by
+    everything it is computed from (``agents.control.solution_cache``), and take it from there when a run
+    asks for the very same solve again: the same iterate, without the 0.6–0.9 s the paper
+    mission's head spends on it. ``false``: always solve."""
+    sqp_iterations: Annotated[int, Field(ge=1, le=20)] = 1
+    """``rti``: QPs per controller step (1 = a real-time iteration)."""
+    sqp_iterations_on_change: Annotated[int, Field(ge=1, le=20)] = 3
+    """``rti``: QPs in a step where the problem changed under the plan: the target moved by more
+    than ``target_jump_m`` against the last step's (a formation switch), or a CBF sphere came
+    on. The shifted plan is then a poor linearization point, and one QP from it a poor step.
+    Measured in the bench scenario: tracking RMS 1.2053 → 1.1900 m (1 → 3 QPs at such steps;
+    4: 1.1879, 5: 1.1890), p99 step 5.0 → 9.3 ms, the median unchanged."""
+    target_jump_m: PositiveFloat = 0.5
+    """``rti``: how far [m] the target's position may move against the last step's shifted
+    target before the step counts as a change (``sqp_iterations_on_change``)."""
+    qp_max_iterations: Annotated[int, Field(ge=1)] = 200
+    """``rti``: HPIPM's interior-point iteration cap per QP."""
+    qp_mode: Literal["speed_abs", "speed", "balance", "robust"] = "balance"
+    """``rti``: HPIPM's preset (its own trade of speed against robustness). ``balance`` factorizes
+    by Cholesky and falls back to the slower LQ factorization only where Cholesky fails;
+    ``robust`` always takes LQ. Measured side by side in the bench scenario (optimized BLASFEO):
+    step median 2.9 ms (11 interior-point iterations) against 3.6 ms (9), RMS 1.2053 against
+    1.2044 m, the same single fallback."""
+    qp_refinement_steps: Annotated[int, Field(ge=0, le=10)] | None = 0
+    """``rti``: HPIPM's iterative refinement steps after each corrector step (``itref_corr_max``);
+    ``null``: the preset's own (``balance``: 2, ``robust``: 4). Measured side by side in the
+    bench scenario: QP median 1.24 → 1.08 ms and step median 2.59 → 2.37 ms with none, and a
+    closed loop the same to the last digit (RMS 1.18975 m, clearance 0.0191 m, one fallback): at
+    the QP tolerances above, the refinement never changed a step."""
+    qp_initial_barrier: PositiveFloat | None = 300.0
+    """``rti``: HPIPM's initial barrier parameter (``mu0``); ``null``: the preset's own
+    (``balance``: 10, ``robust``: 100). Measured in the bench scenario: 8.85 interior-point
+    iterations a QP against 11.33 with the preset's (30: 10.3; 100: 8.95; 1000: 10.1), RMS
+    1.1905 against 1.1898 m, the same clearance (0.0191 m) and single fallback; side by side,
+    100 against the preset's, twice each: QP median 1.28 / 1.34 against 1.53 / 1.65 ms, step
+    median 2.84 / 2.94 against 3.15 / 3.23 ms. On the paper mission (three vehicles) 300 gave
+    1 and 5 fallbacks to auv2 and auv3, against 1 and 4 with the preset's and 2 and 7 with 100."""
+    qp_drop_empty_slots: bool = True
+    """``rti`` (``qp_interface: direct``): leave an empty CBF slot's row and slack, and an unused
+    range row, out of the QP HPIPM is given. They are decoupled from the rest (a zero row without
+    bounds; a slack in nothing but its own cost), so the step is the same, from a narrower QP."""
+    qp_warm_start: bool = False
+    """``rti``: start HPIPM from the previous step's multipliers."""
+    hessian_floor: PositiveFloat = 1.0e-4
+    """``rti``: smallest eigenvalue each stage's Hessian block is given (its convexification)."""
+    qp_interface: Literal["casadi", "direct"] = "direct"
+    """``rti``: how HPIPM is called. ``direct``: HPIPM's own OCP QP interface
+    (``agents.control.hpipm``), with only the real boxes and the unused rows masked out. ``casadi``:
+    through CasADi's ``conic`` (every variable box-bounded at ±1e4 where it is free)."""
+    qp_stationarity_tolerance: PositiveFloat = 1.0e-2
+    """``rti``: HPIPM's exit tolerance on the QP's stationarity residual (``tol_stat``).
+    One real-time iteration's QP rests on a linearization that is itself one step old; solving
+    it tighter than this buys nothing (measured in ``swarm bench``: 18 → 9 interior-point
+    iterations a step against HPIPM's robust default of 1e-6, tracking RMS 0.6 % lower)."""
+    qp_feasibility_tolerance: PositiveFloat = 1.0e-3
+    """``rti``: HPIPM's exit tolerance on the equality, inequality and complementarity
+    residuals (``tol_eq``, ``tol_ineq``, ``tol_comp``) [the QP's own units: m, rad, N]."""
+
+    @model_validator(mode="after")
+    def _warm_start_needs_casadi(self) -> SolverOptions:
+        if self.qp_warm_start and self.qp_interface != "casadi":
+            raise ValueError("qp_warm_start is available with qp_interface: casadi only")
+        return self
+
+
+class ControllerSpec(Strict):
+    """NMPC-CLF-CBF settings. The paper gives no dt, N, weights, α, γ or r_rb: these defaults
+    are the ones measured in shared/notes/solver-measurements.md and the issue's suggestion."""
+
+    solver: Literal["baseline", "rti", "acados"] = "rti"
+    """``rti`` (the default): real-time iterations on a structured QP (HPIPM) with compiled stage
+    functions (``agents.control.rti``), some 80 times faster than ``baseline`` a step for a closed loop
+    within 5 % of its tracking error (``swarm bench``). ``baseline``: the paper-faithful IPOPT
+    (exact Hessian) through CasADi, the reference the fast path is judged against.
+    ``acados``: the same stage-wise OCP by acados' SQP-RTI (``agents.control.acados_rti``), where the
+    optional acados is installed; ``swarm bench``'s peer column."""
+    horizon: Annotated[int, Field(ge=2, le=200)] = 20
+    """N, prediction steps (N·dt = 2 s, about the distance a vehicle needs to stop from 1 m/s)."""
+    clf_decay: Annotated[float, Field(gt=0, lt=1)] = 0.1
+    """α in V(k+1) ≤ (1 − α)·V(k) + s_v."""
+    cbf_decay: Annotated[float, Field(gt=0, le=1)] = 0.1
+    """γ in B(k+1) ≥ s_h·(1 − γ)·B(k)."""
+    safety_radius_m: PositiveFloat = 0.5
+    """r_rb, radius of the AUV's safety sphere (a BlueROV2 is 0.46 × 0.58 × 0.38 m)."""
+    weights: Weights = Weights()
+    input_cost: Literal["equilibrium", "absolute"] = "equilibrium"
+    """``absolute``: the paper's τᵀW_uτ. ``equilibrium``: (τ − τ_eq)ᵀW_u(τ − τ_eq), τ_eq the thrust that
+    holds the target's velocity against drag, current and net buoyancy (no steady tracking lag)."""
+    force_limit_n: PositiveFloat = 50.0
+    """|τ_x|, |τ_y|, |τ_z| ≤ this [N] (inside what the eight T200s can give)."""
+    torque_limit_nm: PositiveFloat = 10.0
+    """|τ_φ|, |τ_θ|, |τ_ψ| ≤ this [N·m]."""
+    linear_speed_limit_m_s: PositiveFloat = 2.0
+    """|u|, |v|, |w| ≤ this [m/s]."""
+    angular_speed_limit_rad_s: PositiveFloat = 1.5
+    """|p|, |q|, |r| ≤ this [rad/s]."""
+    attitude_limit_rad: Annotated[float, Field(gt=0, lt=1.5)] = 1.0
+    """|φ|, |θ| ≤ this [rad]: keeps the Euler-angle singularity at θ = ±π/2 away."""
+    reference_attitude_limit_rad: Annotated[float, Field(gt=0, lt=1.5)] = 0.6
+    """Roll and pitch references (and formation targets) are clipped to ± this [rad]."""
+    leader_prediction: Literal["hold", "extrapolate", "plan"] = "extrapolate"
+    """How a follower uses ξ_L over its horizon: ``hold`` freezes it (the paper), ``extrapolate``
+    predicts it at constant velocity (a held target lags a moving leader), ``plan`` follows the
+    leader's own predicted path, which every agent then transmits (``plan_points`` points)."""
+    plan_points: Annotated[int, Field(ge=2, le=64)] = 6
+    """With ``plan``: points of the predicted path sent, evenly spread over the horizon."""
+    broadcast_period_s: PositiveFloat | None = None
+    """Seconds between an agent's acoustic broadcasts; None: every control step. A modem of a few
+    kbit/s cannot carry 10 broadcasts a second (see link_emulator/settings.py)."""
+    avoid_vehicles: bool = True
+    """Keep clear of every vehicle heard from, with the same CBF as for obstacles."""
+    max_heard_vehicles: Annotated[int, Field(ge=0, le=32)] = 3
+    """CBF slots for heard vehicles (nearest first)."""
+    max_obstacles: Annotated[int, Field(ge=0, le=32)] = 3
+    """CBF slots for sensed obstacles (nearest first)."""
+    solver_options: SolverOptions = SolverOptions()
+    safety_filter: bool = True
+    """Guard every applied input with a one-step CBF filter (a small QP)."""
+    range_margin_m: NonNegativeFloat = 0.5
+    """The OCP keeps followers within d_c − this of their predicted leader: the leader's motion
+    that a prediction misses within a step must not break the link."""
+    leader_timeout_s: PositiveFloat = 10.0
+    """A follower predicts its leader from the last message for this long, then holds position."""
+    vehicle_prediction_limit_s: PositiveFloat = 5.0
+    """A heard vehicle is predicted at constant velocity for at most this long past its last message."""
+
+

@@ -1,0 +1,235 @@
+"""Ground-truth geometry and metrics of a run: positions aligned across agents, obstacle clearances,
+leader distances, reconfigurations and tracking errors, all [m; NED world] unless said otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from swarm.results.timeseries import POSITION_COLUMNS, Run
+
+# ---- ground-truth geometry ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TeamGeometry:
+    """True positions of every agent and obstacle on the steps that all files recorded."""
+
+    steps: np.ndarray
+    """Step numbers, ascending (n,)."""
+    t: np.ndarray
+    """Mission time [s] (n,)."""
+    positions: dict[str, np.ndarray]
+    """Agent id → true position [m; NED world] (n, 3)."""
+    obstacle_centres: np.ndarray
+    """(n, J, 3) [m; NED world]."""
+    obstacle_radii: np.ndarray
+    """(n, J) [m]."""
+
+
+def _rows_at(steps: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    order = np.argsort(steps, kind="stable")
+    return order[np.searchsorted(steps[order], wanted)]
+
+
+def _aligned(columns: dict[str, np.ndarray], name: str, steps: np.ndarray, missing: Any) -> np.ndarray:
+    """Column ``name`` of one agent at ``steps``, ``missing`` where the agent has no row."""
+    values = columns[name]
+    out = np.full(len(steps), missing, dtype=values.dtype if values.dtype.kind in "fc" else object)
+    present = np.isin(steps, columns["step"])
+    out[present] = values[_rows_at(columns["step"], steps[present])]
+    return out
+
+
+def team_geometry(run: Run) -> TeamGeometry:
+    """Align every agent and the obstacles on the steps any agent recorded. An agent without a row
+    at a step (lost: killed, or its process crashed) has NaN positions there, which team metrics
+    leave out; obstacles missing from obstacles.csv are placed from the mission (the same function
+    that wrote the file)."""
+    steps = np.unique(np.concatenate([columns["step"] for columns in run.agents.values()]))
+    dt = run.mission.timing.control_dt_s
+    t = steps * dt
+    positions: dict[str, np.ndarray] = {}
+    for agent_id, columns in run.agents.items():
+        positions[agent_id] = np.column_stack([_aligned(columns, c, steps, np.nan) for c in POSITION_COLUMNS])
+        recorded_t = _aligned(columns, "t", steps, np.nan)
+        t = np.where(np.isnan(recorded_t), t, recorded_t)
+    n_obstacles = run.n_obstacles or len(run.mission.obstacles)
+    centres = np.zeros((len(steps), n_obstacles, 3))
+    radii = np.zeros((len(steps), n_obstacles))
+    recorded = run.obstacles.get("step", np.zeros(0)) if run.n_obstacles else np.zeros(0)
+    in_file = np.isin(steps, recorded)
+    if in_file.any():
+        rows = _rows_at(recorded, steps[in_file])
+        for j in range(n_obstacles):
+            centres[in_file, j] = np.column_stack([run.obstacles[f"o{j}_{axis}"][rows] for axis in "xyz"])
+            radii[in_file, j] = run.obstacles[f"o{j}_r"][rows]
+    for k in np.nonzero(~in_file)[0]:
+        for j, (centre, radius) in enumerate(run.mission.obstacle_spheres(float(t[k]))):
+            centres[k, j], radii[k, j] = centre, radius
+    return TeamGeometry(steps, t, positions, centres, radii)
+
+
+def obstacle_clearances(geometry: TeamGeometry, r_rb: float) -> dict[str, np.ndarray]:
+    """Agent id → (n, J) surface clearance ‖p_i − o_j‖ − r_rb − r_ob [m]; negative is a collision."""
+    return {
+        agent_id: np.linalg.norm(p[:, None, :] - geometry.obstacle_centres, axis=2)
+        - r_rb
+        - geometry.obstacle_radii
+        for agent_id, p in geometry.positions.items()
+    }
+
+
+def leader_distances(run: Run, geometry: TeamGeometry) -> dict[str, np.ndarray]:
+    """Follower id → centre distance to the leader it followed at each step [m] (n,), chain
+    order: the mission's leader, or after a reconfiguration the one its ``leader`` column names;
+    NaN while it followed no one (detached) or either vehicle has no row."""
+    out: dict[str, np.ndarray] = {}
+    for agent_id in run.mission.chain_order():
+        mission_leader = run.mission.vehicle(agent_id).leader
+        if mission_leader is None:
+            continue
+        columns = run.agents[agent_id]
+        if "leader" in columns:
+            followed = _aligned(columns, "leader", geometry.steps, mission_leader)
+        else:
+            followed = np.full(len(geometry.steps), mission_leader, dtype=object)
+        distance = np.full(len(geometry.steps), np.nan)
+        for leader in set(followed) - {"-"}:
+            if leader in geometry.positions:
+                at = followed == leader
+                delta = geometry.positions[agent_id][at] - geometry.positions[leader][at]
+                distance[at] = np.linalg.norm(delta, axis=1)
+        out[agent_id] = distance
+    return out
+
+
+def reconfigurations(run: Run) -> list[dict[str, Any]]:
+    """Every change of the leader an agent followed, from its ``leader`` column: time, agent,
+    from, to ("-": followed no one, holding)."""
+    events = []
+    for agent_id, columns in run.agents.items():
+        if "leader" not in columns or not len(columns["leader"]):
+            continue
+        leaders = columns["leader"]
+        for k in np.nonzero(leaders[1:] != leaders[:-1])[0] + 1:
+            events.append(
+                {
+                    "t": float(columns["t"][k]),
+                    "agent": agent_id,
+                    "from": str(leaders[k - 1]),
+                    "to": str(leaders[k]),
+                }
+            )
+    return sorted(events, key=lambda e: (e["t"], e["agent"]))
+
+
+@dataclass(frozen=True)
+class TrackingSeries:
+    """Truth tracking error of one agent and the windows it is judged on."""
+
+    t: np.ndarray
+    error: np.ndarray
+    """‖p − reference position‖ [m] (n,)."""
+    reference: np.ndarray
+    """The position the agent should be at [m; NED world] (n, 3)."""
+    settled: np.ndarray
+    """t ≥ settle_s (n,) bool."""
+    steady: np.ndarray
+    """Settled and outside transients, obstacle neighbourhoods and out-of-range requests (n,) bool."""
+
+
+def _switch_mask(t: np.ndarray, index: np.ndarray, transient_s: float) -> np.ndarray:
+    """True within transient_s of each step whose segment index differs from the previous step's."""
+    inside = np.zeros(len(t), dtype=bool)
+    for k in np.nonzero(index[1:] != index[:-1])[0] + 1:
+        # The tolerance keeps a step at exactly t_switch + transient_s out of the transient
+        # despite rounding in t.
+        inside |= (t >= t[k]) & (t < t[k] + transient_s - 1e-9)
+    return inside
+
+
+def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str, TrackingSeries]:
+    """Agent id → truth tracking error. The head is judged against η_r,pos(t); a follower
+    against p_L(t) + A_i,pos(t), with p_L its leader's TRUE position at the same step."""
+    geometry = team_geometry(run) if geometry is None else geometry
+    mission = run.mission
+    metrics = mission.metrics
+    t = geometry.t
+    poses, _, reference_index = mission.reference_along(t)
+    reference = poses[:, :3]
+    reference_switch = _switch_mask(t, reference_index, metrics.transient_s)
+    settled = t >= metrics.settle_s
+    reach = geometry.obstacle_radii + mission.controller.safety_radius_m + metrics.obstacle_margin_m
+
+    out: dict[str, TrackingSeries] = {}
+    for agent_id in mission.chain_order():
+        leader = mission.vehicle(agent_id).leader
+        if leader is None:
+            target = reference
+            excluded = reference_switch.copy()
+        else:
+            vectors, _, formation_index = mission.formation_along(agent_id, t)
+            offset = vectors[:, :3]
+            target = geometry.positions[leader] + offset
+            # The head's path switching moves every follower's target too.
+            excluded = reference_switch | _switch_mask(t, formation_index, metrics.transient_s)
+            excluded |= np.linalg.norm(offset, axis=1) > mission.communication_range_m
+        if reach.shape[1]:
+            near = np.linalg.norm(target[:, None, :] - geometry.obstacle_centres, axis=2) <= reach
+            excluded |= near.any(axis=1)
+        error = np.linalg.norm(geometry.positions[agent_id] - target, axis=1)
+        out[agent_id] = TrackingSeries(t, error, target, settled, settled & ~excluded)
+    return out
+
+
+# ---- summary ---------------------------------------------------------------------------------
+
+
+def _json_safe(value: Any) -> Any:
+    """Plain Python types for json; NaN and infinities become None."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return [_json_safe(v) for v in value.tolist()]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        number = float(value)
+        return number if math.isfinite(number) else None
+    return value
+
+
+def _finite(values: np.ndarray) -> np.ndarray:
+    """The values that exist (NaN marks a vehicle without data at a step)."""
+    values = np.asarray(values, dtype=float)
+    return values[np.isfinite(values)]
+
+
+def _min(values: np.ndarray) -> float | None:
+    values = _finite(values)
+    return float(np.min(values)) if values.size else None
+
+
+def _max(values: np.ndarray) -> float | None:
+    values = _finite(values)
+    return float(np.max(values)) if values.size else None
+
+
+def _rms(values: np.ndarray) -> float | None:
+    values = _finite(values)
+    return float(np.sqrt(np.mean(np.square(values)))) if values.size else None
+
+
+def _fraction(mask: np.ndarray) -> float | None:
+    return float(np.mean(mask)) if mask.size else None
+
+

@@ -1,0 +1,3 @@
+"""The Zenoh runtime: bus, node, security, the coordinator, recorder and launcher processes, the
+spawner, faults and plot workers.
+"""

@@ -1,0 +1,322 @@
+"""The launcher (``swarm run``): start every process of a run, watch it, stop it, keep its results.
+
+It hosts the run's Zenoh router (a router-mode session on 127.0.0.1, unless ``--router`` names an
+existing network to join), starts the coordinator, the link emulator and one process per AUV,
+each an OS process of its own (forked from a fork server that has done the imports and never
+opens a session, or fresh interpreters: ``swarm.runtime.spawner``), writes the agents' telemetry to the time
+series as it arrives, and when the coordinator is done collects every process's counters, stops
+whatever is still running (SIGTERM, then SIGKILL, by pid) and writes the summary.
+
+Unless told not to, it starts the recorder (``swarm.runtime.recorder``) first, and the coordinator waits
+for it before the clock starts. The recorder is stopped last: once the other processes have
+ended and ``finalize`` has written summary.json, the launcher hands that file to the recorder
+over Zenoh (``swarm/<run>/recorder/summary``), which attaches it and finishes run.mcap. (An MCAP
+file cannot be appended to once finished, and the summary needs every process's counters, so
+the recorder is the one process that outlives the summary.)
+"""
+
+from __future__ import annotations
+
+import queue
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from swarm import wire
+from swarm.mission import Mission
+from swarm.results import SUMMARY_FILE, Run, TimeSeriesWriter
+from swarm.runtime.bus import BusConfig, free_loopback_port, open_session
+from swarm.runtime.faults import ProcessFaults
+from swarm.runtime.node import DELIVERY
+from swarm.runtime.security import secured_client_config, secured_router_config
+from swarm.runtime.spawner import COMMAND_PREFIX, DEFAULT_SPAWN, Child, SpawnMethod, spawn, start_fork_server
+from swarm.sim.simulate import write_run_mission
+from swarm.sim.world import obstacles_at
+from swarm.wire.keys import LAUNCHER_ID, RECORDER_ID, Keys
+
+STOP_GRACE_S = 10.0
+EXIT_GRACE_S = 10.0
+"""After a complete run, how long the processes get to close their sessions and exit on their own."""
+DRAIN_TIMEOUT_S = 30.0
+CHILD_CHECK_S = 0.1
+"""How often, during the run, the launcher looks for a process that exited with an error: not at
+every batch of telemetry (a few hundred a second, each a poll of every process)."""
+RECORDER_FINISH_S = 30.0
+"""How long the recorder may take to finish run.mcap once it has the summary."""
+AWAIT_SUMMARY_S = 300.0
+"""How long the recorder waits for the summary after the stop tick (the launcher first drains
+the telemetry and computes the summary)."""
+
+Progress = Callable[[int, int, float], None]
+
+
+@dataclass
+class RunOutcome:
+    out_dir: Path
+    steps_recorded: dict[str, int]
+    processes: dict[str, int]
+    """role → OS pid."""
+    exit_codes: dict[str, int | None]
+    stats: dict[str, dict] = field(default_factory=dict)
+    wall_s: float = 0.0
+    killed: set[str] = field(default_factory=set)
+    """Agents a ``kill`` fault ended (their exit codes are −9 on purpose)."""
+    fault_log: list[dict] = field(default_factory=list)
+
+    @property
+    def live_steps(self) -> int:
+        """Steps every agent not killed on purpose recorded."""
+        return live_steps(self.steps_recorded, self.killed)
+
+
+def live_steps(steps_recorded: dict[str, int], killed: set[str]) -> int:
+    """The fewest steps recorded by an agent that a ``kill`` fault did not end."""
+    return min(count for agent_id, count in steps_recorded.items() if agent_id not in killed)
+
+
+def new_run_id() -> str:
+    return uuid.uuid4().hex[:12]
+
+
+def process_commands(
+    mission_path: Path,
+    mission: Mission,
+    run_id: str,
+    endpoint: str,
+    realtime: bool,
+    record_to: Path | None = None,
+) -> dict[str, list[str]]:
+    """The command line of every process of the run, by role name (same flags as typed by hand),
+    in start order: the recorder first when ``record_to`` names its output directory."""
+    base = list(COMMAND_PREFIX)
+    common = ["--mission", str(mission_path), "--run-id", run_id, "--connect", endpoint]
+    if realtime:
+        common.append("--realtime")
+    commands: dict[str, list[str]] = {}
+    if record_to is not None:
+        wait = ["--await-summary", f"{AWAIT_SUMMARY_S:g}"]
+        commands[RECORDER_ID] = [*base, "record", *common, "--out", str(record_to), *wait]
+    commands["coordinator"] = [*base, "coordinator", *common, *(["--with-recorder"] if record_to else [])]
+    commands["link_emulator"] = [*base, "link-emulator", *common]
+    for agent_id in mission.chain_order():
+        commands[agent_id] = [*base, "agent", "--id", agent_id, *common]
+    return commands
+
+
+def run_swarm(
+    mission: Mission,
+    mission_path: Path,
+    out_dir: Path,
+    realtime: bool = False,
+    router: str | None = None,
+    progress: Progress | None = None,
+    record: bool = True,
+    finalize: Callable[[RunOutcome], None] | None = None,
+    run_id: str | None = None,
+    series_written: Callable[[Run], None] | None = None,
+    while_recording_ends: Callable[[], None] | None = None,
+    spawn_method: SpawnMethod = DEFAULT_SPAWN,
+) -> RunOutcome:
+    """Run the mission's processes to the end. ``series_written`` is called as soon as the time
+    series are complete and closed, before the processes are waited for, with what
+    ``load_run(out_dir)`` would read (``swarm run`` starts the plots there); an exception in it
+    is reported, not raised. ``finalize`` is called once the
+    run's processes (all but the recorder) have ended, with the session still open: it writes
+    summary.json, which is then handed to the recorder for run.mcap. ``while_recording_ends`` is
+    called once the recorder has the summary, before it is waited for (``swarm run`` collects
+    the plots there, as the recorder finishes run.mcap); an exception in it is reported, not
+    raised."""
+    if spawn_method == "fork-server":
+        start_fork_server()  # it imports on the other core while this one sets the run up
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "logs").mkdir(exist_ok=True)
+    # Every process loads the run's own copy: the effective mission, overrides included.
+    write_run_mission(mission, mission_path, out_dir)
+    mission_path = out_dir / "mission.yaml"
+    run_id = run_id or new_run_id()
+    keys = Keys(run_id)
+    security = mission.security
+    order = mission.chain_order()
+    if router is None:
+        port = free_loopback_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        bus: BusConfig = secured_router_config(port, security, keys, order, mission.head)
+    else:
+        endpoint = router
+        bus = secured_client_config(router, security, LAUNCHER_ID)
+    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    session: zenoh.Session = open_session(bus)
+    subscribers = [
+        session.declare_subscriber(
+            keys.telemetry(), lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
+        ),
+        session.declare_subscriber(
+            f"{keys.prefix}/stats/**", lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
+        ),
+    ]
+    children: dict[str, Child] = {}
+    recorded = {agent_id: 0 for agent_id in order}
+    stats: dict[str, dict] = {}
+    dropped = 0
+    started = time.perf_counter()
+    faults = ProcessFaults(mission, children)
+
+    def drain(writer: TimeSeriesWriter, timeout_s: float) -> None:
+        """Take what has arrived (waiting up to ``timeout_s`` for the first message): the loop
+        around it then checks the children once per batch, not once per message."""
+        try:
+            take(writer, *inbox.get(timeout=timeout_s))
+            while True:
+                take(writer, *inbox.get_nowait())
+        except queue.Empty:
+            return
+
+    def take(writer: TimeSeriesWriter, key: str, payload: bytes) -> None:
+        nonlocal dropped
+        try:
+            message = wire.decode(payload)
+        except wire.WireError:
+            dropped += 1
+            return
+        if (
+            isinstance(message, wire.Telemetry)
+            and message.sender in recorded
+            and key == keys.telemetry(message.sender)
+        ):
+            if message.step != recorded[message.sender]:
+                dropped += 1  # out of order or repeated: the time series stays one row per step
+                return
+            writer.add_agent_row(message.sender, message.row)
+            if message.sender == order[0]:
+                world = obstacles_at(mission, message.t)
+                writer.add_obstacle_row(message.step, message.t, [(ob.position, ob.radius) for ob in world])
+            recorded[message.sender] += 1
+            if progress is not None:
+                progress(live_steps(recorded, faults.killed), mission.n_steps, time.perf_counter() - started)
+        elif isinstance(message, wire.Stats):
+            role = key.split("/")[-2]
+            stats[f"{role}/{message.sender}"] = message.stats
+        else:
+            dropped += 1
+
+    commands = process_commands(
+        mission_path, mission, run_id, endpoint, realtime, record_to=out_dir if record else None
+    )
+    outcome: RunOutcome | None = None
+    try:
+        with TimeSeriesWriter(
+            out_dir, order, len(mission.obstacles), keep_rows=series_written is not None
+        ) as writer:
+            for name, argv in commands.items():
+                children[name] = spawn(argv, out_dir / "logs" / f"{name}.log", spawn_method)
+            run_processes = {n: p for n, p in children.items() if n != RECORDER_ID}
+            coordinator = children["coordinator"]
+            crashed: list[str] = []
+
+            def all_in() -> bool:
+                """Every live step recorded and every process's stats in: nothing more will come,
+                so the time series can close without waiting for the coordinator to exit."""
+                expected = len(run_processes) - len(faults.killed)  # the recorder reports in run.mcap
+                return live_steps(recorded, faults.killed) >= mission.n_steps and len(stats) >= expected
+
+            next_check = 0.0
+            while coordinator.poll() is None and not all_in():
+                drain(writer, 0.1)
+                faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
+                if time.monotonic() < next_check:
+                    continue
+                next_check = time.monotonic() + CHILD_CHECK_S
+                crashed = [
+                    n for n, p in children.items() if p.poll() not in (None, 0) and n not in faults.killed
+                ]
+                if crashed:
+                    print(
+                        f"run: process(es) {crashed} exited with an error; see {out_dir}/logs/",
+                        file=sys.stderr,
+                    )
+                    break
+            deadline = time.monotonic() + DRAIN_TIMEOUT_S
+            faults.release()
+            while time.monotonic() < deadline and not all_in():
+                if all(p.poll() is not None for p in run_processes.values()) and inbox.empty():
+                    break
+                drain(writer, 0.1)
+            while not inbox.empty():
+                drain(writer, 0.0)
+        if series_written is not None:
+            try:
+                series_written(writer.run(out_dir, mission))
+            except Exception as exc:  # the run's end must go on: summary, recording, exit codes
+                print(f"run: after the time series: {type(exc).__name__}: {exc}", file=sys.stderr)
+        if dropped:
+            stats["launcher"] = {"dropped": dropped}
+        outcome = RunOutcome(
+            out_dir=out_dir,
+            steps_recorded=recorded,
+            processes={name: proc.pid for name, proc in children.items()},
+            exit_codes=_stop_all(run_processes, exit_grace_s=0.0 if crashed else EXIT_GRACE_S),
+            stats=stats,
+            wall_s=time.perf_counter() - started,
+            killed=set(faults.killed),
+            fault_log=faults.log,
+        )
+        if finalize is not None:
+            finalize(outcome)
+        if RECORDER_ID in children:
+            _hand_over_summary(session, keys, out_dir / SUMMARY_FILE if finalize else None)
+            if while_recording_ends is not None:
+                try:
+                    while_recording_ends()
+                except Exception as exc:  # the recording must still be waited for
+                    print(f"run: while the recording ends: {type(exc).__name__}: {exc}", file=sys.stderr)
+            try:
+                children[RECORDER_ID].wait(timeout=RECORDER_FINISH_S)
+            except subprocess.TimeoutExpired:
+                print(
+                    f"run: the recorder did not finish in {RECORDER_FINISH_S:g} s; stopping it",
+                    file=sys.stderr,
+                )
+    finally:
+        exit_codes = _stop_all(children)  # whatever is still running (everything, after an error)
+        for sub in subscribers:
+            sub.undeclare()
+        session.close()
+    assert outcome is not None  # set on every path that does not raise
+    outcome.exit_codes = exit_codes
+    return outcome
+
+
+def _hand_over_summary(session: zenoh.Session, keys: Keys, summary_path: Path | None) -> None:
+    """Give the recorder summary.json, byte for byte, to attach to run.mcap (empty: none is coming)."""
+    payload = summary_path.read_bytes() if summary_path is not None and summary_path.exists() else b""
+    session.put(keys.recorder_summary, payload, congestion_control=DELIVERY)
+
+
+def _stop_all(children: dict[str, Child], exit_grace_s: float = 0.0) -> dict[str, int | None]:
+    """Give the children ``exit_grace_s`` to end by themselves (a process that has reported its
+    counters is on its way out: a signal then would only turn its clean exit into −15), SIGTERM
+    whatever still runs, then SIGKILL what has not ended after a grace period."""
+    deadline = time.monotonic() + exit_grace_s
+    for proc in children.values():
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    for proc in children.values():
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_S
+    for proc in children.values():
+        try:
+            proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return {name: proc.returncode for name, proc in children.items()}

@@ -1,0 +1,172 @@
+"""What every swarm process has in common: its Zenoh session, its inbox, its liveliness token.
+
+A ``Node`` opens one session (``swarm.runtime.bus``), turns every subscription into decoded, validated
+messages in one thread-safe inbox (an invalid message is dropped and counted, never raised),
+declares the process's liveliness token, and closes everything on the way out, including on
+SIGTERM. Zenoh callbacks only decode and enqueue: they never block and never call Zenoh.
+"""
+
+from __future__ import annotations
+
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import FrameType, TracebackType
+
+import zenoh
+
+from swarm import wire
+from swarm.runtime.bus import BusConfig, open_session
+from swarm.wire.keys import Keys
+
+DELIVERY = zenoh.CongestionControl.BLOCK
+"""How every message is put: never dropped. Zenoh's default, DROP, drops a message that finds a
+transmit queue full for 1 ms, and since Zenoh 1.1 at once where a queue is congested
+(eclipse-zenoh/zenoh#1627): on two busy cores a vehicle or the recorder is often slow to read,
+and a lockstep run would then wait for a delivery that never comes, or a recording miss a
+message. BLOCK waits for room instead and, only after the transport's ``wait_before_close``,
+closes the connection (zenoh#2587), which the peers see as a lost process."""
+
+
+def in_receiving_thread(callback: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback:
+    """``callback`` as a subscription handler run in Zenoh's own receiving thread
+    (``indirect=False``), not in a Python thread of its own that every sample has to wake. The
+    callback must only take the sample and return: it holds up that thread meanwhile."""
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
+class Stopped(Exception):
+    """The process was asked to stop (SIGTERM/SIGINT) or a wait ran out."""
+
+
+@dataclass(frozen=True)
+class LivelinessChange:
+    """A liveliness token appeared (``alive``) or disappeared: its process started or is gone
+    (stopped, killed, or cut off from the network)."""
+
+    key: str
+    alive: bool
+
+
+class Node:
+    def __init__(self, role: str, process_id: str, keys: Keys, bus: BusConfig) -> None:
+        self.role = role
+        self.process_id = process_id
+        self.keys = keys
+        self.inbox: queue.Queue[tuple[str, wire.RuntimeMessage | LivelinessChange]] = queue.Queue()
+        self.dropped: Counter[str] = Counter()
+        """Invalid messages dropped, by reason."""
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.session: zenoh.Session = open_session(bus)
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._token: zenoh.LivelinessToken | None = None
+
+    # ---- lifecycle -----------------------------------------------------------------------------
+    def __enter__(self) -> Node:
+        if threading.current_thread() is threading.main_thread():  # tests run nodes in threads
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, self._on_signal)
+        return self
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        for sub in self._subscribers:
+            sub.undeclare()
+        self._subscribers.clear()
+        self.session.close()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def announce(self) -> None:
+        """Declare this process alive; call after every subscription is in place."""
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.process_id))
+
+    # ---- messages ------------------------------------------------------------------------------
+    def subscribe(self, key_expr: str) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                message = wire.decode(sample.payload.to_bytes())
+            except wire.WireError as exc:
+                with self._lock:
+                    self.dropped[str(exc).split(":")[0]] += 1
+                return
+            self.inbox.put((key, message))
+
+        self._subscribers.append(self.session.declare_subscriber(key_expr, in_receiving_thread(on_sample)))
+
+    def watch_liveliness(self, key_expr: str) -> None:
+        """Liveliness tokens under ``key_expr`` appearing or disappearing arrive in the inbox as
+        ``LivelinessChange`` (the ones already up first)."""
+
+        def on_change(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            self.inbox.put((key, LivelinessChange(key, sample.kind == zenoh.SampleKind.PUT)))
+
+        self._subscribers.append(
+            self.session.liveliness().declare_subscriber(key_expr, on_change, history=True)
+        )
+
+    def put(self, key: str, message: wire.RuntimeMessage) -> None:
+        self.session.put(key, wire.encode(message), congestion_control=DELIVERY)
+
+    def next_message(self, timeout_s: float) -> tuple[str, wire.RuntimeMessage | LivelinessChange] | None:
+        """The next valid message, or None after ``timeout_s``; raises Stopped when asked to stop."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self._stop.is_set():
+                raise Stopped(f"{self.role} {self.process_id}: stop requested")
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                try:
+                    return self.inbox.get_nowait()
+                except queue.Empty:
+                    return None
+            try:
+                return self.inbox.get(timeout=min(remaining, 0.2))
+            except queue.Empty:
+                continue
+
+    def count_dropped(self, reason: str) -> None:
+        with self._lock:
+            self.dropped[reason] += 1
+
+    def wait_for_tokens(
+        self, expected: set[str], timeout_s: float, on_wait: Callable[[set[str]], None] | None = None
+    ) -> None:
+        """Block until a liveliness token exists for every key in ``expected``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            alive = {
+                str(reply.ok.key_expr)
+                for reply in self.session.liveliness().get(self.keys.alive())
+                if reply.ok
+            }
+            missing = expected - alive
+            if not missing:
+                return
+            if on_wait is not None:
+                on_wait(missing)
+            if self._stop.is_set():
+                raise Stopped("stop requested while waiting for processes")
+            if time.monotonic() > deadline:
+                raise Stopped(f"processes never came up: {sorted(missing)}")
+            time.sleep(0.05)

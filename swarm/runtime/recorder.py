@@ -1,0 +1,157 @@
+"""The recorder (``swarm record``, started by ``swarm run``): the whole run as it travelled, in one MCAP.
+
+It subscribes to the run's whole key space (``swarm/<run>/**``) and streams ``DIR/run.mcap``:
+
+- every message exactly as it travelled, on one channel per key: the topic is the key without
+  its ``swarm/<run>/`` prefix (``telemetry/auv1``, ``acoustic/rx/auv2``, ``clock/tick``, …; the
+  full key is in the channel's metadata), message encoding ``msgpack`` (``swarm.wire``), no
+  schema. ``log_time`` is the wall-clock receive time [ns since the Unix epoch];
+  ``publish_time`` is the message's mission time t [ns] (0 for a message that fails to decode,
+  which is still recorded and counted);
+- what Foxglove draws, in Foxglove's JSON schemas (schema encoding ``jsonschema``, message
+  encoding ``json``): ``/scene`` (``foxglove.SceneUpdate``), one message per control step, sent
+  when every agent's telemetry of that step has arrived; ``/tf`` (``foxglove.FrameTransform``):
+  ``ned`` → ``<id>`` per vehicle and ``world`` → ``ned`` (NED turned into Foxglove's z-up ENU),
+  every step; plain JSON channels for plots: ``/plot/formation_error``, ``/plot/solve_time``,
+  ``/plot/link_delay``. Their ``log_time`` is the receive time of the telemetry that completed
+  the step, their ``publish_time`` the step's mission time; header timestamps are the log time,
+  so that they agree with Foxglove's playback clock (mission time is a field of every plot
+  message and in each entity's metadata);
+- the mission: its YAML text as metadata ``mission`` (key ``yaml``) and as the attachment
+  ``mission.yaml``, written first; run facts as metadata ``run``; at the end the launcher's
+  ``summary.json`` as an attachment (handed over on ``swarm/<run>/recorder/summary``, see
+  ``swarm.runtime.launcher``) and the recorder's own counters as metadata ``recorder``.
+
+The file is written as the run goes: chunks of ``CHUNK_BYTES`` (zstd), the file flushed to the
+OS twice a second. SIGTERM or the coordinator's stop tick end it properly (``finish()``: summary
+section, indexes, footer). A recorder killed outright leaves a file without a summary section:
+every chunk completed before the kill is readable by a streaming reader (``swarm replay`` does
+so and says the recording is truncated), only the chunk being filled (and the last ``BATCH_S``
+of samples, still queued) is lost.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import time
+from pathlib import Path
+
+from swarm.mission import Mission
+from swarm.results.recording import McapRecording
+from swarm.results.scene import (
+    FLUSH_EVERY_S,
+    RECORDING_FILE,
+    STATS_GRACE_S,
+    SUMMARY_DRAIN_S,
+)
+from swarm.runtime.bus import BusConfig
+from swarm.runtime.node import Node, in_receiving_thread
+from swarm.runtime.priority import yield_cpu
+from swarm.wire.keys import RECORDER_ID, Keys
+
+# ---- the process -------------------------------------------------------------------------------
+
+
+RECORDER_NICENESS = 10
+BATCH_S = 0.05
+"""The recorder takes what has arrived, then sleeps this long: it wakes 20 times a second instead
+of once per message (some 16 a control step), which on a 2-core machine is CPU the vehicles get
+back (paper mission: about 0.5 s of the recorder's 4-5 s). Samples wait in its queue meanwhile."""
+
+
+def _yield_cpu() -> None:
+    """Once subscribed, run at a lower CPU priority: nobody waits for the recorder after the first
+    tick, so on a busy machine it takes the gaps the lockstep leaves (it needs a few ms a step)
+    rather than time from the solvers. Its queue absorbs the delay. Where it leads its session
+    (``swarm run`` starts it in one of its own), the session's autogroup is lowered too."""
+    yield_cpu(RECORDER_NICENESS)
+
+
+def run_recorder(
+    mission: Mission,
+    mission_path: Path,
+    keys: Keys,
+    bus: BusConfig,
+    out_dir: Path,
+    realtime: bool = False,
+    await_summary_s: float = 0.0,
+) -> int:
+    """Record the run until its stop tick (then wait for the stats, or for the launcher's summary
+    when ``await_summary_s`` > 0), or until SIGTERM; finish the file in every case."""
+    mission_text = Path(mission_path).read_text(encoding="utf-8")
+    samples: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
+    cpu_started = time.process_time()
+    run_info = {"mode": "realtime" if realtime else "lockstep", "started_ns": str(time.time_ns())}
+    with Node("recorder", RECORDER_ID, keys, bus) as node:
+        recording = McapRecording(Path(out_dir) / RECORDING_FILE, mission, mission_text, keys, run_info)
+        handover = keys.recorder_summary
+        summary_done = False
+        subscriber = node.session.declare_subscriber(
+            keys.all,
+            in_receiving_thread(
+                lambda s: samples.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns()))
+            ),
+        )
+        reason = "stopped by signal"
+
+        def take(item: tuple[str, bytes, int]) -> None:
+            nonlocal summary_done
+            key, payload, log_ns = item
+            if key == handover:
+                if payload and not recording.summary_attached:
+                    recording.attach_summary(payload)
+                summary_done = True
+            else:
+                recording.record(key, payload, log_ns)
+
+        try:
+            node.announce()
+            _yield_cpu()
+            stop_at: float | None = None
+            while not node.stopping:
+                try:
+                    take(samples.get(timeout=0.1))
+                    while True:
+                        take(samples.get_nowait())
+                except queue.Empty:
+                    pass
+                recording.flush(FLUSH_EVERY_S)
+                if summary_done:
+                    reason = "summary received"
+                    break
+                if recording.stop_seen and stop_at is None:
+                    stop_at = time.monotonic()
+                if stop_at is not None:
+                    waited = time.monotonic() - stop_at
+                    if await_summary_s > 0 and waited > await_summary_s:
+                        reason = f"no summary {await_summary_s:g} s after the stop tick"
+                        break
+                    if await_summary_s <= 0 and (
+                        recording.expected_stats <= recording.stats_seen or waited > STATS_GRACE_S
+                    ):
+                        reason = "stop tick and stats"
+                        break
+                time.sleep(BATCH_S)
+            deadline = time.monotonic() + (SUMMARY_DRAIN_S if not node.stopping else 0.0)
+            while True:  # what is already in the queue, and late messages for a moment
+                try:
+                    take(samples.get(timeout=max(0.0, deadline - time.monotonic())))
+                except queue.Empty:
+                    break
+        finally:
+            subscriber.undeclare()
+            while True:
+                try:
+                    take(samples.get_nowait())
+                except queue.Empty:
+                    break
+            recording.close({"cpu_s": f"{time.process_time() - cpu_started:.3f}", "ended_by": reason})
+        counts = dict(recording.counts)
+        print(
+            f"recorder: {reason}; {counts.get('messages', 0)} messages, {recording.next_scene_step} steps, "
+            f"{counts.get('invalid', 0)} invalid, summary "
+            f"{'attached' if recording.summary_attached else 'absent'} -> {recording.path}",
+            file=sys.stderr,
+        )
+    return 0
