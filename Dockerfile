@@ -34,7 +34,7 @@ COPY mission_files ./mission_files
 # now for the shipped missions into a cache in the image, so that a container never compiles at
 # start-up (the compiler is removed again: a mission with other settings then evaluates its
 # functions uncompiled, more slowly). They
-# are built with -mavx2 where the building CPU has AVX2 (agents/codegen.py), and that is in the
+# are built with -mavx2 where the building CPU has AVX2 (agents/compiled/codegen.py), and that is in the
 # libraries' names: on a CPU without AVX2 a container finds none and evaluates uncompiled too.
 ENV SWARM_CACHE_DIR=/opt/dnmpc-swarm/cache
 RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev \

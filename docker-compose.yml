@@ -5,7 +5,7 @@
 #   docker compose up --build -d && docker compose wait recorder && docker compose down
 #
 # Results land in ./runs/compose/ (the recorder's --out). Every swarm service runs the same
-# subcommand and flags as `swarm run` starts on one machine (swarm/run.py, process_commands),
+# subcommand and flags as `swarm run` starts on one machine (swarm/runtime/launcher.py, process_commands),
 # in client mode against tcp/router:7447, with one shared --run-id; nothing here is
 # compose-only (tests/test_deploy.py checks this file against the CLI).
 name: dnmpc-swarm

@@ -20,8 +20,9 @@ from swarm.strict import Strict
 
 
 class Weights(Strict):
-    """Cost and CLF weights (paper eq. 9 and 10). Defaults: the measured set in
-    shared/notes/solver-measurements.md (W_x = diag(10,10,10,5,5,5,1,...), W_u = 0.01·I)."""
+    """Cost and CLF weights (paper eq. 9 and 10). The paper gives none; the defaults
+    (W_ξ = diag(10,10,10,5,5,5,1,...), W_u = 0.01·I) track the paper mission within its bounds
+    with inputs well inside the thrusters' limits."""
 
     state: Vec12 = [10.0, 10.0, 10.0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
     """Diagonal of W_ξ (tracking error) [1/m², 1/rad², s²/m², s²/rad²]."""
@@ -102,8 +103,8 @@ class SolverOptions(Strict):
     qp_stationarity_tolerance: PositiveFloat = 1.0e-2
     """``rti``: HPIPM's exit tolerance on the QP's stationarity residual (``tol_stat``).
     One real-time iteration's QP rests on a linearization that is itself one step old; solving
-    it tighter than this buys nothing (measured in ``swarm bench``: 18 → 9 interior-point
-    iterations a step against HPIPM's robust default of 1e-6, tracking RMS 0.6 % lower)."""
+    it tighter than this buys nothing but interior-point iterations (``swarm bench`` compares
+    the tracking error against HPIPM's robust default of 1e-6)."""
     qp_feasibility_tolerance: PositiveFloat = 1.0e-3
     """``rti``: HPIPM's exit tolerance on the equality, inequality and complementarity
     residuals (``tol_eq``, ``tol_ineq``, ``tol_comp``) [the QP's own units: m, rad, N]."""
@@ -116,13 +117,13 @@ class SolverOptions(Strict):
 
 
 class ControllerSpec(Strict):
-    """NMPC-CLF-CBF settings. The paper gives no dt, N, weights, α, γ or r_rb: these defaults
-    are the ones measured in shared/notes/solver-measurements.md and the issue's suggestion."""
+    """NMPC-CLF-CBF settings. The paper gives no dt, N, weights, α, γ or r_rb: the defaults are
+    a set that flies the paper's missions within the paper's bounds (``docs/controller.md``)."""
 
     solver: Literal["baseline", "rti", "acados"] = "rti"
     """``rti`` (the default): real-time iterations on a structured QP (HPIPM) with compiled stage
-    functions (``agents.control.rti``), some 80 times faster than ``baseline`` a step for a closed loop
-    within 5 % of its tracking error (``swarm bench``). ``baseline``: the paper-faithful IPOPT
+    functions (``agents.control.rti``), many times faster than ``baseline`` a step for a closed loop
+    close to its tracking error (``swarm bench``, ``docs/benchmarks.md``). ``baseline``: the paper-faithful IPOPT
     (exact Hessian) through CasADi, the reference the fast path is judged against.
     ``acados``: the same stage-wise OCP by acados' SQP-RTI (``agents.control.acados_rti``), where the
     optional acados is installed; ``swarm bench``'s peer column."""

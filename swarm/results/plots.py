@@ -324,8 +324,8 @@ SLOWEST_FIRST = (
     "leader_distances.png",
     "trajectories_3d.png",
 )
-"""The order the workers take the figures in (paper mission, measured: 0.36, 0.33, 0.25, 0.18,
-0.18 s of CPU), so that two workers end at about the same time."""
+"""The order the workers take the figures in: costliest first, so that two workers end at about
+the same time."""
 
 
 def draw_figure(name: str, run: Run, out_dir: Path, geometry: TeamGeometry | None = None) -> Path:

@@ -2,8 +2,7 @@
 as fresh interpreters.
 
 A process of a run spends 0.3–0.5 s of CPU importing numpy, CasADi, pydantic, Zenoh and this
-project before it does anything (measured per command on this 2-core machine), and a run starts
-six of them at once. ``fork-server`` (the default) imports all of that once, in a server process
+project before it does anything, and a run starts six of them at once. ``fork-server`` (the default) imports all of that once, in a server process
 started before the launcher opens its Zenoh session, and forks each process from it: every one is
 still its own OS process with its own pid, session, log and exit code, and runs the same command
 as ``python -m swarm.cli ...`` would (``swarm.cli.main``), but starts with the imports done. The
@@ -56,8 +55,7 @@ msgpack and mcap come with them)."""
 CHILD_ENVIRONMENT = {"PYTHONUNBUFFERED": "1"}
 SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 """Given to every child unless the user's environment sets them: a run is already one process
-per role, and BLAS threads in each of them only contend for the same cores (measured on the paper
-mission, 2 cores: 1.5 s less CPU in a run of about 25 s)."""
+per role, and BLAS threads in each of them only contend for the same cores."""
 
 
 def child_environment() -> dict[str, str]:

@@ -1,7 +1,7 @@
 """The single-process driver: every agent, its plant and the channel, stepped in one loop.
 
-Information moves exactly as in the networked runtime (see DESIGN: the lockstep step): at step k
-every agent transmits (its state at t_k and the formation vectors it relays), the channel
+Information moves exactly as in the networked runtime (``docs/deployment.md``, lockstep): at
+step k every agent transmits (its state at t_k and the formation vectors it relays), the channel
 delivers, every agent reads its deliveries, decides, and its plant integrates to t_{k+1}.
 Messages go through the wire encoding both ways, so both drivers see the same numbers.
 """
