@@ -1,21 +1,34 @@
 """One AUV's per-step logic, pure and transport-free (shared by ``swarm simulate`` and ``swarm agent``).
 
-Owns what the agent knows (the command it got, the last message from its leader, the last
-message heard from every other vehicle), the formation relay down the chain (paper Fig. 2b),
-the tracking target it derives from that knowledge, the hold failsafe, and the step itself:
+``AuvAgent.act`` is one pass of the loop of Algorithm 1 of the paper (Nguyen, McIlvanna, Close,
+Van, "Real-Time Reconfiguration and Connectivity Maintenance for AUVs Network Under External
+Disturbances using Distributed Nonlinear Model Predictive Control"), block by block:
 
-    ξ_fb ← StateFeedback();  ξ_r / ξ_L, A_i ← Commands();  φ_ob ← Sensors
-    P ← (ξ_fb, ξ_r / ξ_L, A_i, φ_ob);  τ* ← NMPC(P);  τ ← SafetyFilter(τ*)
+    measure    ξ_fb ← StateFeedback(), and the water-current estimate
+    commands   ξ_r / ξ_L, A_i ← Commands()        → the tracking target
+    sensors    φ_ob,i ← Sensors                    → the CBF spheres
+    assemble   P_i ← (ξ_fb, ξ_r / ξ_L, A_i, φ_ob,i)
+    solve      τ*_iN ← NMPC(P_i, Ξ^m);  τ*(k) its first input
+    guard      τ ← SafetyFilter(τ*(k))
+    apply      ApplyInput(τ)
+    shift      Ξ^m ← Shift(ξ*_N, τ*_N), and the plan the next broadcasts carry
 
-(paper Algorithm 1). The driver integrates the plant with τ and moves messages between agents.
-An agent never reads another agent's truth state: only messages.
+Around the step: ``receive`` takes what the link delivered (the coordinator's command for the
+head, the broadcasts of the other vehicles), ``transmit`` builds the acoustic broadcast (own
+state, the formation vectors relayed down the chain, paper Fig. 2b), ``update_team`` re-attaches
+a follower past lost vehicles or holds it, and ``brief`` makes the first, converged solve before
+the mission clock starts. The driver integrates the plant with τ and moves messages between
+agents. An agent never reads another agent's true state: only messages.
+
+Supporting modules: ``agents.knowledge`` (what the agent was told, the relay, the chain search),
+``agents.targets`` (the tracking targets), ``agents.spheres`` (sensing and the CBF spheres).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Collection, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,45 +36,15 @@ from agents.control.controller import Controller, ControlStep, make_controller
 from agents.control.estimator import CurrentEstimator
 from agents.control.ocp import OcpParameters
 from agents.control.safety_filter import SafetyFilter
-from agents.vehicle.model import N_STATE, VehicleModel, body_to_ned, body_to_ned_all, wrap_angle
+from agents.knowledge import Knowledge, composed_entry, in_reach, nearest_live_above
+from agents.spheres import SensedObstacle, Spheres, cbf_slots, cbf_spheres, sense_obstacles
+from agents.targets import hold_pose_of, hold_target, leader_target, reference_target
+from agents.vehicle.model import VehicleModel
 from agents.vehicle.thrusters import ThrusterAllocation
-from swarm.mission import ControllerSpec, Mission, formation_at, reference_along
-from swarm.wire import Broadcast, Command, FormationEntry, Message, pack_plan
+from swarm.mission import Mission
+from swarm.wire import Broadcast, Command, Message, pack_plan
 
-
-@dataclass(frozen=True)
-class SensedObstacle:
-    """An obstacle as the vehicle's sonar reports it at the current time."""
-
-    position: np.ndarray
-    """Centre [m; NED world], (3,)."""
-    velocity: np.ndarray
-    """[m/s; NED world], (3,)."""
-    radius: float
-    """r_ob [m]."""
-
-
-def sense_obstacles(
-    obstacles: Iterable[SensedObstacle], own_position: np.ndarray, sensing_range_m: float
-) -> list[SensedObstacle]:
-    """Obstacles whose surface lies within the sensing range, nearest first."""
-    seen = []
-    for ob in obstacles:
-        gap = float(np.linalg.norm(ob.position - own_position)) - ob.radius
-        if gap <= sensing_range_m:
-            seen.append((gap, ob))
-    return [ob for _, ob in sorted(seen, key=lambda item: item[0])]
-
-
-def _follow_plan(msg: Broadcast, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Positions [m; NED] and velocities [m/s; NED] at ``times`` along a transmitted plan,
-    linear between its points and continued at its last segment's velocity beyond its end."""
-    points = msg.plan_positions()
-    plan_times = msg.t + msg.plan_dt * np.arange(len(points))
-    segment_velocity = np.diff(points, axis=0) / msg.plan_dt
-    index = np.clip(np.searchsorted(plan_times, times, side="right") - 1, 0, len(points) - 2)
-    positions = points[index] + segment_velocity[index] * (times - plan_times[index])[:, None]
-    return positions, segment_velocity[index]
+__all__ = ["AuvAgent", "Decision", "Knowledge", "SensedObstacle", "Spheres", "cbf_slots", "sense_obstacles"]
 
 
 @dataclass
@@ -71,12 +54,13 @@ class Decision:
     tau: np.ndarray
     """Input to apply, after the safety filter [N, N·m; body], (6,)."""
     target: np.ndarray
-    """Tracking target at stage 0, (12,)."""
+    """Tracking target at stage 0: pose [m; NED, rad], velocities [m/s, rad/s; body], (12,)."""
     mode: str
     """``track`` or ``hold``."""
     step: ControlStep
     """The controller's step: its plan, slacks, status and solve time."""
     filter_active: bool
+    """Whether the safety filter changed the controller's input."""
     current_estimate_ned: np.ndarray
     """Estimated water velocity [m/s; NED], (3,)."""
     leader_message_age_s: float
@@ -85,21 +69,10 @@ class Decision:
     """The vehicle followed ("-" for the head, or the nearest live one while holding detached)."""
 
 
-@dataclass
-class Knowledge:
-    command: Command | None = None
-    leader: Broadcast | None = None
-    heard: dict[str, Broadcast] = field(default_factory=dict)
-    hold_pose: np.ndarray | None = None
-    """Pose [m; NED, rad] held while the leader is unknown or lost."""
-
-
-def cbf_slots(spec: ControllerSpec) -> tuple[int, int]:
-    """CBF sphere slots of the OCP: (sensed obstacles, heard vehicles)."""
-    return spec.max_obstacles, spec.max_heard_vehicles if spec.avoid_vehicles else 0
-
-
 class AuvAgent:
+    """One AUV's controller side: what it knows, whom it follows, its NMPC, safety filter and
+    current estimator. The plant and the transport belong to the driver."""
+
     def __init__(
         self,
         mission: Mission,
@@ -129,15 +102,14 @@ class AuvAgent:
         self.dt = mission.timing.control_dt_s
         self.horizon = self.spec.horizon
         model = model or VehicleModel()
-        self.n_obstacle_slots, self.n_vehicle_slots = cbf_slots(self.spec)
-        n_slots = self.n_obstacle_slots + self.n_vehicle_slots
-        self._build = (model, n_slots, cbf_slack_nonnegative, realtime)
+        self._build = (model, sum(cbf_slots(self.spec)), cbf_slack_nonnegative, realtime)
         self._controller: Controller | None = None
         self._safety_filter: SafetyFilter | None = None
         self._estimator: CurrentEstimator | None = None
         self.allocation = ThrusterAllocation()
         self.knowledge = Knowledge()
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
+        """(ξ_fb (12,), τ the thrusters produced [N, N·m; body] (6,)) of the last step."""
         self._last_plan: tuple[float, np.ndarray] | None = None
         """(time [s], planned positions [m; NED] (N+1, 3)) of the last controller step."""
         self.messages_ignored = 0
@@ -188,22 +160,12 @@ class AuvAgent:
         """Take the set of vehicles still alive. A follower whose leader is lost re-attaches to the
         nearest live vehicle up the chain, with the lost ones' formation vectors composed into its
         own, if it hears that vehicle within d_c; otherwise it holds position (``detached``) and
-        tries again at the next step."""
+        tries again at the next step. ``state`` is its own ξ (12,) at mission time ``t`` [s]."""
         if self.is_head or not active or (self.leader_id in active and not self.detached):
             return
-        chain = [self.id]
-        candidate = self.mission_leader
-        while candidate is not None and candidate not in active:
-            chain.insert(0, candidate)
-            candidate = self.mission.vehicle(candidate).leader
+        candidate, chain = nearest_live_above(self.mission, self.id, active)
         heard = self.knowledge.heard.get(candidate) if candidate is not None else None
-        reachable = (
-            heard is not None
-            and t - heard.t <= self.spec.leader_timeout_s
-            and float(np.linalg.norm(np.asarray(heard.state[:3]) - state[:3]))
-            <= self.mission.communication_range_m
-        )
-        if reachable:
+        if in_reach(heard, t, state[:3], self.spec.leader_timeout_s, self.mission.communication_range_m):
             self.leader_id, self.offset_chain, self.detached = candidate, tuple(chain), False
             self.knowledge.leader = heard
             event = {"t": t, "agent": self.id, "event": "reattached", "leader": candidate, "lost": chain[:-1]}
@@ -222,19 +184,6 @@ class AuvAgent:
             }
         self.reconfigurations.append(event)
 
-    def _formation_entry(self, leader_msg: Broadcast) -> FormationEntry | None:
-        """This agent's offset from its leader as the leader relays it, composed along
-        ``offset_chain``; None if the leader does not relay every part."""
-        entries = [leader_msg.formation.get(agent_id) for agent_id in self.offset_chain]
-        if any(entry is None for entry in entries):
-            return None
-        if len(entries) == 1:
-            return entries[0]
-        t_eval = leader_msg.t
-        a = np.sum([entry.value(t_eval) for entry in entries], axis=0)
-        rate = np.sum([entry.rate for entry in entries], axis=0)
-        return FormationEntry(tuple(a.tolist()), tuple(rate.tolist()), t_eval)
-
     # ---- communication ---------------------------------------------------------------------
     def transmits_at(self, step: int) -> bool:
         period = self.spec.broadcast_period_s
@@ -243,8 +192,8 @@ class AuvAgent:
         return step % max(1, round(period / self.dt)) == 0
 
     def transmit(self, step: int, t: float, state: np.ndarray) -> Broadcast:
-        """The acoustic broadcast at step k: own state and the formation vectors for those below
-        (and, with ``leader_prediction: plan``, the predicted path of the last plan).
+        """The acoustic broadcast at step k: own state ξ (12,) and the formation vectors for those
+        below (and, with ``leader_prediction: plan``, the predicted path of the last plan).
 
         Sent before this step's deliveries are read, so a relayed vector is one hop older at
         each level of the chain, as on a real relay."""
@@ -257,56 +206,25 @@ class AuvAgent:
             points = positions[start::stride][: self.spec.plan_points]
             if len(points) >= 2:
                 plan, plan_dt = pack_plan(points, np.asarray(state[:3])), stride * self.dt
-        return Broadcast(
-            self.id, step, t, tuple(float(v) for v in state), self._relayed_formation(t), plan, plan_dt
-        )
-
-    def _relayed_formation(self, t: float) -> dict[str, FormationEntry]:
-        if self.is_head:
-            command = self.knowledge.command
-            if command is None:
-                return {}
-            relayed = {}
-            for agent_id in self.below:
-                a, rate, _ = formation_at(list(command.formation), agent_id, t)
-                relayed[agent_id] = FormationEntry(tuple(a.tolist()), tuple(rate.tolist()), t)
-            return relayed
-        leader_msg = self.knowledge.leader
-        if leader_msg is None:
-            return {}
-        return {k: v for k, v in leader_msg.formation.items() if k in self.below}
+        relayed = self.knowledge.relayed(self.is_head, self.below, t)
+        return Broadcast(self.id, step, t, tuple(float(v) for v in state), relayed, plan, plan_dt)
 
     def receive(self, messages: Iterable[Message]) -> None:
         """Take what the link delivered. Stale or out-of-order messages are ignored; formation
         information is taken from the leader only; every vehicle heard is kept for avoidance."""
         for msg in messages:
-            if msg.sender == self.id:
-                continue
-            if isinstance(msg, Command):
-                if self.is_head and (
-                    self.knowledge.command is None or msg.step >= self.knowledge.command.step
-                ):
-                    self.knowledge.command = msg
-                else:
-                    self.messages_ignored += 1
-                continue
-            last = self.knowledge.heard.get(msg.sender)
-            if last is not None and msg.step <= last.step:
+            if msg.sender != self.id and not self.knowledge.take(msg, self.is_head, self.leader_id):
                 self.messages_ignored += 1
-                continue
-            self.knowledge.heard[msg.sender] = msg
-            if msg.sender == self.leader_id:
-                self.knowledge.leader = msg
 
-    # ---- the step ----------------------------------------------------------------------------
+    # ---- before the mission clock ------------------------------------------------------------
     def brief(self, state: np.ndarray, obstacles: list[SensedObstacle]) -> None:
         """Before the mission clock starts: the controller's first, converged solve, of the problem
-        the first step will pose. The head is told its reference before launch (its mission file);
-        what it learns this way is forgotten again, since in the mission it knows only what it
-        receives. A follower has heard no leader before the clock starts, so it holds its pose.
-        (Until 2026-12-18 a follower was briefed on its leader's starting pose and formation
-        vector: the fast path's real-time iterations then began from a plan that followed a
-        leader not yet heard, and a follower out of range drifted 0.5 m before it held.)"""
+        the first step will pose (``state`` ξ (12,), ``obstacles`` as sensed at t = 0). The head
+        is told its reference before launch (its mission file); what it learns this way is
+        forgotten again, since in the mission it knows only what it receives. A follower has
+        heard no leader before the clock starts, so it holds its pose: briefed on its leader's
+        starting pose instead, its first real-time iterations would begin from a plan that
+        follows a leader it has not heard yet."""
         briefing = Knowledge()
         if self.is_head:
             briefing.command = Command(
@@ -314,22 +232,116 @@ class AuvAgent:
             )
         told, self.knowledge = self.knowledge, briefing
         try:
-            xi_fb = np.asarray(state, dtype=float)
-            parameters, *_ = self._ocp_parameters(0.0, xi_fb, obstacles, self.estimator.estimate_ned.copy())
+            xi_fb, current = np.asarray(state, dtype=float), self.estimator.estimate_ned.copy()
+            target, leader_positions, mode, _ = self._commands(0.0, xi_fb)
+            spheres = self._sensors(0.0, xi_fb, obstacles)
+            parameters = self._assemble(xi_fb, current, target, leader_positions, mode, spheres)
             started = time.perf_counter()
             self.controller.prepare(parameters)
             self.briefing_ms = (time.perf_counter() - started) * 1e3
         finally:
             self.knowledge = told
 
-    def _ocp_parameters(
-        self, t: float, xi_fb: np.ndarray, obstacles: list[SensedObstacle], current: np.ndarray
-    ) -> tuple[OcpParameters, np.ndarray, str, float, AuvAgent._Spheres]:
-        """Algorithm 1's Commands() and the sensed world, as the OCP's parameters; also the
-        target, the mode, the leader message's age and the CBF spheres."""
+    # ---- the step: Algorithm 1, one pass -----------------------------------------------------
+    def act(self, step: int, t: float, state: np.ndarray, obstacles: list[SensedObstacle]) -> Decision:
+        """Algorithm 1, one pass, at control step ``step``, mission time ``t`` [s]. ``state`` is
+        ξ_fb (12,): position [m; NED], Euler angles [rad], velocities [m/s, rad/s; body];
+        ``obstacles`` what the sensors report now, nearest first (``sense_obstacles``).
+
+        measure → commands → sensors → assemble → solve → guard → apply → shift; each block
+        below names its step of the algorithm. The messages the step uses (command, leader and
+        heard vehicles) were taken by ``receive`` before it."""
+        # measure: ξ_fb ← StateFeedback(); the current estimate updated with it.
+        xi_fb, current = self._measure(state)
+
+        # commands: ξ_r (head) or ξ_L, A_i (follower) ← Commands(), as the tracking target.
         target, leader_positions, mode, leader_age = self._commands(t, xi_fb)
-        spheres = self._spheres(t, xi_fb, obstacles)
-        parameters = OcpParameters(
+
+        # sensors: φ_ob,i, obstacles sensed and vehicles heard, as CBF spheres.
+        spheres = self._sensors(t, xi_fb, obstacles)
+
+        # assemble: P_i, the OCP's parameters.
+        parameters = self._assemble(xi_fb, current, target, leader_positions, mode, spheres)
+
+        # solve: τ*_iN ← NMPC(P_i, Ξ^m), τ*(k) its first input (the fallback plan if it failed).
+        injected = any(start - 1e-9 <= t < end - 1e-9 for start, end in self.solver_failure_windows)
+        plan = self.controller.make_step(parameters, initial=step == 0, injected_failure=injected)
+
+        # guard: τ ← SafetyFilter(τ*(k)); never a non-finite input.
+        tau, filter_active = self._guard(xi_fb, plan.tau, current, spheres)
+
+        # apply: ApplyInput(τ), what the thrusters will produce remembered for the next estimate.
+        self._apply(xi_fb, tau)
+
+        # shift: the controller shifted its own warm start; keep the plan for the broadcasts.
+        self._shift(t, plan)
+
+        return Decision(
+            tau=tau,
+            target=target[0].copy(),
+            mode=mode,
+            step=plan,
+            filter_active=filter_active,
+            current_estimate_ned=current.copy(),
+            leader_message_age_s=leader_age,
+            leader=self.followed,
+        )
+
+    def _measure(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ξ_fb (12,) as floats, and the water velocity estimate [m/s; NED] (3,) after the
+        estimator has compared ξ_fb with its prediction from the last step's ξ_fb and input."""
+        xi_fb = np.asarray(state, dtype=float)
+        if self._previous is not None:
+            previous_state, applied_tau = self._previous
+            self.estimator.update(previous_state, applied_tau, xi_fb)
+        return xi_fb, self.estimator.estimate_ned.copy()
+
+    def _commands(self, t: float, xi_fb: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, str, float]:
+        """Commands(): the target along the horizon (N+1, 12); the leader's predicted positions
+        [m; NED] (N+1, 3) for the range constraint, or None (the head, or holding); the mode
+        (``track``, or ``hold`` with no command, no usable leader message or detached); the age
+        of the leader message used [s] (NaN for the head or when none was heard)."""
+        times = t + self.dt * np.arange(self.horizon + 1)
+        if self.is_head:
+            command = self.knowledge.command
+            if command is None:
+                return self._hold_target(xi_fb), None, "hold", float("nan")
+            self.knowledge.hold_pose = None
+            return reference_target(command, times, xi_fb[5], self.spec), None, "track", float("nan")
+
+        leader_msg = self.knowledge.leader
+        age = float("nan") if leader_msg is None else t - leader_msg.t
+        entry = None if leader_msg is None or self.detached else composed_entry(leader_msg, self.offset_chain)
+        if entry is None or age > self.spec.leader_timeout_s:
+            return self._hold_target(xi_fb), None, "hold", age
+        self.knowledge.hold_pose = None
+        target, leader_positions = leader_target(leader_msg, entry, times, xi_fb[5], self.spec)
+        return target, leader_positions, "track", age
+
+    def _hold_target(self, xi_fb: np.ndarray) -> np.ndarray:
+        """The hold failsafe: the level pose the vehicle had when tracking stopped, (N+1, 12)."""
+        if self.knowledge.hold_pose is None:
+            self.knowledge.hold_pose = hold_pose_of(xi_fb)
+        return hold_target(self.knowledge.hold_pose, xi_fb[5], self.horizon)
+
+    def _sensors(self, t: float, xi_fb: np.ndarray, obstacles: list[SensedObstacle]) -> Spheres:
+        """Sensors: the obstacles sensed now, then the vehicles heard, as the OCP's CBF spheres."""
+        heard = list(self.knowledge.heard.values())
+        return cbf_spheres(self.spec, self.dt, t, xi_fb[:3], obstacles, heard)
+
+    def _assemble(
+        self,
+        xi_fb: np.ndarray,
+        current: np.ndarray,
+        target: np.ndarray,
+        leader_positions: np.ndarray | None,
+        mode: str,
+        spheres: Spheres,
+    ) -> OcpParameters:
+        """P_i: ξ_fb (12,), the target (N+1, 12), the current [m/s; NED] (3,), the spheres, and
+        the range constraint to the leader's predicted positions [m; NED] (N+1, 3) within d_c,
+        switched on only while a follower tracks its leader."""
+        return OcpParameters(
             state=xi_fb,
             target=target,
             current_ned=current,
@@ -342,16 +354,14 @@ class AuvAgent:
             sphere_radii=spheres.radii,
             sphere_active=spheres.active,
         )
-        return parameters, target, mode, leader_age, spheres
 
-    def act(self, step: int, t: float, state: np.ndarray, obstacles: list[SensedObstacle]) -> Decision:
-        """Algorithm 1, one pass. ``state`` is ξ_fb; ``obstacles`` what the sensors report now."""
-        xi_fb = np.asarray(state, dtype=float)
-        current = self._estimate_current(xi_fb)
-        parameters, target, mode, leader_age, spheres = self._ocp_parameters(t, xi_fb, obstacles, current)
-        injected = any(start - 1e-9 <= t < end - 1e-9 for start, end in self.solver_failure_windows)
-        plan = self.controller.make_step(parameters, initial=step == 0, injected_failure=injected)
-        tau = plan.tau
+    def _guard(
+        self, xi_fb: np.ndarray, tau: np.ndarray, current: np.ndarray, spheres: Spheres
+    ) -> tuple[np.ndarray, bool]:
+        """The input to apply [N, N·m; body] (6,), and whether the safety filter changed it. The
+        filter (when the mission enables it) gives the input closest to τ*(k), within the force
+        and torque limits, that keeps every sphere's braking-aware barrier from decaying faster
+        than allowed over the next step; whatever happened, a non-finite input becomes zero."""
         filter_active = False
         if self.spec.safety_filter:
             guarded = self.safety_filter.filter(
@@ -366,18 +376,18 @@ class AuvAgent:
             tau, filter_active = guarded.tau, guarded.active
         if not np.all(np.isfinite(tau)):
             tau = np.zeros(6)
+        return tau, filter_active
+
+    def _apply(self, xi_fb: np.ndarray, tau: np.ndarray) -> None:
+        """ApplyInput: the driver applies τ to the plant, whose thrusters saturate it. The
+        estimator's next update needs the force they produce, so it is kept with ξ_fb."""
         self._previous = (xi_fb.copy(), self.allocation.saturate(tau)[0])
+
+    def _shift(self, t: float, plan: ControlStep) -> None:
+        """Shift: the controller shifts its own solution one stage inside ``make_step`` (the
+        next warm start); the agent keeps the planned positions [m; NED] (N+1, 3), which
+        ``transmit`` re-bases and sends with ``leader_prediction: plan``."""
         self._last_plan = (t, plan.planned_states[:, :3].copy())
-        return Decision(
-            tau=tau,
-            target=target[0].copy(),
-            mode=mode,
-            step=plan,
-            filter_active=filter_active,
-            current_estimate_ned=current.copy(),
-            leader_message_age_s=leader_age,
-            leader=self.followed,
-        )
 
     def idle_decision(self, state: np.ndarray, status: str) -> Decision:
         """What a step the vehicle never computed looks like in the record: zero input, no plan."""
@@ -403,130 +413,3 @@ class AuvAgent:
             float("nan"),
             self.followed,
         )
-
-    def _estimate_current(self, xi_fb: np.ndarray) -> np.ndarray:
-        if self._previous is not None:
-            previous_state, applied_tau = self._previous
-            self.estimator.update(previous_state, applied_tau, xi_fb)
-        return self.estimator.estimate_ned.copy()
-
-    # ---- Commands(): what to track ----------------------------------------------------------
-    def _commands(self, t: float, xi_fb: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, str, float]:
-        """Target along the horizon (N+1, 12), the leader's predicted positions (N+1, 3) or None,
-        the mode, and the age of the leader message used [s] (NaN for the head)."""
-        times = t + self.dt * np.arange(self.horizon + 1)
-        if self.is_head:
-            command = self.knowledge.command
-            if command is None:
-                return self._hold_target(xi_fb), None, "hold", float("nan")
-            poses, rates, _ = reference_along(list(command.reference), times)
-            target = self._pose_target(poses, rates, xi_fb)
-            self.knowledge.hold_pose = None
-            return target, None, "track", float("nan")
-
-        leader_msg = self.knowledge.leader
-        age = float("nan") if leader_msg is None else t - leader_msg.t
-        entry = None if leader_msg is None or self.detached else self._formation_entry(leader_msg)
-        if entry is None or age > self.spec.leader_timeout_s:
-            return self._hold_target(xi_fb), None, "hold", age
-        self.knowledge.hold_pose = None
-        leader_state = np.asarray(leader_msg.state)
-        if self.spec.leader_prediction == "hold":
-            # The paper: ξ_L and A_i as received, frozen over the horizon.
-            a = np.asarray(entry.value(leader_msg.t))
-            row = leader_state.copy()
-            row[:6] += a
-            row[3:5] = np.clip(
-                row[3:5], -self.spec.reference_attitude_limit_rad, self.spec.reference_attitude_limit_rad
-            )
-            target = np.tile(row, (self.horizon + 1, 1))
-            target[:, 5] = self._unwrap_yaw(target[:, 5], xi_fb[5])
-            leader_positions = np.tile(leader_state[:3], (self.horizon + 1, 1))
-            return target, leader_positions, "track", age
-        # Constant-velocity prediction of the leader from its message time, or its own plan.
-        leader_velocity_ned = body_to_ned(leader_state[3:6]) @ leader_state[6:9]
-        elapsed = times - leader_msg.t
-        leader_positions = leader_state[:3] + np.outer(elapsed, leader_velocity_ned)
-        velocities = np.tile(leader_velocity_ned, (self.horizon + 1, 1))
-        if self.spec.leader_prediction == "plan" and leader_msg.plan:
-            leader_positions, velocities = _follow_plan(leader_msg, times)
-        leader_attitude = np.tile(leader_state[3:6], (self.horizon + 1, 1))
-        leader_attitude[:, 2] += elapsed * leader_state[11]
-        formation = entry.values(times)
-        poses = np.hstack([leader_positions, leader_attitude]) + formation
-        rates = np.hstack(
-            [np.tile(leader_velocity_ned, (self.horizon + 1, 1)), np.zeros((self.horizon + 1, 3))]
-        )
-        rates[:, 5] = leader_state[11]
-        rates += np.asarray(entry.rate)
-        return self._pose_target(poses, rates, xi_fb), leader_positions, "track", age
-
-    def _pose_target(self, poses: np.ndarray, rates: np.ndarray, xi_fb: np.ndarray) -> np.ndarray:
-        """Full 12-state targets from poses [m; NED, rad] and their rates [m/s; NED, rad/s]:
-        attitude clipped away from the Euler singularity, yaw unwrapped to the vehicle's, and
-        the linear velocity expressed in the target's body frame."""
-        limit = self.spec.reference_attitude_limit_rad
-        target = np.zeros((len(poses), N_STATE))
-        target[:, :6] = poses
-        target[:, 3:5] = np.clip(target[:, 3:5], -limit, limit)
-        target[:, 5] = self._unwrap_yaw(target[:, 5], xi_fb[5])
-        # v_body = R(Θ)ᵀ·v_ned for every target, at once.
-        target[:, 6:9] = np.einsum("mji,mj->mi", body_to_ned_all(target[:, 3:6]), rates[:, :3])
-        target[:, 9:12] = rates[:, 3:6]
-        return target
-
-    @staticmethod
-    def _unwrap_yaw(yaw: np.ndarray, vehicle_yaw: float) -> np.ndarray:
-        """Yaw targets moved by whole turns so that the first lies within π of the vehicle's yaw
-        and the rest follow on continuously: the tracking error is the wrapped yaw error."""
-        yaw = np.unwrap(yaw)
-        return yaw + (vehicle_yaw + wrap_angle(yaw[0] - vehicle_yaw) - yaw[0])
-
-    def _hold_target(self, xi_fb: np.ndarray) -> np.ndarray:
-        if self.knowledge.hold_pose is None:
-            self.knowledge.hold_pose = np.concatenate([xi_fb[:3], [0.0, 0.0, xi_fb[5]]])
-        row = np.zeros(N_STATE)
-        row[:6] = self.knowledge.hold_pose
-        row[5] = xi_fb[5] + wrap_angle(row[5] - xi_fb[5])
-        return np.tile(row, (self.horizon + 1, 1))
-
-    # ---- Sensors: obstacles and vehicles heard ----------------------------------------------
-    @dataclass
-    class _Spheres:
-        centres: np.ndarray
-        velocities: np.ndarray
-        radii: np.ndarray
-        active: np.ndarray
-
-    def _spheres(self, t: float, xi_fb: np.ndarray, obstacles: list[SensedObstacle]) -> _Spheres:
-        n_slots = self.n_obstacle_slots + self.n_vehicle_slots
-        steps = self.dt * np.arange(self.horizon + 1)
-        centres = np.zeros((n_slots, self.horizon + 1, 3))
-        centres[:] = xi_fb[:3] + 1e3  # empty slots: far away and switched off
-        velocities = np.zeros((n_slots, 3))
-        radii = np.ones(n_slots)
-        active = np.zeros(n_slots)
-        r_rb = self.spec.safety_radius_m
-        for slot, ob in enumerate(obstacles[: self.n_obstacle_slots]):
-            centres[slot] = ob.position + np.outer(steps, ob.velocity)
-            velocities[slot] = ob.velocity
-            radii[slot] = r_rb + ob.radius
-            active[slot] = 1.0
-        heard = list(self.knowledge.heard.values())
-        if self.n_vehicle_slots and heard:
-            # Every vehicle heard, in one array expression: in a large team a vehicle hears
-            # dozens. Each moves on at its last reported velocity for at most the prediction limit.
-            limit = self.spec.vehicle_prediction_limit_s
-            states = np.array([msg.state for msg in heard])
-            velocities_ned = np.einsum("mij,mj->mi", body_to_ned_all(states[:, 3:6]), states[:, 6:9])
-            ages = t - np.array([msg.t for msg in heard])
-            elapsed = np.minimum(ages[:, None] + steps, limit)
-            paths = states[:, None, :3] + elapsed[:, :, None] * velocities_ned[:, None, :]
-            nearest = np.argsort(np.linalg.norm(paths[:, 0] - xi_fb[:3], axis=1), kind="stable")
-            for i, m in enumerate(nearest[: self.n_vehicle_slots]):
-                slot = self.n_obstacle_slots + i
-                centres[slot] = paths[m]
-                velocities[slot] = velocities_ned[m] if ages[m] < limit else 0.0
-                radii[slot] = 2 * r_rb
-                active[slot] = 1.0
-        return self._Spheres(centres, velocities, radii, active)
