@@ -289,7 +289,8 @@ def test_dockerfile_installs_the_package_only_with_swarm_as_entrypoint() -> None
     import tomllib
 
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    needed = {"pyproject.toml", project["project"]["readme"], *(p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"])}
+    packages = [p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"]]
+    needed = {"pyproject.toml", project["project"]["readme"], *packages}
     copied: set[str] = set()
     for op, arg in instructions:
         if op == "COPY":

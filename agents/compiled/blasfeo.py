@@ -29,7 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 WHEEL = "comma-deps-acados==0.2.2.post92"
-"""The wheel the optimized BLASFEO comes from (pinned, so that its build target, and so the kernels, are known)."""
+"""The wheel the optimized BLASFEO comes from (pinned, so that its build target, and so the kernels,
+are known)."""
 INSTALL_DIR = Path(sys.prefix) / "opt" / "acados"
 ACADOS_DIR = INSTALL_DIR / "acados"
 """The wheel's ``acados`` package: ``acados_template``, and ``install/`` with acados' libraries

@@ -122,9 +122,9 @@ class ControllerSpec(Strict):
 
     solver: Literal["baseline", "rti", "acados"] = "rti"
     """``rti`` (the default): real-time iterations on a structured QP (HPIPM) with compiled stage
-    functions (``agents.control.rti``), many times faster than ``baseline`` a step for a closed loop
-    close to its tracking error (``swarm bench``, ``docs/benchmarks.md``). ``baseline``: the paper-faithful IPOPT
-    (exact Hessian) through CasADi, the reference the fast path is judged against.
+    functions (``agents.control.rti``), many times faster than ``baseline`` a step for a closed
+    loop close to its tracking error (``swarm bench``, ``docs/benchmarks.md``). ``baseline``: the
+    paper-faithful IPOPT (exact Hessian) through CasADi, the reference the fast path is judged against.
     ``acados``: the same stage-wise OCP by acados' SQP-RTI (``agents.control.acados_rti``), where the
     optional acados is installed; ``swarm bench``'s peer column."""
     horizon: Annotated[int, Field(ge=2, le=200)] = 20

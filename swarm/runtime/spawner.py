@@ -1,18 +1,18 @@
-"""How the launcher starts the processes of a run: forked from a pre-imported fork server, or
-as fresh interpreters.
+"""How the launcher starts the processes of a run: forked from a pre-imported fork server, or as fresh
+interpreters.
 
-A process of a run spends 0.3–0.5 s of CPU importing numpy, CasADi, pydantic, Zenoh and this
-project before it does anything, and a run starts six of them at once. ``fork-server`` (the default) imports all of that once, in a server process
-started before the launcher opens its Zenoh session, and forks each process from it: every one is
-still its own OS process with its own pid, session, log and exit code, and runs the same command
-as ``python -m swarm.cli ...`` would (``swarm.cli.main``), but starts with the imports done. The
-server itself never opens a Zenoh session, and no thread runs in it when it forks (BLAS is
-single-threaded there), so nothing is forked mid-flight. ``exec`` starts fresh interpreters
-instead (``subprocess.Popen``), one per command line, as docker-compose does.
+A process of a run spends 0.3–0.5 s of CPU importing numpy, CasADi, pydantic, Zenoh and this project
+before it does anything, and a run starts six of them at once. ``fork-server`` (the default) imports
+all of that once, in a server process started before the launcher opens its Zenoh session, and forks
+each process from it: every one is still its own OS process with its own pid, session, log and exit
+code, and runs the same command as ``python -m swarm.cli ...`` would (``swarm.cli.main``), but
+starts with the imports done. The server itself never opens a Zenoh session, and no thread runs in
+it when it forks (BLAS is single-threaded there), so nothing is forked mid-flight. ``exec`` starts
+fresh interpreters instead (``subprocess.Popen``), one per command line, as docker-compose does.
 
-Each forked process gets the launcher's environment as of its start. Variables that take effect
-when a library is imported (``OPENBLAS_NUM_THREADS``, ``PYTHONPATH``) are the ones the fork
-server started with: the launcher's first run in its interpreter.
+Each forked process gets the launcher's environment as of its start. Variables that take effect when
+a library is imported (``OPENBLAS_NUM_THREADS``, ``PYTHONPATH``) are the ones the fork server
+started with: the launcher's first run in its interpreter.
 """
 
 from __future__ import annotations
