@@ -8,19 +8,23 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests.support.repo import REPO_ROOT, SWARM_CLI
+from tests.support.runs import check_recording, check_replay
+
 pytestmark = pytest.mark.acceptance
 
-SWARM = [sys.executable, "-m", "swarm.cli"]
 TIMEOUT_S = 40 * 60
 
 
 def swarm(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([*SWARM, *args, "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    """``swarm ARGS --no-plots`` from the repository's top folder (the paths are relative to it)."""
+    return subprocess.Popen(
+        [*SWARM_CLI, *args, "--no-plots"], cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
 
 
 def finish(proc: subprocess.Popen) -> str:
@@ -63,8 +67,6 @@ def test_simulate_paper_missions(simulated: dict[str, dict], name: str) -> None:
 
 
 def test_run_paper_mission_as_processes(tmp_path: Path) -> None:
-    from test_recording import check_recording, check_replay
-
     run_dir = tmp_path / "run"
     finish(swarm("run", "mission_files/paper.yaml", "--out", str(run_dir)))
     summary = json.loads((run_dir / "summary.json").read_text())

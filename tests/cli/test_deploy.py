@@ -34,16 +34,15 @@ import yaml
 import swarm.cli
 from swarm.mission import load_mission
 from swarm.results import load_run
+from tests.support.repo import PAPER, REPO_ROOT
+from tests.support.runs import STATE_COLUMNS
 
-ROOT = Path(__file__).resolve().parent.parent
-COMPOSE = ROOT / "docker-compose.yml"
-DOCKERFILE = ROOT / "Dockerfile"
-DOCKERIGNORE = ROOT / ".dockerignore"
-PAPER = ROOT / "mission_files" / "paper.yaml"
+COMPOSE = REPO_ROOT / "docker-compose.yml"
+DOCKERFILE = REPO_ROOT / "Dockerfile"
+DOCKERIGNORE = REPO_ROOT / ".dockerignore"
 ROUTER_SERVICE = "router"
 ROUTER_PORT = 7447
 ENDPOINT = f"tcp/{ROUTER_SERVICE}:{ROUTER_PORT}"
-STATE_COLUMNS = ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
 RECORDER_PENDING = (
     "`swarm record` does not exist yet (the MCAP recorder is being added); "
     "its service and the coordinator's --with-recorder are checked once it lands"
@@ -105,7 +104,7 @@ def mounts(service: dict) -> list[tuple[Path, PurePosixPath, bool]]:
         assert isinstance(volume, str), f"use the short volume syntax: {volume!r}"
         source, target, *mode = volume.split(":")
         assert source.startswith("."), f"{volume}: bind-mount a path of the repository"
-        found.append((ROOT / source, PurePosixPath(target), "ro" in mode))
+        found.append((REPO_ROOT / source, PurePosixPath(target), "ro" in mode))
     return found
 
 
@@ -166,7 +165,7 @@ def test_service_runs_a_real_swarm_subcommand(compose: dict, cli: Any, name: str
     if subcommand == "record":
         out, read_only = host_path(service, str(flags["--out"]))
         assert not read_only, f"{name}: --out {flags['--out']} is on a read-only mount"
-        assert ROOT / "runs" in out.parents, f"{name}: results go to {out}, not under ./runs"
+        assert REPO_ROOT / "runs" in out.parents, f"{name}: results go to {out}, not under ./runs"
 
 
 def test_every_auv_has_a_service_and_all_share_one_run(compose: dict, cli: Any) -> None:
@@ -234,7 +233,10 @@ def test_compose_file_passes_docker_compose_config() -> None:
     if docker is None or subprocess.run([docker, "compose", "version"], capture_output=True).returncode:
         pytest.skip("Docker Compose v2 (`docker compose`) is not installed here")
     result = subprocess.run(
-        [docker, "compose", "-f", str(COMPOSE), "config", "--quiet"], capture_output=True, text=True, cwd=ROOT
+        [docker, "compose", "-f", str(COMPOSE), "config", "--quiet"],
+        capture_output=True,
+        text=True,
+        cwd=REPO_ROOT,
     )
     assert result.returncode == 0, result.stderr
 
@@ -288,14 +290,15 @@ def test_dockerfile_installs_the_package_only_with_swarm_as_entrypoint() -> None
     # Whatever the install needs is copied in, and nothing copied is excluded by .dockerignore.
     import tomllib
 
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    needed = {"pyproject.toml", project["project"]["readme"], *(p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"])}
+    project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())
+    packages = project["tool"]["setuptools"]["packages"]["find"]["include"]
+    needed = {"pyproject.toml", project["project"]["readme"], *(p.rstrip("*") for p in packages)}
     copied: set[str] = set()
     for op, arg in instructions:
         if op == "COPY":
             *sources, _dest = arg.split()
             for source in sources:
-                assert (ROOT / source).exists(), f"COPY {source}: not in the repository"
+                assert (REPO_ROOT / source).exists(), f"COPY {source}: not in the repository"
                 assert not dockerignored(source), f"COPY {source}: excluded by .dockerignore"
                 copied.add(source.rstrip("/"))
     assert needed <= copied, f"not copied into the image: {needed - copied}"
@@ -472,7 +475,7 @@ class Processes:
                 ["ip", "netns", "exec", ns, *argv],
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                cwd=ROOT,
+                cwd=REPO_ROOT,
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
                 start_new_session=True,
             )
@@ -639,7 +642,7 @@ def test_paper_mission_across_network_namespaces_matches_loopback(tmp_path: Path
     reference_dir = tmp_path / "loopback"
     loopback = subprocess.run(
         [*swarm_cli, "run", str(mission_path), "--out", str(reference_dir), "--no-plots"],
-        cwd=ROOT,
+        cwd=REPO_ROOT,
         capture_output=True,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
@@ -661,7 +664,7 @@ def test_paper_mission_across_network_namespaces_matches_loopback(tmp_path: Path
             replay_dir = tmp_path / "replay"
             replay = subprocess.run(
                 [*swarm_cli, "replay", str(recording / "run.mcap"), "--out", str(replay_dir), "--no-plots"],
-                cwd=ROOT,
+                cwd=REPO_ROOT,
                 capture_output=True,
                 text=True,
             )

@@ -30,10 +30,7 @@ from swarm.mission import (
     formation_at,
     load_mission,
 )
-
-ROOT = Path(__file__).resolve().parents[1]
-PAPER = ROOT / "mission_files" / "paper.yaml"
-PAPER_CURRENT = ROOT / "mission_files" / "paper_current.yaml"
+from tests.support.repo import PAPER, PAPER_CURRENT
 
 
 def paper_dict() -> dict[str, Any]:
@@ -466,7 +463,7 @@ def test_schedules_along_many_times_are_the_schedules_at_each() -> None:
 
 @pytest.mark.parametrize("field,value", [("version", True), ("version", 1.0), ("seed", True)])
 def test_whole_number_fields_reject_bools_and_floats(tmp_path: Path, field: str, value: object) -> None:
-    data = yaml.safe_load(Path("mission_files/paper.yaml").read_text())
+    data = yaml.safe_load(PAPER.read_text())
     data[field] = value
     path = tmp_path / "m.yaml"
     path.write_text(yaml.safe_dump(data))

@@ -28,10 +28,9 @@ from swarm.runtime.bus import client_config, free_loopback_port, open_session, r
 from swarm.runtime.launcher import run_swarm
 from swarm.sim.commander import Commander, command_for
 from swarm.wire.keys import Keys
-from tests.test_runtime import chain_mission
-
-PAPER = Path("mission_files/paper.yaml")
-STATE_COLUMNS = ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
+from tests.support.missions import chain_mission
+from tests.support.repo import MISSION_FILES, PAPER
+from tests.support.runs import STATE_COLUMNS
 
 
 # ---- the fault syntax --------------------------------------------------------------------------
@@ -73,7 +72,7 @@ def test_bad_faults_are_rejected_by_name(text: str, message: str) -> None:
 
 def test_fault_files_extend_the_paper_mission() -> None:
     paper = load_mission(PAPER)
-    for path in sorted(Path("mission_files/faults").glob("*.yaml")):
+    for path in sorted((MISSION_FILES / "faults").glob("*.yaml")):
         mission = load_mission(path)
         assert mission.faults, path
         assert mission.team == paper.team and mission.obstacles == paper.obstacles
@@ -201,7 +200,7 @@ def test_head_lost_leaves_its_follower_holding() -> None:
 def test_injected_solver_failure_takes_the_fallback(solver: str) -> None:
     from agents.control.controller import make_controller
     from agents.vehicle.model import VehicleModel
-    from tests.test_rti import INSTANCES
+    from tests.support.ocp import INSTANCES
 
     controller = make_controller(VehicleModel(), ControllerSpec(solver=solver), 0.1, 3)
     parameters = INSTANCES["leader cruising"]()

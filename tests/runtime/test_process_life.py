@@ -23,15 +23,15 @@ from pathlib import Path
 import pytest
 
 from swarm.runtime.plot_workers import PARENT_CHECK_S, PLOT_WORKERS
+from tests.support.repo import PAPER, REPO_ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 AUTOGROUPS = Path("/proc/sys/kernel/sched_autogroup_enabled")
 
 
 def _python(*args: str) -> subprocess.CompletedProcess:
     """A fresh interpreter with ``args`` (``-c CODE`` or ``-m MODULE ...``), run to its end."""
     return subprocess.run(
-        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False
+        [sys.executable, *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=60, check=False
     )
 
 
@@ -106,16 +106,14 @@ def test_process_commands_are_the_ones_a_run_starts() -> None:
     from swarm.mission import load_mission
     from swarm.runtime.launcher import process_commands
 
-    mission = load_mission(ROOT / "mission_files" / "paper.yaml")
-    commands = process_commands(
-        ROOT / "mission_files" / "paper.yaml", mission, "r1", "tcp/127.0.0.1:1", False, ROOT
-    )
+    mission = load_mission(PAPER)
+    commands = process_commands(PAPER, mission, "r1", "tcp/127.0.0.1:1", False, REPO_ROOT)
     started = {argv[argv.index("swarm.cli") + 1] for argv in commands.values()}
     assert started == PROCESS_COMMANDS
 
 
 def test_other_commands_end_as_usual() -> None:
-    done = _python("-m", "swarm.cli", "validate", str(ROOT / "mission_files" / "paper.yaml"))
+    done = _python("-m", "swarm.cli", "validate", str(PAPER))
     assert done.returncode == 0, done.stderr
     assert "valid" in done.stdout + done.stderr
 
@@ -162,7 +160,9 @@ def test_plot_workers_stop_themselves_when_their_launcher_is_killed(from_fork_se
         + "workers = PlotWorkers()\nprint(*workers.pids, flush=True)\nprint(*server, flush=True)\n"
         + "time.sleep(120)"
     )
-    launcher = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    launcher = subprocess.Popen(
+        [sys.executable, "-c", script], cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True
+    )
     try:
         pids = [int(pid) for pid in launcher.stdout.readline().split()]
         server = [int(pid) for pid in launcher.stdout.readline().split()]
@@ -196,7 +196,7 @@ def test_a_forked_process_is_a_session_of_its_own_titled_by_its_command(tmp_path
         *COMMAND_PREFIX,
         "link-emulator",
         "--mission",
-        str(ROOT / "mission_files" / "paper.yaml"),
+        str(PAPER),
         "--run-id",
         "forked",
         "--connect",

@@ -31,42 +31,9 @@ from swarm.runtime.launcher import run_swarm
 from swarm.sim.commander import command_for
 from swarm.sim.simulate import simulate
 from swarm.wire.keys import EMULATOR_ID, Keys
-
-PAPER = Path("mission_files/paper.yaml")
-
-
-def chain_mission(positions: list[list[float]], link: dict | None = None, duration_s: float = 5.0) -> Mission:
-    ids = [f"auv{i + 1}" for i in range(len(positions))]
-    team = [
-        {"id": agent_id, "initial_pose": [*p, 0, 0, 0], **({"leader": ids[i - 1]} if i else {})}
-        for i, (agent_id, p) in enumerate(zip(ids, positions, strict=True))
-    ]
-    return mission_from_dict(
-        {
-            "version": 1,
-            "name": "chain",
-            "duration_s": duration_s,
-            "team": team,
-            "reference": [
-                {
-                    "start_s": 0,
-                    "end_s": duration_s,
-                    "pose": {"a": [0, 0, 2, 0, 0, 0], "b": [0.5, 0, 0, 0, 0, 0]},
-                }
-            ],
-            "formation": [
-                {
-                    "start_s": 0,
-                    "end_s": duration_s,
-                    "vectors": {
-                        agent_id: {"a": [-3, float(i), 0, 0, 0, 0], "b": [0, 0.1, 0, 0, 0, 0]}
-                        for i, agent_id in enumerate(ids[1:])
-                    },
-                }
-            ],
-            **({"link": link} if link else {}),
-        }
-    )
+from tests.support.missions import chain_mission
+from tests.support.repo import PAPER
+from tests.support.runs import STATE_COLUMNS
 
 
 class Harness:
@@ -299,9 +266,6 @@ def test_formation_vectors_relay_down_a_chain_of_four() -> None:
     # Formation information comes from the leader only: AUV4 hears AUV3 and AUV2 but takes only AUV3's.
     assert agents["auv4"].knowledge.leader.sender == "auv3"
     assert set(agents["auv4"].knowledge.heard) == {"auv1", "auv2", "auv3"}
-
-
-STATE_COLUMNS = ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
 
 
 @pytest.fixture(scope="module")

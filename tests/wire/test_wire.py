@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import copy
 import math
-from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -32,8 +31,7 @@ from swarm.wire import (
     decode,
     encode,
 )
-
-PAPER = Path(__file__).resolve().parents[1] / "mission_files" / "paper.yaml"
+from tests.support.repo import PAPER
 
 STATE = (-3.0, -3.0, -3.0, 0.01, -0.02, 0.3, 0.5, 0.0, -0.1, 0.0, 0.001, -0.2)
 

@@ -3,7 +3,7 @@
 acados' HPIPM and the one the rti path loads from CasADi's wheel share their symbols, so the
 acados path always runs in a process of its own: here in subprocesses, as ``swarm bench`` runs
 it. On fixed OCP instances its real-time iterations, repeated, must land on the baseline's
-optimum, as the rti path's do (``tests/test_rti.py``); in the bench it must fly the excerpt with
+optimum, as the rti path's do (``test_rti.py`` beside this file); in the bench it must fly the excerpt with
 a command every step. No timing is asserted; ``swarm bench`` measures speed. Skipped where acados
 is not installed (``python -m agents.compiled.blasfeo install``; ``make`` installs it), but for the clear
 error that a mission asking for it then gets.
@@ -23,12 +23,10 @@ from agents.control.acados_rti import AcadosUnavailable, acados_installed
 from agents.vehicle.model import VehicleModel
 from swarm.bench import compare_solvers, excerpt, print_bench
 from swarm.mission import ControllerSpec, load_mission
-from tests.test_rti import INSTANCES, baseline_plan
+from tests.support.ocp import INSTANCES, baseline_plan
+from tests.support.repo import PAPER, REPO_ROOT, SWARM_CLI
 
 needs_acados = pytest.mark.skipif(not acados_installed(), reason="acados is not installed here")
-ROOT = Path(__file__).resolve().parent.parent
-N_SLOTS = 6
-"""The slots of the paper mission's vehicles: one generated solver serves both tests."""
 
 ITERATED_PLANS_SCRIPT = """
 import json, sys
@@ -36,8 +34,7 @@ import numpy as np
 from agents.control.acados_rti import AcadosRtiController
 from agents.vehicle.model import VehicleModel
 from swarm.mission import ControllerSpec, SolverOptions
-from tests.test_acados import padded
-from tests.test_rti import DT, INSTANCES, cruise_target
+from tests.support.ocp import DT, INSTANCES, cruise_target, padded
 
 spec = ControllerSpec(solver="acados", solver_options=SolverOptions(sqp_iterations=20))
 plans = {}
@@ -53,16 +50,6 @@ print(json.dumps(plans))
 """
 
 
-def padded(parameters):
-    """An instance of ``tests.test_rti`` (three CBF slots) with three more slots, empty."""
-    extra = N_SLOTS - len(parameters.sphere_radii)
-    centres = parameters.sphere_centres
-    parameters.sphere_centres = np.concatenate([centres, np.zeros((extra, *centres.shape[1:]))])
-    parameters.sphere_radii = np.concatenate([parameters.sphere_radii, np.full(extra, 0.5)])
-    parameters.sphere_active = np.concatenate([parameters.sphere_active, np.zeros(extra)])
-    return parameters
-
-
 @needs_acados
 def test_iterated_acados_steps_reach_baseline_optimum() -> None:
     """As ``test_iterated_qp_steps_reach_baseline_optimum`` for the rti path: from the converged
@@ -70,7 +57,7 @@ def test_iterated_acados_steps_reach_baseline_optimum() -> None:
     baseline's optimum of it."""
     done = subprocess.run(
         [sys.executable, "-c", ITERATED_PLANS_SCRIPT, *INSTANCES],
-        cwd=ROOT,
+        cwd=REPO_ROOT,
         capture_output=True,
         text=True,
     )
@@ -91,7 +78,7 @@ def test_iterated_acados_steps_reach_baseline_optimum() -> None:
 def test_bench_compares_acados_in_a_process_of_its_own(tmp_path: Path) -> None:
     """The rti path runs in this process (its HPIPM loaded here), acados beside it in another:
     both fly a 3 s excerpt with a command every step, and acados' own solve time is reported."""
-    mission = excerpt(load_mission(ROOT / "mission_files" / "paper.yaml"), 3.0, n_agents=2)
+    mission = excerpt(load_mission(PAPER), 3.0, n_agents=2)
     result = compare_solvers(mission, tmp_path, ("rti", "acados"))
     rti, acados = result["paths"]["rti"], result["paths"]["acados"]
     assert "error" not in acados, acados
@@ -125,7 +112,7 @@ def test_a_failed_acados_run_is_reported_not_raised(tmp_path: Path) -> None:
     N = 1) is a row of n/a and its reason, not an exception."""
     import swarm.bench
 
-    mission = excerpt(load_mission(ROOT / "mission_files" / "paper.yaml"), 1.0, n_agents=2)
+    mission = excerpt(load_mission(PAPER), 1.0, n_agents=2)
     broken = mission.model_copy(update={"controller": mission.controller.model_copy(update={"horizon": 1})})
     figures = swarm.bench.own_process_path(broken, tmp_path / "acados")
     assert "error" in figures and "path.log" in figures["error"]
@@ -138,7 +125,7 @@ def test_a_mission_asking_for_acados_where_it_is_missing_gets_a_clear_error(monk
     from swarm.cli import app
 
     monkeypatch.setattr(agents.control.acados_rti, "acados_installed", lambda: False)
-    paper = str(ROOT / "mission_files" / "paper.yaml")
+    paper = str(PAPER)
     for command in ("simulate", "run"):
         result = CliRunner().invoke(app, [command, paper, "--set", "controller.solver=acados"])
         assert result.exit_code == 2, result.output
@@ -151,12 +138,10 @@ def test_swarm_compile_builds_the_acados_solver_of_a_mission_that_asks_for_it(tm
     one the tests above built, so found in the cache here unless this test runs alone)."""
     from swarm.mission import dump_mission
 
-    mission = load_mission(ROOT / "mission_files" / "paper.yaml", ["controller.solver=acados"])
+    mission = load_mission(PAPER, ["controller.solver=acados"])
     path = tmp_path / "paper_acados.yaml"
     dump_mission(mission, path)
-    done = subprocess.run(
-        [sys.executable, "-m", "swarm.cli", "compile", str(path)], cwd=ROOT, capture_output=True, text=True
-    )
+    done = subprocess.run([*SWARM_CLI, "compile", str(path)], cwd=REPO_ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
     output = " ".join((done.stdout + done.stderr).split())  # the CLI prints on stderr
     assert "auv_stage_qp_s6" in output and "auv_acados_s6" in output

@@ -24,8 +24,7 @@ from agents.compiled import blasfeo, codegen
 from agents.compiled.codegen import compiled, library_key
 from agents.control import rti
 from agents.control import solution_cache as solution_cache_module
-from agents.control.controller import NmpcController
-from agents.control.ocp import OcpParameters, build_stage_functions
+from agents.control.ocp import build_stage_functions
 from agents.control.rti import (
     BlockConvexifier,
     RtiController,
@@ -37,11 +36,19 @@ from agents.control.rti import (
 )
 from agents.vehicle.model import N_STATE, VehicleModel
 from swarm.mission import ControllerSpec, SolverOptions
-from tests.test_closed_loop import OBSTACLE, OBSTACLE_RADIUS, fly, head_on_mission
-
-DT = 0.1
-N_SLOTS = 3
-HORIZON = 20
+from tests.support.closed_loop import OBSTACLE, OBSTACLE_RADIUS, fly, head_on_mission
+from tests.support.ocp import (
+    DT,
+    HORIZON,
+    INSTANCES,
+    N_SLOTS,
+    baseline_plan,
+    cruise_target,
+    instance,
+    rest,
+    solve_one_qp,
+)
+from tests.support.repo import MISSION_FILES, PAPER, REPO_ROOT
 
 
 @pytest.fixture(scope="module")
@@ -56,65 +63,6 @@ def solution_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     folder = tmp_path / "solutions"
     monkeypatch.setattr(solution_cache_module, "cache_dir", lambda: folder)
     return folder
-
-
-def cruise_target(t0: float, speed: float = 0.5) -> np.ndarray:
-    """ξ_r(t0 + m·dt), m = 0..N: along x at ``speed`` m/s, 2 m deep [m, rad; NED | m/s; body]."""
-    times = t0 + DT * np.arange(HORIZON + 1)
-    target = np.zeros((HORIZON + 1, N_STATE))
-    target[:, 0] = speed * times
-    target[:, 2] = 2.0
-    target[:, 6] = speed
-    return target
-
-
-def instance(
-    t0: float,
-    state: np.ndarray,
-    obstacle: tuple[float, float, float] | None = None,
-    leader: np.ndarray | None = None,
-) -> OcpParameters:
-    """A leader cruising (optionally toward a sphere), or a follower with a leader at ``leader``."""
-    centres = np.zeros((N_SLOTS, HORIZON + 1, 3))
-    active = np.zeros(N_SLOTS)
-    if obstacle is not None:
-        centres[0, :, :] = obstacle
-        active[0] = 1.0
-    leader_positions = np.zeros((HORIZON + 1, 3)) if leader is None else np.tile(leader, (HORIZON + 1, 1))
-    return OcpParameters(
-        state=state,
-        target=cruise_target(t0),
-        current_ned=np.array([0.1, -0.05, 0.0]),
-        leader_positions=leader_positions,
-        range_active=0.0 if leader is None else 1.0,
-        range_m=6.0,
-        sphere_centres=centres,
-        sphere_radii=np.full(N_SLOTS, 1.5),
-        sphere_active=active,
-    )
-
-
-def rest(x: float, y: float = 0.0, z: float = 2.0) -> np.ndarray:
-    state = np.zeros(N_STATE)
-    state[:3] = x, y, z
-    return state
-
-
-INSTANCES = {
-    "leader cruising": lambda: instance(0.0, rest(-1.0, 0.5, 2.5)),
-    "obstacle ahead": lambda: instance(0.0, rest(0.0), obstacle=(2.2, 0.3, 2.0)),
-    "follower at the range limit": lambda: instance(
-        0.0, rest(0.0, 1.0, 2.0), leader=np.array([-5.0, 0.0, 2.0])
-    ),
-}
-
-
-def baseline_plan(
-    model: VehicleModel, spec: ControllerSpec, parameters: OcpParameters
-) -> tuple[np.ndarray, str]:
-    controller = NmpcController(model, spec, DT, N_SLOTS)
-    step = controller.make_step(parameters)
-    return step.planned_inputs, step.status
 
 
 @pytest.mark.parametrize("name", list(INSTANCES))
@@ -237,28 +185,6 @@ def test_more_qps_where_the_problem_changed_under_the_plan(model: VehicleModel, 
     assert qps == [1, on_change, on_change]
 
 
-def solve_one_qp(
-    model: VehicleModel, name: str, empty_slack: float | None = None, **options: object
-) -> tuple[RtiController, tuple]:
-    """One QP of instance ``name``, built at the converged plan of the instance from a state
-    0.3 m away and solved at tight tolerances: the controller and ``_solve_qp``'s result.
-    ``empty_slack``: the iterate's s_h of the empty slots moved there first."""
-    parameters = INSTANCES[name]()
-    earlier = INSTANCES[name]()
-    earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
-    tight = SolverOptions(qp_stationarity_tolerance=1e-8, qp_feasibility_tolerance=1e-9, **options)
-    controller = RtiController(model, ControllerSpec(solver="rti", solver_options=tight), DT, N_SLOTS)
-    controller.make_step(earlier)
-    w, lam = controller._w.copy(), controller._lam.copy()
-    w[:N_STATE] = parameters.state
-    if empty_slack is not None:
-        stages = controller.layout.stages(w)
-        empty = np.flatnonzero(parameters.sphere_active < 0.5)
-        stages[:, controller.layout.cbf_slack_columns.start + empty] = empty_slack
-    controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
-    return controller, controller._solve_qp()
-
-
 @pytest.mark.parametrize("name", list(INSTANCES))
 def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, name: str) -> None:
     """One QP, built at the same iterate, solved by HPIPM through CasADi's conic and directly:
@@ -322,7 +248,7 @@ QP_SOLUTION_SCRIPT = """
 import json, sys
 from agents.compiled import blasfeo
 from agents.vehicle.model import VehicleModel
-from tests.test_rti import solve_one_qp
+from tests.support.ocp import solve_one_qp
 _, (result, ok, _, _) = solve_one_qp(VehicleModel(), "obstacle ahead")
 json.dump({"blasfeo": blasfeo.load().name, "optimized": blasfeo.load().library is not None,
            "ok": ok, "x": result["x"].tolist(), "lam_a": result["lam_a"].tolist()}, sys.stdout)
@@ -384,7 +310,7 @@ def test_optimized_blasfeo_solves_the_same_qp_as_casadis_generic_build() -> None
         done = subprocess.run(
             [sys.executable, "-c", QP_SOLUTION_SCRIPT],
             env=env,
-            cwd=Path(__file__).resolve().parent.parent,
+            cwd=REPO_ROOT,
             capture_output=True,
             text=True,
             check=True,
@@ -601,7 +527,7 @@ def test_swarm_compile_fills_the_cache_once(tmp_path, monkeypatch) -> None:
 
     monkeypatch.setenv("SWARM_CACHE_DIR", str(tmp_path / "cache"))
     runner = CliRunner()
-    first = runner.invoke(app, ["compile", "mission_files/paper.yaml"])
+    first = runner.invoke(app, ["compile", str(PAPER)])
     assert first.exit_code == 0, first.output
     assert "compiled" in first.output
     assert len(list((tmp_path / "cache").glob("auv_stage_qp_s6_*.so"))) == 1
@@ -612,7 +538,7 @@ def test_swarm_compile_fills_the_cache_once(tmp_path, monkeypatch) -> None:
         "hpipm_stage_calls",
     ):
         assert len(list((tmp_path / "cache").glob(f"{name}_*.so"))) == 1, name
-    again = runner.invoke(app, ["compile", "mission_files/faults/link_outage.yaml"])
+    again = runner.invoke(app, ["compile", str(MISSION_FILES / "faults" / "link_outage.yaml")])
     assert again.exit_code == 0 and "already in" in again.output
-    bad = runner.invoke(app, ["compile", "mission_files/nope.yaml"])
+    bad = runner.invoke(app, ["compile", str(MISSION_FILES / "nope.yaml")])
     assert bad.exit_code == 2
