@@ -1,10 +1,12 @@
-"""Faults and bad input: the swarm keeps flying and loses nothing.
+"""Faults and bad input in whole runs as separate processes: the swarm keeps flying and loses
+nothing. A vehicle killed mid-run (the chain re-attaches, the run completes), garbage published
+on every key of a running swarm (same figures as the clean run, every piece of garbage dropped
+and counted), intruders against a router that enforces the access rules, and a hung vehicle.
 
-Unit level: the fault syntax and its errors, ``extends``, the channel's outages, the rolling
-commands and what AUV1 holds without them, a follower's re-attachment up the chain, injected
-solver failures and unusable solver output. Then whole runs as separate processes: a vehicle
-killed mid-run (the chain re-attaches, the run completes), and garbage published on every key of
-a running swarm (same figures as the clean run, every piece of garbage dropped and counted).
+The unit-level checks of the same faults are beside the code they exercise: the fault syntax in
+tests/mission/test_faults.py, the channel's outages in tests/link_emulator/test_outages.py, the
+rolling commands in tests/sim/test_commander.py, the re-attachment in
+tests/agents/test_reattachment.py, solver failures in tests/agents/control/test_solver_failures.py.
 """
 
 from __future__ import annotations
@@ -18,208 +20,14 @@ import numpy as np
 import pytest
 import yaml
 
-from agents.agent import AuvAgent
-from agents.control.controller import INJECTED_FAILURE, usable_input
-from link_emulator.channel import AcousticChannel
 from swarm import wire
-from swarm.mission import ControllerSpec, MissionError, load_mission, mission_from_dict, reference_at
+from swarm.mission import mission_from_dict
 from swarm.results import compute_summary, load_run
 from swarm.runtime.bus import client_config, free_loopback_port, open_session, router_config
 from swarm.runtime.launcher import run_swarm
-from swarm.sim.commander import Commander, command_for
 from swarm.wire.keys import Keys
 from tests.support.missions import chain_mission
-from tests.support.repo import MISSION_FILES, PAPER
 from tests.support.runs import STATE_COLUMNS
-
-
-# ---- the fault syntax --------------------------------------------------------------------------
-@pytest.mark.parametrize(
-    "text",
-    [
-        "kill:auv2@40",
-        "freeze:auv2@20+3",
-        "link-down:auv1-auv2@60+15",
-        "solver-fail:auv3@30+2",
-        "drop-coordinator@50",
-    ],
-)
-def test_fault_syntax_round_trips(text: str) -> None:
-    mission = load_mission(PAPER, faults=[text])
-    assert [f.label() for f in mission.faults] == [text]
-
-
-@pytest.mark.parametrize(
-    ("text", "message"),
-    [
-        ("kill@3", "needs agent"),
-        ("kill:auv9@3", "not in the team"),
-        ("link-down:auv1@3+1", "written A-B"),
-        ("link-down:auv1-auv1@3+1", "two different agents"),
-        ("solver-fail:auv2@3", "needs duration_s"),
-        ("drop-coordinator:auv1@3", "takes no agent"),
-        ("explode:auv1@2", "expected one of"),
-        ("kill:auv2@soon", "must be numbers"),
-        ("kill:auv2@500", "not within"),
-        ("freeze:auv2@3+-1", "greater than 0"),
-    ],
-)
-def test_bad_faults_are_rejected_by_name(text: str, message: str) -> None:
-    with pytest.raises(MissionError, match=message) as info:
-        load_mission(PAPER, faults=[text])
-    assert str(PAPER) in str(info.value)
-
-
-def test_fault_files_extend_the_paper_mission() -> None:
-    paper = load_mission(PAPER)
-    for path in sorted((MISSION_FILES / "faults").glob("*.yaml")):
-        mission = load_mission(path)
-        assert mission.faults, path
-        assert mission.team == paper.team and mission.obstacles == paper.obstacles
-        assert mission.controller.solver == "rti"
-
-
-def test_extends_merges_and_refuses_cycles(tmp_path: Path) -> None:
-    child = tmp_path / "child.yaml"
-    child.write_text(
-        yaml.safe_dump({"extends": str(PAPER.resolve()), "name": "child", "controller": {"horizon": 15}})
-    )
-    mission = load_mission(child)
-    assert mission.name == "child" and mission.controller.horizon == 15
-    assert mission.controller.weights == load_mission(PAPER).controller.weights  # merged, not replaced
-    a, b = tmp_path / "a.yaml", tmp_path / "b.yaml"
-    a.write_text("extends: b.yaml\n")
-    b.write_text("extends: a.yaml\n")
-    with pytest.raises(MissionError, match="extends itself"):
-        load_mission(a)
-
-
-# ---- the channel's outages -------------------------------------------------------------------
-def test_outage_cuts_a_link_both_ways_for_its_window_only() -> None:
-    channel = AcousticChannel(range_m=20.0, outages=[("auv1", "auv2", 1.0, 2.0)])
-    positions = {"auv1": np.zeros(3), "auv2": np.array([5.0, 0, 0]), "auv3": np.array([0, 5.0, 0])}
-    heard = {}
-    for t in (0.5, 1.0, 1.5, 2.0):
-        inbox = channel.deliver({"auv1": b"from1", "auv2": b"from2"}, positions, t)
-        heard[t] = {receiver: sorted(sender for sender, _ in items) for receiver, items in inbox.items()}
-    assert heard[0.5]["auv2"] == ["auv1"] and heard[0.5]["auv1"] == ["auv2"]
-    for t in (1.0, 1.5):
-        assert heard[t]["auv2"] == [] and heard[t]["auv1"] == []
-        assert heard[t]["auv3"] == ["auv1", "auv2"]  # only the one link is cut
-    assert heard[2.0]["auv2"] == ["auv1"]
-    assert channel.counters["auv1->auv2"].dropped_outage == 2
-    assert channel.counters["auv2->auv1"].dropped_outage == 2
-    assert channel.counters["auv1->auv3"].dropped_outage == 0
-
-
-# ---- the coordinator's commands --------------------------------------------------------------
-def test_commands_cover_a_window_and_stop_when_the_coordinator_drops() -> None:
-    mission = load_mission(PAPER, faults=["drop-coordinator@50"])
-    commander = Commander(mission)
-    sent = {k: commander.command(k, k * 0.1) for k in range(0, 600)}
-    times = sorted(k * 0.1 for k, c in sent.items() if c is not None)
-    assert times[0] == 0.0 and times[-1] == pytest.approx(49.0)
-    assert np.allclose(np.diff(times), mission.network.command_period_s)
-    last = sent[490]
-    assert max(s.end_s for s in last.reference) == pytest.approx(59.0)
-    # What AUV1 knows past the window's end: the pose at its end, held (no rate).
-    pose_end, rate_end, _ = reference_at(list(last.reference), 59.0)
-    pose_late, rate_late, _ = reference_at(list(last.reference), 80.0)
-    np.testing.assert_allclose(pose_late, pose_end)
-    assert not rate_late.any() and rate_end.any()
-    np.testing.assert_allclose(pose_end, mission.reference_at(59.0)[0])
-    # Within the window the command agrees with the mission.
-    for t in (49.0, 52.5, 58.9):
-        np.testing.assert_allclose(reference_at(list(last.reference), t)[0], mission.reference_at(t)[0])
-
-
-def test_whole_schedule_command_is_the_mission() -> None:
-    mission = load_mission(PAPER)
-    command = command_for(mission, 0, 0.0)
-    assert list(command.reference) == mission.reference and list(command.formation) == mission.formation
-
-
-# ---- re-attachment up the chain --------------------------------------------------------------
-def broadcast_with_formation(sender: str, t: float, position: list[float], vectors: dict) -> wire.Broadcast:
-    state = np.zeros(12)
-    state[:3] = position
-    formation = {k: wire.FormationEntry(tuple(v), (0.0,) * 6, t) for k, v in vectors.items()}
-    return wire.Broadcast(sender, 10, t, tuple(state), formation)
-
-
-def test_follower_reattaches_to_the_nearest_live_vehicle_with_composed_offset() -> None:
-    mission = chain_mission([[0, 0, 2], [-3, 0, 2], [-6, 0, 2], [-9, 0, 2]])
-    agent = AuvAgent(mission, "auv3")
-    a2, a3 = [-3.0, 1.0, 0, 0, 0, 0], [-3.0, 2.0, 0, 0, 0, 0]
-    head = broadcast_with_formation("auv1", 1.0, [10, 0, 2], {"auv2": a2, "auv3": a3, "auv4": a3})
-    agent.receive([head])
-    state = np.zeros(12)
-    state[:3] = [4.0, 3.0, 2.0]
-    agent.update_team({"auv1", "auv2", "auv3", "auv4"}, 1.0, state)
-    assert agent.leader_id == "auv2" and not agent.reconfigurations
-    agent.update_team({"auv1", "auv3", "auv4"}, 1.0, state)
-    assert agent.leader_id == "auv1" and not agent.detached
-    assert agent.offset_chain == ("auv2", "auv3")
-    assert agent.reconfigurations[-1]["event"] == "reattached"
-    target, leader_positions, mode, _ = agent._commands(1.0, state)
-    assert mode == "track"
-    np.testing.assert_allclose(target[0, :3], np.array([10, 0, 2]) + np.array(a2[:3]) + np.array(a3[:3]))
-    np.testing.assert_allclose(leader_positions[0], [10, 0, 2])
-
-
-def test_follower_holds_when_the_nearest_live_vehicle_is_out_of_range_then_joins() -> None:
-    mission = chain_mission([[0, 0, 2], [-3, 0, 2], [-6, 0, 2]])
-    agent = AuvAgent(mission, "auv3")
-    state = np.zeros(12)
-    state[:3] = [-6.0, 0.0, 2.0]
-    far = broadcast_with_formation("auv1", 1.0, [30, 0, 2], {"auv2": [-3] + [0] * 5, "auv3": [-3] + [0] * 5})
-    agent.receive([far])
-    agent.update_team({"auv1", "auv3"}, 1.0, state)
-    assert agent.detached and agent.reconfigurations[-1]["event"] == "holding"
-    assert agent._commands(1.0, state)[2] == "hold"
-    agent.update_team({"auv1", "auv3"}, 1.1, state)
-    assert len(agent.reconfigurations) == 1, "a continuing hold is reported once"
-    near = broadcast_with_formation("auv1", 2.0, [5, 0, 2], {"auv2": [-3] + [0] * 5, "auv3": [-3] + [0] * 5})
-    near = wire.Broadcast(near.sender, 20, near.t, near.state, near.formation)
-    agent.receive([near])
-    agent.update_team({"auv1", "auv3"}, 2.0, state)
-    assert not agent.detached and agent.leader_id == "auv1"
-    assert agent._commands(2.0, state)[2] == "track"
-
-
-def test_head_lost_leaves_its_follower_holding() -> None:
-    mission = chain_mission([[0, 0, 2], [-3, 0, 2]])
-    agent = AuvAgent(mission, "auv2")
-    agent.update_team({"auv2"}, 3.0, np.zeros(12))
-    assert agent.detached and agent.leader_id is None
-    assert agent.reconfigurations[-1]["reason"] == "no live vehicle up the chain"
-
-
-# ---- solver failures and unusable output -----------------------------------------------------
-@pytest.mark.parametrize("solver", ["baseline", "rti"])
-def test_injected_solver_failure_takes_the_fallback(solver: str) -> None:
-    from agents.control.controller import make_controller
-    from agents.vehicle.model import VehicleModel
-    from tests.support.ocp import INSTANCES
-
-    controller = make_controller(VehicleModel(), ControllerSpec(solver=solver), 0.1, 3)
-    parameters = INSTANCES["leader cruising"]()
-    first = controller.make_step(parameters)
-    assert not first.fallback
-    failed = controller.make_step(parameters, injected_failure=True)
-    assert failed.fallback and failed.status == f"fallback:{INJECTED_FAILURE}"
-    # The fallback is the previous plan shifted by one step.
-    np.testing.assert_allclose(failed.tau, first.planned_inputs[1])
-    assert controller.failures == 1
-
-
-def test_unusable_solver_output_is_refused() -> None:
-    spec = ControllerSpec()
-    assert usable_input(np.array([50.0, -50, 0, 10, -10, 0]), spec)
-    assert not usable_input(np.array([np.nan, 0, 0, 0, 0, 0]), spec)
-    assert not usable_input(np.array([0, 0, 0, 0, 0, np.inf]), spec)
-    assert not usable_input(np.array([51.0, 0, 0, 0, 0, 0]), spec)
-    assert not usable_input(np.array([0, 0, 0, 0, -10.5, 0]), spec)
 
 
 # ---- whole runs --------------------------------------------------------------------------------

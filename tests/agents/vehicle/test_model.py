@@ -1,5 +1,6 @@
-"""Hand-checked cases of the BlueROV2 6-DOF model (agents.vehicle.model) and of the plant pieces around it
-(swarm.sim.plant: thruster allocation and saturation, the Gauss-Markov ocean current).
+"""Hand-checked cases of the BlueROV2 6-DOF model (agents.vehicle.model) and of its thruster
+allocation and saturation (agents.vehicle.thrusters). The ocean current's Gauss-Markov
+variation (swarm.sim.plant) is checked in tests/sim/test_ocean_current.py.
 
 Each case is one whose answer follows from the equations by hand:
 - at rest, level, no input, the only acceleration is heave from net buoyancy, and with W = B
@@ -10,8 +11,7 @@ Each case is one whose answer follows from the equations by hand:
 - the kinematics rotate body velocity into NED;
 - τ_eq(ξ, v_c) cancels every other force;
 - a vehicle moving with the water feels no drag and keeps drifting with it;
-- thruster allocation is exact inside the thrust limits and clips outside them;
-- the current's Gauss-Markov variation is reproducible by seed and has the stated stationary std.
+- thruster allocation is exact inside the thrust limits and clips outside them.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from agents.vehicle.thrusters import (
     THRUSTER_CONFIGURATION,
     ThrusterAllocation,
 )
-from swarm.sim.plant import OceanCurrent
 
 NEUTRAL = BlueROV2Parameters(buoyancy_n=112.8)
 """W = B: neutrally buoyant."""
@@ -309,38 +308,3 @@ def test_huge_tau_is_clipped_within_thrust_limits() -> None:
         bound = np.abs(THRUSTER_CONFIGURATION).sum(axis=1) * THRUST_FORWARD_MAX_N
         assert np.all(np.abs(produced) <= bound + 1e-9)
         assert np.linalg.norm(produced) < np.linalg.norm(tau)
-
-
-# ---- ocean current ---------------------------------------------------------------------------
-def current_sequence(
-    seed: int, steps: int, dt: float = 1.0, std: float = 0.05, t_c: float = 30.0
-) -> np.ndarray:
-    current = OceanCurrent(np.array([0.24, 0.18, 0.0]), std, t_c, seed)
-    out = np.empty((steps, 3))
-    for k in range(steps):
-        out[k] = current.velocity_ned
-        current.advance(dt)
-    return out
-
-
-def test_ocean_current_is_reproducible_by_seed() -> None:
-    a, b = current_sequence(5, 200), current_sequence(5, 200)
-    np.testing.assert_array_equal(a, b)
-    c = current_sequence(6, 200)
-    assert np.max(np.abs(a - c)) > 1e-3
-
-
-def test_ocean_current_stationary_statistics() -> None:
-    seq = current_sequence(1, 20000)
-    variation = seq - np.array([0.24, 0.18, 0.0])
-    std = variation.std(axis=0)
-    np.testing.assert_allclose(std, 0.05, rtol=0.10)
-    np.testing.assert_allclose(variation.mean(axis=0), 0.0, atol=0.015)
-    # First-order Gauss-Markov: lag-1 autocorrelation exp(−dt/T) = exp(−1/30) ≈ 0.967.
-    lag1 = np.mean([np.corrcoef(variation[:-1, i], variation[1:, i])[0, 1] for i in range(3)])
-    assert lag1 == pytest.approx(math.exp(-1 / 30), abs=0.01)
-
-
-def test_constant_current_does_not_vary() -> None:
-    seq = current_sequence(1, 50, std=0.0)
-    np.testing.assert_array_equal(seq, np.tile([0.24, 0.18, 0.0], (50, 1)))
