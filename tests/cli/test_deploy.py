@@ -32,8 +32,9 @@ import typer
 import yaml
 
 import swarm.cli
-from swarm.mission import load_mission
+from swarm.mission import Mission, load_mission
 from swarm.results import load_run
+from tests.support.missions import MissionFile, paper_data
 from tests.support.repo import PAPER, REPO_ROOT
 from tests.support.runs import STATE_COLUMNS
 
@@ -168,8 +169,10 @@ def test_service_runs_a_real_swarm_subcommand(compose: dict, cli: Any, name: str
         assert REPO_ROOT / "runs" in out.parents, f"{name}: results go to {out}, not under ./runs"
 
 
-def test_every_auv_has_a_service_and_all_share_one_run(compose: dict, cli: Any) -> None:
-    mission = load_mission(PAPER)
+def test_every_auv_has_a_service_and_all_share_one_run(
+    compose: dict, cli: Any, paper_mission: Mission
+) -> None:
+    mission = paper_mission
     by_subcommand: dict[str, list[str]] = {}
     run_ids, endpoints = set(), set()
     for name in SWARM_SERVICES:
@@ -192,14 +195,14 @@ def test_every_auv_has_a_service_and_all_share_one_run(compose: dict, cli: Any) 
     assert endpoints == {ENDPOINT}
 
 
-def test_compose_runs_what_the_launcher_runs(compose: dict, cli: Any) -> None:
+def test_compose_runs_what_the_launcher_runs(compose: dict, cli: Any, paper_mission: Mission) -> None:
     """The same processes, subcommands and flags as `swarm run` starts on one machine (its
     ``process_commands``): nothing compose-only, and no process that a local run lacks."""
     import inspect
 
     from swarm.runtime.launcher import process_commands
 
-    mission = load_mission(PAPER)
+    mission = paper_mission
     args = (Path("/missions/paper.yaml"), mission, "compose", ENDPOINT, False)
     recorded = "record_to" in inspect.signature(process_commands).parameters
     if recorded:  # the launcher that starts a recorder as well
@@ -550,18 +553,19 @@ def states_match(run: dict[str, dict[str, np.ndarray]], reference: dict, agents:
 
 
 @pytest.mark.acceptance
-def test_paper_mission_across_network_namespaces_matches_loopback(tmp_path: Path) -> None:
+def test_paper_mission_across_network_namespaces_matches_loopback(
+    tmp_path: Path, mission_file: MissionFile
+) -> None:
     """Each process of the run on a host of its own (a network namespace), on a private LAN,
     joined only through a router at 10.77.0.1:7447, with the same subcommands and flags as the
     compose services: the same trajectories as a loopback `swarm run` of the same mission."""
     reason = netns_unavailable()
     if reason:
         pytest.skip(reason)
-    data = yaml.safe_load(PAPER.read_text())
+    data = paper_data()
     data["duration_s"] = NETNS_DURATION_S
     data["name"] = "paper_20s"
-    mission_path = tmp_path / "paper_20s.yaml"
-    mission_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    mission_path = mission_file(data, "paper_20s.yaml")
     mission = load_mission(mission_path)
     agents = mission.chain_order()
     commands = typer.main.get_command(swarm.cli.app).commands

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from swarm.mission import MissionError, load_mission
+from swarm.mission import Mission, MissionError, load_mission
 from tests.support.repo import MISSION_FILES, PAPER
 
 
@@ -50,8 +50,8 @@ def test_bad_faults_are_rejected_by_name(text: str, message: str) -> None:
     assert str(PAPER) in str(info.value)
 
 
-def test_fault_files_extend_the_paper_mission() -> None:
-    paper = load_mission(PAPER)
+def test_fault_files_extend_the_paper_mission(paper_mission: Mission) -> None:
+    paper = paper_mission
     for path in sorted((MISSION_FILES / "faults").glob("*.yaml")):
         mission = load_mission(path)
         assert mission.faults, path
@@ -59,14 +59,14 @@ def test_fault_files_extend_the_paper_mission() -> None:
         assert mission.controller.solver == "rti"
 
 
-def test_extends_merges_and_refuses_cycles(tmp_path: Path) -> None:
+def test_extends_merges_and_refuses_cycles(tmp_path: Path, paper_mission: Mission) -> None:
     child = tmp_path / "child.yaml"
     child.write_text(
         yaml.safe_dump({"extends": str(PAPER.resolve()), "name": "child", "controller": {"horizon": 15}})
     )
     mission = load_mission(child)
     assert mission.name == "child" and mission.controller.horizon == 15
-    assert mission.controller.weights == load_mission(PAPER).controller.weights  # merged, not replaced
+    assert mission.controller.weights == paper_mission.controller.weights  # merged, not replaced
     a, b = tmp_path / "a.yaml", tmp_path / "b.yaml"
     a.write_text("extends: b.yaml\n")
     b.write_text("extends: a.yaml\n")

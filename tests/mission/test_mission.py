@@ -30,16 +30,8 @@ from swarm.mission import (
     formation_at,
     load_mission,
 )
+from tests.support.missions import MissionFile, paper_data
 from tests.support.repo import PAPER, PAPER_CURRENT
-
-
-def paper_dict() -> dict[str, Any]:
-    return yaml.safe_load(PAPER.read_text())
-
-
-@pytest.fixture(scope="module")
-def paper() -> Mission:
-    return load_mission(PAPER)
 
 
 # ---- the shipped files -----------------------------------------------------------------------
@@ -260,7 +252,7 @@ def write_case(tmp_path: Path, name: str, edit: Edit | object) -> Path:
     if edit is MISSING:
         return path
     assert callable(edit)
-    content = edit(copy.deepcopy(paper_dict()))
+    content = edit(copy.deepcopy(paper_data()))
     path.write_text(content if isinstance(content, str) else yaml.safe_dump(content, sort_keys=False))
     return path
 
@@ -278,10 +270,10 @@ def test_invalid_mission_raises_mission_error(
         assert fragment in message, f"{fragment!r} not in:\n{message}"
 
 
-def test_unedited_copy_is_valid(tmp_path: Path) -> None:
+def test_unedited_copy_is_valid(tmp_path: Path, paper_mission: Mission) -> None:
     """The table's cases fail because of their edit, not because of how they are written."""
     path = write_case(tmp_path, "copy", lambda d: d)
-    assert load_mission(path) == load_mission(PAPER)
+    assert load_mission(path) == paper_mission
 
 
 def test_validation_reports_every_problem(tmp_path: Path) -> None:
@@ -322,34 +314,34 @@ def test_cli_validate_good_file() -> None:
 
 
 # ---- schedules -------------------------------------------------------------------------------
-def test_reference_at_paper_values(paper: Mission) -> None:
+def test_reference_at_paper_values(paper_mission: Mission) -> None:
     # 0-70 s: [0.7t − 3, −3, 2, 0, 0, 0], rate [0.7, 0, …].
-    pose, rate, index = paper.reference_at(0.0)
+    pose, rate, index = paper_mission.reference_at(0.0)
     np.testing.assert_allclose(pose, [-3, -3, 2, 0, 0, 0])
     np.testing.assert_allclose(rate, [0.7, 0, 0, 0, 0, 0])
     assert index == 0
-    pose, _, index = paper.reference_at(50.0)
+    pose, _, index = paper_mission.reference_at(50.0)
     np.testing.assert_allclose(pose, [32.0, -3, 2, 0, 0, 0], atol=1e-12)
     assert index == 0
-    pose, _, index = paper.reference_at(70.0)  # the end of a segment still belongs to it
+    pose, _, index = paper_mission.reference_at(70.0)  # the end of a segment still belongs to it
     np.testing.assert_allclose(pose, [46.0, -3, 2, 0, 0, 0], atol=1e-12)
     assert index == 0
     # 70-110 s: [0.5t + 11.3, −3, 0.5t − 32.7, 0, 0, 0].
-    pose, rate, index = paper.reference_at(80.0)
+    pose, rate, index = paper_mission.reference_at(80.0)
     np.testing.assert_allclose(pose, [51.3, -3, 7.3, 0, 0, 0], atol=1e-12)
     np.testing.assert_allclose(rate, [0.5, 0, 0.5, 0, 0, 0])
     assert index == 1
-    pose, _, index = paper.reference_at(70.05)
+    pose, _, index = paper_mission.reference_at(70.05)
     np.testing.assert_allclose(pose, [46.325, -3, 2.325, 0, 0, 0], atol=1e-12)
     assert index == 1
     # Past the end the final pose is held with zero rate.
-    pose, rate, index = paper.reference_at(200.0)
+    pose, rate, index = paper_mission.reference_at(200.0)
     np.testing.assert_allclose(pose, [66.3, -3, 22.3, 0, 0, 0], atol=1e-12)
     np.testing.assert_array_equal(rate, np.zeros(6))
     assert index == 1
 
 
-def test_formation_at_table_1(paper: Mission) -> None:
+def test_formation_at_table_1(paper_mission: Mission) -> None:
     cases = [
         # (agent, t, A(t), rate, segment)
         ("auv2", 0.0, [0, 1, 4, 0, 0, 0], [0] * 6, 0),
@@ -366,23 +358,23 @@ def test_formation_at_table_1(paper: Mission) -> None:
         ("auv2", 150.0, [-21.9, 2.7, 0, 0, 0.5, 0], [0] * 6, 3),
     ]
     for agent, t, value, rate, segment in cases:
-        a, r, index = paper.formation_at(agent, t)
+        a, r, index = paper_mission.formation_at(agent, t)
         np.testing.assert_allclose(a, value, atol=1e-9, err_msg=f"{agent} at t = {t}")
         np.testing.assert_allclose(r, rate, atol=1e-12, err_msg=f"{agent} rate at t = {t}")
         assert index == segment, (agent, t)
 
 
-def test_formation_at_for_the_head_is_zero(paper: Mission) -> None:
-    a, r, index = paper.formation_at("auv1", 40.0)
+def test_formation_at_for_the_head_is_zero(paper_mission: Mission) -> None:
+    a, r, index = paper_mission.formation_at("auv1", 40.0)
     np.testing.assert_array_equal(a, np.zeros(6))
     np.testing.assert_array_equal(r, np.zeros(6))
     assert index == -1
 
 
-def test_formation_in_gaps_and_after_an_agents_last_segment(tmp_path: Path) -> None:
+def test_formation_in_gaps_and_after_an_agents_last_segment(mission_file: MissionFile) -> None:
     """Between two segments (20 → 40 s) the value reached at the end of the earlier one is held,
     with zero rate; an agent that a later segment does not name keeps its last value."""
-    d = paper_dict()
+    d = paper_data()
     d["formation"] = [
         {
             "start_s": 0,
@@ -394,8 +386,7 @@ def test_formation_in_gaps_and_after_an_agents_last_segment(tmp_path: Path) -> N
         },
         {"start_s": 40, "end_s": 60, "vectors": {"auv2": {"a": [-5, 0, 0, 0, 0, 0]}}},
     ]
-    path = tmp_path / "gaps.yaml"
-    path.write_text(yaml.safe_dump(d))
+    path = mission_file(d, "gaps.yaml")
     mission = load_mission(path)
     a, r, index = mission.formation_at("auv2", 15.0)
     np.testing.assert_allclose(a, [2.5, 0, 0, 0, 0, 0])
@@ -436,11 +427,11 @@ def test_formation_before_an_agents_first_segment_is_zero() -> None:
     assert index == -1
 
 
-def test_schedules_along_many_times_are_the_schedules_at_each() -> None:
+def test_schedules_along_many_times_are_the_schedules_at_each(paper_mission: Mission) -> None:
     """``reference_along`` / ``formation_along`` (the vehicles' horizon, the results, the plots)
     give at each time what ``reference_at`` / ``formation_at`` give there alone: segment ends,
     the held value after the last segment, and before a follower's first segment included."""
-    paper = load_mission(PAPER)
+    paper = paper_mission
     segments = [
         FormationSegment(start_s=10, end_s=20, vectors={"auv2": {"a": [1, 0, 0, 0, 0, 0], "b": [0.1] * 6}}),
         FormationSegment(start_s=40, end_s=60, vectors={"auv2": {"a": [-5, 0, 0, 0, 0, 0]}}),
@@ -462,10 +453,11 @@ def test_schedules_along_many_times_are_the_schedules_at_each() -> None:
 
 
 @pytest.mark.parametrize("field,value", [("version", True), ("version", 1.0), ("seed", True)])
-def test_whole_number_fields_reject_bools_and_floats(tmp_path: Path, field: str, value: object) -> None:
-    data = yaml.safe_load(PAPER.read_text())
+def test_whole_number_fields_reject_bools_and_floats(
+    mission_file: MissionFile, field: str, value: object
+) -> None:
+    data = paper_data()
     data[field] = value
-    path = tmp_path / "m.yaml"
-    path.write_text(yaml.safe_dump(data))
+    path = mission_file(data, "m.yaml")
     with pytest.raises(MissionError, match=field):
         load_mission(path)

@@ -10,10 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from mcap.reader import make_reader
 
 from swarm import wire
-from swarm.mission import load_mission
+from swarm.mission import Mission, load_mission
 from swarm.results import AGENT_COLUMNS
 from swarm.results.recording import McapRecording
 from swarm.results.replay import read_recording
@@ -40,8 +41,10 @@ def telemetry_row(step: int, t: float, position: tuple[float, float, float], yaw
     return row
 
 
-def test_scene_update_has_every_entity_at_its_size_and_matches_foxglove_schemas() -> None:
-    mission = load_mission(PAPER)
+def test_scene_update_has_every_entity_at_its_size_and_matches_foxglove_schemas(
+    paper_mission: Mission,
+) -> None:
+    mission = paper_mission
     builder = SceneBuilder(mission)
     positions = {"auv1": (-3.0, -3.0, -3.0), "auv2": (0.0, 0.0, 0.0), "auv3": (0.0, -7.0, 1.0)}
     t = 0.0
@@ -116,8 +119,10 @@ def test_quaternions_are_the_models_rotation_and_world_is_ned_turned_z_up() -> N
     np.testing.assert_allclose(to_world @ [0, 0, 1], [0, 0, -1], atol=1e-12)  # down
 
 
-def test_a_killed_recorder_leaves_every_completed_chunk_readable(tmp_path: Path) -> None:
-    mission = load_mission(PAPER)
+def test_a_killed_recorder_leaves_every_completed_chunk_readable(
+    tmp_path: Path, paper_mission: Mission
+) -> None:
+    mission = paper_mission
     keys = Keys("unit")
     path = tmp_path / "run.mcap"
     recording = McapRecording(path, mission, PAPER.read_text(), keys, chunk_bytes=16 * 1024)
@@ -142,8 +147,10 @@ def test_a_killed_recorder_leaves_every_completed_chunk_readable(tmp_path: Path)
     assert 0 < lost and len(cut.raw) >= (n_steps - 5) * 3
 
 
-def test_the_launcher_starts_the_recorder_first_and_the_coordinator_waits_for_it() -> None:
-    mission = load_mission(PAPER)
+def test_the_launcher_starts_the_recorder_first_and_the_coordinator_waits_for_it(
+    paper_mission: Mission,
+) -> None:
+    mission = paper_mission
     args = (PAPER, mission, "r1", "tcp/127.0.0.1:7447", False)
     recorded = process_commands(*args, record_to=Path("/tmp/out"))
     assert list(recorded)[0] == RECORDER_ID
@@ -180,21 +187,21 @@ def _standalone_recorder(out: Path, endpoint: str, run_id: str) -> subprocess.Po
 
 @pytest.mark.parametrize("ending", ["stop tick", "SIGTERM"])
 def test_a_standalone_recorder_ends_on_the_stop_tick_or_sigterm_with_a_finished_file(
-    tmp_path: Path, ending: str
+    tmp_path: Path,
+    ending: str,
+    paper_mission: Mission,
+    loopback_router: str,
+    loopback_session: zenoh.Session,
 ) -> None:
     import signal
     import time
 
-    from swarm.runtime.bus import client_config, free_loopback_port, open_session, router_config
     from swarm.wire.keys import RECORDER_ID
 
-    mission = load_mission(PAPER)
+    mission = paper_mission
     keys = Keys(f"standalone-{ending.split()[0].lower()}")
-    port = free_loopback_port()
-    router = open_session(router_config(port))
-    endpoint = f"tcp/127.0.0.1:{port}"
-    session = open_session(client_config(endpoint))
-    recorder = _standalone_recorder(tmp_path, endpoint, keys.run_id)
+    session = loopback_session
+    recorder = _standalone_recorder(tmp_path, loopback_router, keys.run_id)
     try:
         deadline = time.monotonic() + 60
         while not any(r.ok for r in session.liveliness().get(keys.alive("recorder", RECORDER_ID))):
@@ -220,8 +227,6 @@ def test_a_standalone_recorder_ends_on_the_stop_tick_or_sigterm_with_a_finished_
     finally:
         if recorder.poll() is None:
             recorder.kill()
-        session.close()
-        router.close()
     log = recorder.stderr.read() if recorder.stderr else ""
     assert recorder.returncode == 0, log
     with open(tmp_path / "run.mcap", "rb") as stream:

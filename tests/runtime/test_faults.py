@@ -18,15 +18,15 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-import yaml
+import zenoh
 
 from swarm import wire
 from swarm.mission import mission_from_dict
 from swarm.results import compute_summary, load_run
-from swarm.runtime.bus import client_config, free_loopback_port, open_session, router_config
+from swarm.runtime.bus import free_loopback_port, open_session
 from swarm.runtime.launcher import run_swarm
 from swarm.wire.keys import Keys
-from tests.support.missions import chain_mission
+from tests.support.missions import MissionFile, chain_mission, write_mission
 from tests.support.runs import STATE_COLUMNS
 
 
@@ -39,9 +39,7 @@ def short_chain(tmp_path: Path, faults: list[dict] | None = None) -> tuple:
     data["controller"]["solver"] = "rti"
     data["faults"] = faults or []
     mission = mission_from_dict(data)
-    path = tmp_path / "mission.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return mission, path
+    return mission, write_mission(tmp_path / "mission.yaml", data)
 
 
 def test_killed_vehicle_is_lost_and_its_follower_reattaches(tmp_path: Path) -> None:
@@ -93,17 +91,17 @@ def garbage(rng: np.random.Generator, keys: Keys, agents: list[str]) -> list[tup
     return [(key, payload) for key in targets for payload in invalid]
 
 
-def test_garbage_on_every_key_changes_nothing_and_is_counted(tmp_path: Path) -> None:
+def test_garbage_on_every_key_changes_nothing_and_is_counted(
+    tmp_path: Path, loopback_router: str, loopback_session: zenoh.Session
+) -> None:
     mission, path = short_chain(tmp_path)
     agents = mission.chain_order()
     clean = run_swarm(mission, path, tmp_path / "clean", record=False)
     assert all(code == 0 for code in clean.exit_codes.values()), clean.exit_codes
 
-    port = free_loopback_port()
-    router = open_session(router_config(port))
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = loopback_router
     keys = Keys("garbage-run")
-    attacker = open_session(client_config(endpoint))
+    attacker = loopback_session
     messages = garbage(np.random.default_rng(5), keys, agents)
     stop = threading.Event()
     sent = 0
@@ -125,8 +123,6 @@ def test_garbage_on_every_key_changes_nothing_and_is_counted(tmp_path: Path) -> 
     finally:
         stop.set()
         thread.join(timeout=10)
-        attacker.close()
-        router.close()
     assert sent > 10 * len(messages)
     assert all(code == 0 for code in attacked.exit_codes.values()), attacked.exit_codes
     assert attacked.steps_recorded == clean.steps_recorded
@@ -142,7 +138,9 @@ def test_garbage_on_every_key_changes_nothing_and_is_counted(tmp_path: Path) -> 
 
 
 # ---- access control ------------------------------------------------------------------------------
-def test_intruders_change_nothing_when_the_router_enforces_the_rules(tmp_path: Path) -> None:
+def test_intruders_change_nothing_when_the_router_enforces_the_rules(
+    tmp_path: Path, mission_file: MissionFile
+) -> None:
     """The run's router enforces the access-control rules (``security:`` on). An intruder without
     credentials cannot join; one holding auv3's credentials forges a command to AUV1, AUV2's
     broadcast, a delivery to AUV1 and a stop tick, all valid messages: none reaches anyone, and
@@ -164,8 +162,7 @@ def test_intruders_change_nothing_when_the_router_enforces_the_rules(tmp_path: P
     data = mission.model_dump(mode="json")
     data["security"] = {"enabled": True, "credentials_file": str(credentials)}
     mission = mission_from_dict(data)
-    path = tmp_path / "secured.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    path = mission_file(data, "secured.yaml")
     clean = run_swarm(mission, path, tmp_path / "clean", record=False)
     assert all(code == 0 for code in clean.exit_codes.values()), clean.exit_codes
 
@@ -232,7 +229,7 @@ def test_hung_vehicle_is_lost_after_its_silence_and_the_run_goes_on(tmp_path: Pa
     data = mission.model_dump(mode="json")
     data["network"]["agent_silence_s"] = 2.0
     mission = mission_from_dict(data)
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    write_mission(path, data)
     outcome = run_swarm(mission, path, tmp_path / "run", record=False)
     assert all(outcome.steps_recorded[a] == mission.n_steps for a in ("auv1", "auv3", "auv4")), (
         outcome.steps_recorded

@@ -183,14 +183,13 @@ def test_plot_workers_stop_themselves_when_their_launcher_is_killed(from_fork_se
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
-def test_a_forked_process_is_a_session_of_its_own_titled_by_its_command(tmp_path: Path) -> None:
+def test_a_forked_process_is_a_session_of_its_own_titled_by_its_command(
+    tmp_path: Path, loopback_router: str
+) -> None:
     """The link emulator, forked, against a router of the test's own: it waits there for vehicles
     that never come, until the test kills it by pid."""
-    from swarm.runtime.bus import free_loopback_port, open_session, router_config
     from swarm.runtime.spawner import COMMAND_PREFIX, spawn
 
-    port = free_loopback_port()
-    router = open_session(router_config(port))
     log = tmp_path / "emulator.log"
     argv = [
         *COMMAND_PREFIX,
@@ -200,7 +199,7 @@ def test_a_forked_process_is_a_session_of_its_own_titled_by_its_command(tmp_path
         "--run-id",
         "forked",
         "--connect",
-        f"tcp/127.0.0.1:{port}",
+        loopback_router,
     ]
     child = spawn(argv, log, "fork-server")
     try:
@@ -212,7 +211,6 @@ def test_a_forked_process_is_a_session_of_its_own_titled_by_its_command(tmp_path
     finally:
         child.kill()
         code = child.wait(timeout=30)
-        router.close()
     assert code == child.returncode == -9
     assert not _running(child.pid)
 

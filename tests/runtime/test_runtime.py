@@ -18,33 +18,31 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
+import zenoh
 
 from agents.agent import AuvAgent
 from link_emulator.process import run_link_emulator
 from swarm import wire
 from swarm.mission import Mission, load_mission, mission_from_dict
 from swarm.results import load_run
-from swarm.runtime.bus import client_config, free_loopback_port, open_session, router_config
+from swarm.runtime.bus import client_config, open_session
 from swarm.runtime.coordinator import run_coordinator
 from swarm.runtime.launcher import run_swarm
 from swarm.sim.commander import command_for
 from swarm.sim.simulate import simulate
 from swarm.wire.keys import EMULATOR_ID, Keys
-from tests.support.missions import chain_mission
-from tests.support.repo import PAPER
+from tests.support.bus import open_loopback_router
+from tests.support.missions import MissionFile, chain_mission, paper_data, write_mission
 from tests.support.runs import STATE_COLUMNS
 
 
 class Harness:
-    """A router, the link emulator in a thread, and a test session that plays the agents."""
+    """The link emulator in a thread and a test session that plays the agents, on a router."""
 
-    def __init__(self, mission: Mission, run_id: str) -> None:
+    def __init__(self, mission: Mission, run_id: str, endpoint: str) -> None:
         self.mission = mission
         self.keys = Keys(run_id)
-        port = free_loopback_port()
-        self.router = open_session(router_config(port))
-        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.endpoint = endpoint
         self.deliveries: dict[tuple[str, int], wire.Delivery] = {}
         self.stats: dict = {}
         self.session = open_session(client_config(self.endpoint))
@@ -100,16 +98,17 @@ class Harness:
         for sub in self.subs:
             sub.undeclare()
         self.session.close()
-        self.router.close()
 
 
 @contextmanager
 def harness(mission: Mission, run_id: str) -> Iterator[Harness]:
-    h = Harness(mission, run_id)
-    try:
-        yield h
-    finally:
-        h.close()
+    """A ``Harness`` on a router of its own, both closed after the ``with`` block."""
+    with open_loopback_router() as endpoint:
+        h = Harness(mission, run_id, endpoint)
+        try:
+            yield h
+        finally:
+            h.close()
 
 
 def plain_broadcast(agent_id: str, k: int, t: float, position: np.ndarray) -> wire.Broadcast:
@@ -175,15 +174,15 @@ def test_emulator_delays_by_propagation_and_air_time() -> None:
     assert link_stats["max_delay_s"] >= expected_delay - 1e-9
 
 
-def test_lockstep_clock_lets_the_vehicles_be_one_step_apart() -> None:
+def test_lockstep_clock_lets_the_vehicles_be_one_step_apart(
+    loopback_router: str, loopback_session: zenoh.Session
+) -> None:
     """Tick k+1 goes out once every live agent has done step k − 1 (``LOCKSTEP_LEAD``), never
     earlier; the stop tick once the last step is done by all. A test session plays the agents
     and the emulator (their liveliness tokens, their ``done``s) against the real coordinator."""
     mission = chain_mission([[0, 0, 0], [-3, 0, 0]], duration_s=0.5)  # 5 steps
     keys = Keys("lead")
-    port = free_loopback_port()
-    router = open_session(router_config(port))
-    session = open_session(client_config(f"tcp/127.0.0.1:{port}"))
+    session = loopback_session
     ticks: list[wire.Tick] = []
     lock = threading.Lock()
 
@@ -195,7 +194,7 @@ def test_lockstep_clock_lets_the_vehicles_be_one_step_apart() -> None:
     tokens = [session.liveliness().declare_token(keys.alive("agent", a)) for a in ("auv1", "auv2")]
     tokens.append(session.liveliness().declare_token(keys.alive("emulator", EMULATOR_ID)))
     thread = threading.Thread(
-        target=run_coordinator, args=(mission, keys, client_config(f"tcp/127.0.0.1:{port}")), daemon=True
+        target=run_coordinator, args=(mission, keys, client_config(loopback_router)), daemon=True
     )
     thread.start()
 
@@ -238,8 +237,6 @@ def test_lockstep_clock_lets_the_vehicles_be_one_step_apart() -> None:
         subscriber.undeclare()
         for token in tokens:
             token.undeclare()
-        session.close()
-        router.close()
 
 
 def test_formation_vectors_relay_down_a_chain_of_four() -> None:
@@ -270,13 +267,11 @@ def test_formation_vectors_relay_down_a_chain_of_four() -> None:
 
 @pytest.fixture(scope="module")
 def short_paper(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    data = yaml.safe_load(PAPER.read_text())
+    data = paper_data()
     data["duration_s"] = 1.5
     data["name"] = "paper_short"
     data["link"] = {"preset": "ideal"}  # the issue's equivalence is stated for the ideal link
-    path = tmp_path_factory.mktemp("missions") / "paper_short.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
+    return write_mission(tmp_path_factory.mktemp("missions") / "paper_short.yaml", data)
 
 
 def test_ideal_lockstep_run_reproduces_simulate_and_is_deterministic(
@@ -306,16 +301,17 @@ def test_ideal_lockstep_run_reproduces_simulate_and_is_deterministic(
     assert links["auv1->auv2"]["delivered"] == mission.n_steps
 
 
-def test_delayed_link_lockstep_run_delivers_a_step_ahead_and_reproduces_simulate(tmp_path: Path) -> None:
+def test_delayed_link_lockstep_run_delivers_a_step_ahead_and_reproduces_simulate(
+    tmp_path: Path, mission_file: MissionFile
+) -> None:
     """On the paper's own link (propagation delay), the emulator delivers step k+1 once step k's
     transmissions are in, before the vehicles have finished step k: the run must still be
     ``swarm simulate``'s, state for state and packet for packet, the last step's transmissions
     (sent, never due) included."""
-    data = yaml.safe_load(PAPER.read_text())
+    data = paper_data()
     data.update(duration_s=1.5, name="paper_short_delayed")
     data.setdefault("controller", {})["solver"] = "rti"
-    path = tmp_path / "paper_short_delayed.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    path = mission_file(data, "paper_short_delayed.yaml")
     mission = load_mission(path)
     assert mission.link.resolve().has_delay
     simulated = simulate(mission, tmp_path / "simulate", mission_path=path)

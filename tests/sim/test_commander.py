@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.mission import load_mission, reference_at
+from swarm.mission import Mission, load_mission, reference_at
 from swarm.sim.commander import Commander, command_for
 from tests.support.repo import PAPER
 
@@ -31,7 +31,7 @@ def test_commands_cover_a_window_and_stop_when_the_coordinator_drops() -> None:
         np.testing.assert_allclose(reference_at(list(last.reference), t)[0], mission.reference_at(t)[0])
 
 
-def test_whole_schedule_command_is_the_mission() -> None:
-    mission = load_mission(PAPER)
+def test_whole_schedule_command_is_the_mission(paper_mission: Mission) -> None:
+    mission = paper_mission
     command = command_for(mission, 0, 0.0)
     assert list(command.reference) == mission.reference and list(command.formation) == mission.formation

@@ -3,6 +3,7 @@ own, and a chain of vehicles following a straight reference."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +11,9 @@ import yaml
 
 from swarm.mission import Mission, mission_from_dict
 from tests.support.repo import PAPER
+
+MissionFile = Callable[..., Path]
+"""The ``mission_file`` fixture's type: ``mission_file(data, name="mission.yaml") -> Path``."""
 
 
 def paper_data() -> dict[str, Any]:

@@ -36,11 +36,6 @@ from tests.support.repo import PAPER
 STATE = (-3.0, -3.0, -3.0, 0.01, -0.02, 0.3, 0.5, 0.0, -0.1, 0.0, 0.001, -0.2)
 
 
-@pytest.fixture(scope="module")
-def mission() -> Mission:
-    return load_mission(PAPER)
-
-
 def make_broadcast() -> Broadcast:
     return Broadcast(
         sender="auv1",
@@ -95,7 +90,8 @@ def test_broadcast_without_formation_and_extreme_floats_round_trip() -> None:
     assert decoded.formation == {}
 
 
-def test_command_round_trip(mission: Mission) -> None:
+def test_command_round_trip(paper_mission: Mission) -> None:
+    mission = paper_mission
     message = Command("coordinator", 12, 1.2, tuple(mission.reference), tuple(mission.formation))
     decoded = decode(encode(message))
     assert isinstance(decoded, Command)

@@ -28,11 +28,6 @@ W_X, W_U, W_V = Weights().state, Weights().input, Weights().clf
 
 
 @pytest.fixture(scope="module")
-def model() -> VehicleModel:
-    return VehicleModel()
-
-
-@pytest.fixture(scope="module")
 def stage(model: VehicleModel) -> StageFunctions:
     return build_stage_functions(model, ControllerSpec(), DT)
 

@@ -50,11 +50,6 @@ from tests.support.ocp import (
 from tests.support.repo import MISSION_FILES, PAPER, REPO_ROOT
 
 
-@pytest.fixture(scope="module")
-def model() -> VehicleModel:
-    return VehicleModel()
-
-
 @pytest.fixture(autouse=True)
 def solution_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """Each test's converged first solves go to a folder of its own, empty at its start: the
@@ -277,11 +272,10 @@ def test_stage_calls_from_c_hand_hpipm_the_same_qp_as_from_python(
 
 
 def test_stage_calls_without_a_compiler_go_one_by_one(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+    monkeypatch: pytest.MonkeyPatch, compile_cache: Path
 ) -> None:
     from agents.control import hpipm
 
-    monkeypatch.setenv(codegen.CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(codegen, "compiler", lambda: None)
     hpipm._stage_calls_library.cache_clear()
     try:
@@ -463,24 +457,23 @@ def test_unknown_solver_is_rejected_with_the_choices() -> None:
         ControllerSpec(solver="fast")
 
 
-def test_swarm_compile_fills_the_cache_once(tmp_path, monkeypatch) -> None:
+def test_swarm_compile_fills_the_cache_once(compile_cache: Path) -> None:
     from typer.testing import CliRunner
 
     from swarm.cli import app
 
-    monkeypatch.setenv("SWARM_CACHE_DIR", str(tmp_path / "cache"))
     runner = CliRunner()
     first = runner.invoke(app, ["compile", str(PAPER)])
     assert first.exit_code == 0, first.output
     assert "compiled" in first.output
-    assert len(list((tmp_path / "cache").glob("auv_stage_qp_s6_*.so"))) == 1
+    assert len(list(compile_cache.glob("auv_stage_qp_s6_*.so"))) == 1
     for name in (
         "bluerov2_rk4_acc10",
         "current_estimator_predict",
         "cbf_filter_barriers",
         "hpipm_stage_calls",
     ):
-        assert len(list((tmp_path / "cache").glob(f"{name}_*.so"))) == 1, name
+        assert len(list(compile_cache.glob(f"{name}_*.so"))) == 1, name
     again = runner.invoke(app, ["compile", str(MISSION_FILES / "faults" / "link_outage.yaml")])
     assert again.exit_code == 0 and "already in" in again.output
     bad = runner.invoke(app, ["compile", str(MISSION_FILES / "nope.yaml")])
