@@ -32,18 +32,18 @@ import typer
 import yaml
 
 import swarm.cli
-from swarm.mission import load_mission
+from swarm.mission import Mission, load_mission
 from swarm.results import load_run
+from tests.support.missions import MissionFile, paper_data
+from tests.support.repo import PAPER, REPO_ROOT
+from tests.support.runs import STATE_COLUMNS
 
-ROOT = Path(__file__).resolve().parent.parent
-COMPOSE = ROOT / "docker-compose.yml"
-DOCKERFILE = ROOT / "Dockerfile"
-DOCKERIGNORE = ROOT / ".dockerignore"
-PAPER = ROOT / "mission_files" / "paper.yaml"
+COMPOSE = REPO_ROOT / "docker-compose.yml"
+DOCKERFILE = REPO_ROOT / "Dockerfile"
+DOCKERIGNORE = REPO_ROOT / ".dockerignore"
 ROUTER_SERVICE = "router"
 ROUTER_PORT = 7447
 ENDPOINT = f"tcp/{ROUTER_SERVICE}:{ROUTER_PORT}"
-STATE_COLUMNS = ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
 RECORDER_PENDING = (
     "`swarm record` does not exist yet (the MCAP recorder is being added); "
     "its service and the coordinator's --with-recorder are checked once it lands"
@@ -105,7 +105,7 @@ def mounts(service: dict) -> list[tuple[Path, PurePosixPath, bool]]:
         assert isinstance(volume, str), f"use the short volume syntax: {volume!r}"
         source, target, *mode = volume.split(":")
         assert source.startswith("."), f"{volume}: bind-mount a path of the repository"
-        found.append((ROOT / source, PurePosixPath(target), "ro" in mode))
+        found.append((REPO_ROOT / source, PurePosixPath(target), "ro" in mode))
     return found
 
 
@@ -166,11 +166,13 @@ def test_service_runs_a_real_swarm_subcommand(compose: dict, cli: Any, name: str
     if subcommand == "record":
         out, read_only = host_path(service, str(flags["--out"]))
         assert not read_only, f"{name}: --out {flags['--out']} is on a read-only mount"
-        assert ROOT / "runs" in out.parents, f"{name}: results go to {out}, not under ./runs"
+        assert REPO_ROOT / "runs" in out.parents, f"{name}: results go to {out}, not under ./runs"
 
 
-def test_every_auv_has_a_service_and_all_share_one_run(compose: dict, cli: Any) -> None:
-    mission = load_mission(PAPER)
+def test_every_auv_has_a_service_and_all_share_one_run(
+    compose: dict, cli: Any, paper_mission: Mission
+) -> None:
+    mission = paper_mission
     by_subcommand: dict[str, list[str]] = {}
     run_ids, endpoints = set(), set()
     for name in SWARM_SERVICES:
@@ -193,14 +195,14 @@ def test_every_auv_has_a_service_and_all_share_one_run(compose: dict, cli: Any) 
     assert endpoints == {ENDPOINT}
 
 
-def test_compose_runs_what_the_launcher_runs(compose: dict, cli: Any) -> None:
+def test_compose_runs_what_the_launcher_runs(compose: dict, cli: Any, paper_mission: Mission) -> None:
     """The same processes, subcommands and flags as `swarm run` starts on one machine (its
     ``process_commands``): nothing compose-only, and no process that a local run lacks."""
     import inspect
 
     from swarm.runtime.launcher import process_commands
 
-    mission = load_mission(PAPER)
+    mission = paper_mission
     args = (Path("/missions/paper.yaml"), mission, "compose", ENDPOINT, False)
     recorded = "record_to" in inspect.signature(process_commands).parameters
     if recorded:  # the launcher that starts a recorder as well
@@ -234,7 +236,10 @@ def test_compose_file_passes_docker_compose_config() -> None:
     if docker is None or subprocess.run([docker, "compose", "version"], capture_output=True).returncode:
         pytest.skip("Docker Compose v2 (`docker compose`) is not installed here")
     result = subprocess.run(
-        [docker, "compose", "-f", str(COMPOSE), "config", "--quiet"], capture_output=True, text=True, cwd=ROOT
+        [docker, "compose", "-f", str(COMPOSE), "config", "--quiet"],
+        capture_output=True,
+        text=True,
+        cwd=REPO_ROOT,
     )
     assert result.returncode == 0, result.stderr
 
@@ -288,15 +293,15 @@ def test_dockerfile_installs_the_package_only_with_swarm_as_entrypoint() -> None
     # Whatever the install needs is copied in, and nothing copied is excluded by .dockerignore.
     import tomllib
 
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    packages = [p.rstrip("*") for p in project["tool"]["setuptools"]["packages"]["find"]["include"]]
-    needed = {"pyproject.toml", project["project"]["readme"], *packages}
+    project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())
+    packages = project["tool"]["setuptools"]["packages"]["find"]["include"]
+    needed = {"pyproject.toml", project["project"]["readme"], *(p.rstrip("*") for p in packages)}
     copied: set[str] = set()
     for op, arg in instructions:
         if op == "COPY":
             *sources, _dest = arg.split()
             for source in sources:
-                assert (ROOT / source).exists(), f"COPY {source}: not in the repository"
+                assert (REPO_ROOT / source).exists(), f"COPY {source}: not in the repository"
                 assert not dockerignored(source), f"COPY {source}: excluded by .dockerignore"
                 copied.add(source.rstrip("/"))
     assert needed <= copied, f"not copied into the image: {needed - copied}"
@@ -473,7 +478,7 @@ class Processes:
                 ["ip", "netns", "exec", ns, *argv],
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                cwd=ROOT,
+                cwd=REPO_ROOT,
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
                 start_new_session=True,
             )
@@ -548,18 +553,19 @@ def states_match(run: dict[str, dict[str, np.ndarray]], reference: dict, agents:
 
 
 @pytest.mark.acceptance
-def test_paper_mission_across_network_namespaces_matches_loopback(tmp_path: Path) -> None:
+def test_paper_mission_across_network_namespaces_matches_loopback(
+    tmp_path: Path, mission_file: MissionFile
+) -> None:
     """Each process of the run on a host of its own (a network namespace), on a private LAN,
     joined only through a router at 10.77.0.1:7447, with the same subcommands and flags as the
     compose services: the same trajectories as a loopback `swarm run` of the same mission."""
     reason = netns_unavailable()
     if reason:
         pytest.skip(reason)
-    data = yaml.safe_load(PAPER.read_text())
+    data = paper_data()
     data["duration_s"] = NETNS_DURATION_S
     data["name"] = "paper_20s"
-    mission_path = tmp_path / "paper_20s.yaml"
-    mission_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    mission_path = mission_file(data, "paper_20s.yaml")
     mission = load_mission(mission_path)
     agents = mission.chain_order()
     commands = typer.main.get_command(swarm.cli.app).commands
@@ -640,7 +646,7 @@ def test_paper_mission_across_network_namespaces_matches_loopback(tmp_path: Path
     reference_dir = tmp_path / "loopback"
     loopback = subprocess.run(
         [*swarm_cli, "run", str(mission_path), "--out", str(reference_dir), "--no-plots"],
-        cwd=ROOT,
+        cwd=REPO_ROOT,
         capture_output=True,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
@@ -662,7 +668,7 @@ def test_paper_mission_across_network_namespaces_matches_loopback(tmp_path: Path
             replay_dir = tmp_path / "replay"
             replay = subprocess.run(
                 [*swarm_cli, "replay", str(recording / "run.mcap"), "--out", str(replay_dir), "--no-plots"],
-                cwd=ROOT,
+                cwd=REPO_ROOT,
                 capture_output=True,
                 text=True,
             )

@@ -21,11 +21,9 @@ import numpy as np
 import pytest
 
 from agents.compiled import blasfeo, codegen
-from agents.compiled.codegen import compiled, library_key
 from agents.control import rti
 from agents.control import solution_cache as solution_cache_module
-from agents.control.controller import NmpcController
-from agents.control.ocp import OcpParameters, build_stage_functions
+from agents.control.ocp import build_stage_functions
 from agents.control.rti import (
     BlockConvexifier,
     RtiController,
@@ -37,16 +35,19 @@ from agents.control.rti import (
 )
 from agents.vehicle.model import N_STATE, VehicleModel
 from swarm.mission import ControllerSpec, SolverOptions
-from tests.test_closed_loop import OBSTACLE, OBSTACLE_RADIUS, fly, head_on_mission
-
-DT = 0.1
-N_SLOTS = 3
-HORIZON = 20
-
-
-@pytest.fixture(scope="module")
-def model() -> VehicleModel:
-    return VehicleModel()
+from tests.support.closed_loop import OBSTACLE, OBSTACLE_RADIUS, fly, head_on_mission
+from tests.support.ocp import (
+    DT,
+    HORIZON,
+    INSTANCES,
+    N_SLOTS,
+    baseline_plan,
+    cruise_target,
+    instance,
+    rest,
+    solve_one_qp,
+)
+from tests.support.repo import MISSION_FILES, PAPER, REPO_ROOT
 
 
 @pytest.fixture(autouse=True)
@@ -56,65 +57,6 @@ def solution_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     folder = tmp_path / "solutions"
     monkeypatch.setattr(solution_cache_module, "cache_dir", lambda: folder)
     return folder
-
-
-def cruise_target(t0: float, speed: float = 0.5) -> np.ndarray:
-    """ξ_r(t0 + m·dt), m = 0..N: along x at ``speed`` m/s, 2 m deep [m, rad; NED | m/s; body]."""
-    times = t0 + DT * np.arange(HORIZON + 1)
-    target = np.zeros((HORIZON + 1, N_STATE))
-    target[:, 0] = speed * times
-    target[:, 2] = 2.0
-    target[:, 6] = speed
-    return target
-
-
-def instance(
-    t0: float,
-    state: np.ndarray,
-    obstacle: tuple[float, float, float] | None = None,
-    leader: np.ndarray | None = None,
-) -> OcpParameters:
-    """A leader cruising (optionally toward a sphere), or a follower with a leader at ``leader``."""
-    centres = np.zeros((N_SLOTS, HORIZON + 1, 3))
-    active = np.zeros(N_SLOTS)
-    if obstacle is not None:
-        centres[0, :, :] = obstacle
-        active[0] = 1.0
-    leader_positions = np.zeros((HORIZON + 1, 3)) if leader is None else np.tile(leader, (HORIZON + 1, 1))
-    return OcpParameters(
-        state=state,
-        target=cruise_target(t0),
-        current_ned=np.array([0.1, -0.05, 0.0]),
-        leader_positions=leader_positions,
-        range_active=0.0 if leader is None else 1.0,
-        range_m=6.0,
-        sphere_centres=centres,
-        sphere_radii=np.full(N_SLOTS, 1.5),
-        sphere_active=active,
-    )
-
-
-def rest(x: float, y: float = 0.0, z: float = 2.0) -> np.ndarray:
-    state = np.zeros(N_STATE)
-    state[:3] = x, y, z
-    return state
-
-
-INSTANCES = {
-    "leader cruising": lambda: instance(0.0, rest(-1.0, 0.5, 2.5)),
-    "obstacle ahead": lambda: instance(0.0, rest(0.0), obstacle=(2.2, 0.3, 2.0)),
-    "follower at the range limit": lambda: instance(
-        0.0, rest(0.0, 1.0, 2.0), leader=np.array([-5.0, 0.0, 2.0])
-    ),
-}
-
-
-def baseline_plan(
-    model: VehicleModel, spec: ControllerSpec, parameters: OcpParameters
-) -> tuple[np.ndarray, str]:
-    controller = NmpcController(model, spec, DT, N_SLOTS)
-    step = controller.make_step(parameters)
-    return step.planned_inputs, step.status
 
 
 @pytest.mark.parametrize("name", list(INSTANCES))
@@ -237,28 +179,6 @@ def test_more_qps_where_the_problem_changed_under_the_plan(model: VehicleModel, 
     assert qps == [1, on_change, on_change]
 
 
-def solve_one_qp(
-    model: VehicleModel, name: str, empty_slack: float | None = None, **options: object
-) -> tuple[RtiController, tuple]:
-    """One QP of instance ``name``, built at the converged plan of the instance from a state
-    0.3 m away and solved at tight tolerances: the controller and ``_solve_qp``'s result.
-    ``empty_slack``: the iterate's s_h of the empty slots moved there first."""
-    parameters = INSTANCES[name]()
-    earlier = INSTANCES[name]()
-    earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
-    tight = SolverOptions(qp_stationarity_tolerance=1e-8, qp_feasibility_tolerance=1e-9, **options)
-    controller = RtiController(model, ControllerSpec(solver="rti", solver_options=tight), DT, N_SLOTS)
-    controller.make_step(earlier)
-    w, lam = controller._w.copy(), controller._lam.copy()
-    w[:N_STATE] = parameters.state
-    if empty_slack is not None:
-        stages = controller.layout.stages(w)
-        empty = np.flatnonzero(parameters.sphere_active < 0.5)
-        stages[:, controller.layout.cbf_slack_columns.start + empty] = empty_slack
-    controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
-    return controller, controller._solve_qp()
-
-
 @pytest.mark.parametrize("name", list(INSTANCES))
 def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, name: str) -> None:
     """One QP, built at the same iterate, solved by HPIPM through CasADi's conic and directly:
@@ -322,7 +242,7 @@ QP_SOLUTION_SCRIPT = """
 import json, sys
 from agents.compiled import blasfeo
 from agents.vehicle.model import VehicleModel
-from tests.test_rti import solve_one_qp
+from tests.support.ocp import solve_one_qp
 _, (result, ok, _, _) = solve_one_qp(VehicleModel(), "obstacle ahead")
 json.dump({"blasfeo": blasfeo.load().name, "optimized": blasfeo.load().library is not None,
            "ok": ok, "x": result["x"].tolist(), "lam_a": result["lam_a"].tolist()}, sys.stdout)
@@ -352,11 +272,10 @@ def test_stage_calls_from_c_hand_hpipm_the_same_qp_as_from_python(
 
 
 def test_stage_calls_without_a_compiler_go_one_by_one(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+    monkeypatch: pytest.MonkeyPatch, compile_cache: Path
 ) -> None:
     from agents.control import hpipm
 
-    monkeypatch.setenv(codegen.CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(codegen, "compiler", lambda: None)
     hpipm._stage_calls_library.cache_clear()
     try:
@@ -384,7 +303,7 @@ def test_optimized_blasfeo_solves_the_same_qp_as_casadis_generic_build() -> None
         done = subprocess.run(
             [sys.executable, "-c", QP_SOLUTION_SCRIPT],
             env=env,
-            cwd=Path(__file__).resolve().parent.parent,
+            cwd=REPO_ROOT,
             capture_output=True,
             text=True,
             check=True,
@@ -533,86 +452,29 @@ def test_stage_parameters_columns_follow_the_horizon() -> None:
     np.testing.assert_array_equal(q[:, start + 3 * N_SLOTS], np.arange(1, HORIZON + 1))  # … at k+1
 
 
-def test_compiled_function_is_cached_and_equal(tmp_path) -> None:
-    x = ca.SX.sym("x", 3)
-    function = ca.Function("cache_probe", [x], [ca.sin(x) * ca.sumsqr(x)])
-    first, built = compiled(function, tmp_path)
-    assert built
-    second, built_again = compiled(function, tmp_path)
-    assert not built_again
-    value = np.array([0.3, -1.2, 2.0])
-    expected = np.asarray(function(value)).ravel()
-    np.testing.assert_allclose(np.asarray(first(value)).ravel(), expected, rtol=1e-14)
-    np.testing.assert_allclose(np.asarray(second(value)).ravel(), expected, rtol=1e-14)
-    changed = ca.Function("cache_probe", [x], [ca.cos(x) * ca.sumsqr(x)])
-    assert library_key(changed) != library_key(function)
-
-
-def test_shared_subexpressions_give_the_same_outputs_to_the_bit(tmp_path) -> None:
-    """``compiled(..., shared_subexpressions=True)``: fewer instructions, the same outputs to the
-    bit, compiled and not, and a library of its own."""
-    x = ca.SX.sym("x", 3)
-    repeated = ca.sin(x[0] * x[1]) + ca.exp(x[2])
-    function = ca.Function(
-        "cse_probe", [x], [ca.vertcat(repeated**2, ca.cos(repeated) * x[0], ca.sin(x[0] * x[1]))]
-    )
-    shared = codegen.without_repeated_subexpressions(function)
-    assert shared.n_instructions() < function.n_instructions()
-    assert (shared.name(), shared.name_in(), shared.name_out()) == (
-        function.name(),
-        function.name_in(),
-        function.name_out(),
-    )
-    assert library_key(function, shared_subexpressions=True) != library_key(function)
-    library, built = compiled(function, tmp_path, shared_subexpressions=True)
-    assert built and len(list(tmp_path.glob("cse_probe_*.so"))) == 1
-    for value in (np.array([0.3, -1.2, 2.0]), np.array([-2.5, 0.7, -0.1])):
-        expected = np.asarray(function(value)).ravel()
-        np.testing.assert_array_equal(np.asarray(shared(value)).ravel(), expected)
-        np.testing.assert_array_equal(np.asarray(library(value)).ravel(), expected)
-
-
-def test_vector_flags_only_where_the_cpu_has_avx2(monkeypatch: pytest.MonkeyPatch) -> None:
-    """-mavx2 only on an x86-64 CPU that reports AVX2, and a library built with it is not the
-    one a CPU without AVX2 would load (the flags are in its name)."""
-    x = ca.SX.sym("x", 2)
-    function = ca.Function("flag_probe", [x], [x * x])
-    monkeypatch.setattr(codegen.platform, "machine", lambda: "x86_64")
-    monkeypatch.setattr(codegen, "_cpu_flags", lambda: {"sse2", "avx", "avx2"})
-    assert codegen.compiler_flags() == codegen.COMPILER_FLAGS + codegen.VECTOR_FLAGS
-    with_avx2 = library_key(function)
-    monkeypatch.setattr(codegen, "_cpu_flags", lambda: {"sse2", "avx"})
-    assert codegen.compiler_flags() == codegen.COMPILER_FLAGS
-    assert library_key(function) != with_avx2
-    monkeypatch.setattr(codegen, "_cpu_flags", lambda: {"avx2"})
-    monkeypatch.setattr(codegen.platform, "machine", lambda: "aarch64")
-    assert codegen.compiler_flags() == codegen.COMPILER_FLAGS
-
-
 def test_unknown_solver_is_rejected_with_the_choices() -> None:
     with pytest.raises(ValueError, match="baseline.*rti"):
         ControllerSpec(solver="fast")
 
 
-def test_swarm_compile_fills_the_cache_once(tmp_path, monkeypatch) -> None:
+def test_swarm_compile_fills_the_cache_once(compile_cache: Path) -> None:
     from typer.testing import CliRunner
 
     from swarm.cli import app
 
-    monkeypatch.setenv("SWARM_CACHE_DIR", str(tmp_path / "cache"))
     runner = CliRunner()
-    first = runner.invoke(app, ["compile", "mission_files/paper.yaml"])
+    first = runner.invoke(app, ["compile", str(PAPER)])
     assert first.exit_code == 0, first.output
     assert "compiled" in first.output
-    assert len(list((tmp_path / "cache").glob("auv_stage_qp_s6_*.so"))) == 1
+    assert len(list(compile_cache.glob("auv_stage_qp_s6_*.so"))) == 1
     for name in (
         "bluerov2_rk4_acc10",
         "current_estimator_predict",
         "cbf_filter_barriers",
         "hpipm_stage_calls",
     ):
-        assert len(list((tmp_path / "cache").glob(f"{name}_*.so"))) == 1, name
-    again = runner.invoke(app, ["compile", "mission_files/faults/link_outage.yaml"])
+        assert len(list(compile_cache.glob(f"{name}_*.so"))) == 1, name
+    again = runner.invoke(app, ["compile", str(MISSION_FILES / "faults" / "link_outage.yaml")])
     assert again.exit_code == 0 and "already in" in again.output
-    bad = runner.invoke(app, ["compile", "mission_files/nope.yaml"])
+    bad = runner.invoke(app, ["compile", str(MISSION_FILES / "nope.yaml")])
     assert bad.exit_code == 2
