@@ -19,8 +19,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.control.controller import Controller, ControlStep, make_controller
+from agents.control.controller import Controller, ControlStep
 from agents.control.estimator import CurrentEstimator
+from agents.control.factory import make_controller
 from agents.control.ocp import OcpParameters
 from agents.control.safety_filter import SafetyFilter
 from agents.vehicle.model import N_STATE, VehicleModel, body_to_ned, body_to_ned_all, wrap_angle

@@ -199,7 +199,7 @@ def test_head_lost_leaves_its_follower_holding() -> None:
 # ---- solver failures and unusable output -----------------------------------------------------
 @pytest.mark.parametrize("solver", ["baseline", "rti"])
 def test_injected_solver_failure_takes_the_fallback(solver: str) -> None:
-    from agents.control.controller import make_controller
+    from agents.control.factory import make_controller
     from agents.vehicle.model import VehicleModel
     from tests.test_rti import INSTANCES
 

@@ -2,7 +2,7 @@
 
 Owns the solver instance (built once, reused every step), the warm start by shifting the
 previous solution, the caps on each solve, the fallback to the shifted previous plan when a
-solve fails, and the solve statistics.
+solve fails, and the solve statistics. ``agents.control.factory`` builds the path a mission names.
 """
 
 from __future__ import annotations
@@ -235,26 +235,3 @@ class Controller(Protocol):
         self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
     ) -> ControlStep: ...
 
-
-def make_controller(
-    model: VehicleModel,
-    spec: ControllerSpec,
-    dt: float,
-    n_slots: int,
-    cbf_slack_nonnegative: bool = True,
-    wall_time_caps: bool = False,
-) -> Controller:
-    """The controller that ``spec.solver`` names."""
-    if spec.solver == "rti":
-        if not cbf_slack_nonnegative:
-            raise ValueError("the rti path always bounds s_h ≥ 0; use the baseline to drop the bound")
-        from agents.control.rti import RtiController
-
-        return RtiController(model, spec, dt, n_slots, wall_time_caps=wall_time_caps)
-    if spec.solver == "acados":
-        if not cbf_slack_nonnegative:
-            raise ValueError("the acados path always bounds s_h ≥ 0; use the baseline to drop the bound")
-        from agents.control.acados_rti import AcadosRtiController
-
-        return AcadosRtiController(model, spec, dt, n_slots)
-    return NmpcController(model, spec, dt, n_slots, cbf_slack_nonnegative, wall_time_caps=wall_time_caps)
