@@ -190,7 +190,7 @@ def compile_solvers(
     ``solver: acados``, acados' generated solver too."""
     from agents.agent import cbf_slots
     from agents.compiled.codegen import CompilationError, cache_dir
-    from agents.control.rti import compile_stage_library
+    from agents.control.stage import compile_stage_library
     from agents.process import compile_step_functions
     from agents.vehicle.model import VehicleModel
 

@@ -1,4 +1,5 @@
-"""The fast solver path (``agents.control.rti``) against the paper-faithful baseline.
+"""The fast solver path (``agents.control.rti`` and the modules it is built of) against the
+paper-faithful baseline.
 
 On fixed OCP instances, both paths must find the same optimum: the stage-wise NLP's converged
 solve, and the real-time iteration's QP steps repeated to convergence (which only reach the
@@ -22,19 +23,15 @@ import pytest
 
 from agents.compiled import blasfeo, codegen
 from agents.compiled.codegen import compiled, library_key
-from agents.control import rti
+from agents.control import first_solve, numerics, qp_workspaces
 from agents.control import solution_cache as solution_cache_module
 from agents.control.controller import NmpcController
+from agents.control.numerics import BlockConvexifier, convexify
 from agents.control.ocp import OcpParameters, build_stage_functions
-from agents.control.rti import (
-    BlockConvexifier,
-    RtiController,
-    StageWiseLayout,
-    build_stage_problem,
-    convexify,
-    stage_hessian_pattern,
-    stage_parameters,
-)
+from agents.control.qp_hpipm import HpipmQp
+from agents.control.rti import RtiController
+from agents.control.stage import build_stage_problem, stage_hessian_pattern, stage_parameters
+from agents.control.stage_layout import StageWiseLayout
 from agents.vehicle.model import N_STATE, VehicleModel
 from swarm.mission import ControllerSpec, SolverOptions
 from tests.test_closed_loop import OBSTACLE, OBSTACLE_RADIUS, fly, head_on_mission
@@ -139,7 +136,7 @@ def test_first_solve_is_kept_and_taken_back_to_the_bit(model: VehicleModel, solu
     solved.prepare(parameters)
     assert not solved.first_solve_cached
     w, lam = solved._w.copy(), solved._lam.copy()
-    (stored,) = solution_cache.glob(f"{rti.FIRST_SOLVE}_*.npz")
+    (stored,) = solution_cache.glob(f"{first_solve.FIRST_SOLVE}_*.npz")
 
     again = RtiController(model, spec, DT, N_SLOTS)
     again.prepare(parameters)
@@ -157,7 +154,7 @@ def test_first_solve_is_kept_and_taken_back_to_the_bit(model: VehicleModel, solu
     other = RtiController(model, spec, DT, N_SLOTS)
     other.prepare(INSTANCES["leader cruising"]())
     assert not other.first_solve_cached
-    assert len(list(solution_cache.glob(f"{rti.FIRST_SOLVE}_*.npz"))) == 2
+    assert len(list(solution_cache.glob(f"{first_solve.FIRST_SOLVE}_*.npz"))) == 2
 
     stored.write_bytes(b"not an npz file")
     damaged = RtiController(model, spec, DT, N_SLOTS)
@@ -194,9 +191,8 @@ def test_first_solve_derivatives_equal_casadis_own(model: VehicleModel) -> None:
     controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
     parameters = INSTANCES["obstacle ahead"]()
     controller.make_step(parameters)
-    ours = controller._initial_solver_derivatives()
-    controller._initial_solver_derivatives = dict  # CasADi's own derivatives, for reference
-    reference = controller._build_initial_solver()
+    ours = controller.first_solve.derivatives()
+    reference = controller.first_solve.build_solver(own_derivatives=False)  # CasADi's own, for reference
     rng = np.random.default_rng(4)
     w = controller._w + 0.01 * rng.standard_normal(controller.layout.n_w)
     lam = controller._lam + 0.1 * rng.standard_normal(controller.layout.n_rows)
@@ -220,8 +216,8 @@ def test_more_qps_where_the_problem_changed_under_the_plan(model: VehicleModel, 
     it jumps (a formation switch) and where a CBF sphere comes on."""
     controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
     solved = []
-    solve_qp = controller._solve_qp
-    monkeypatch.setattr(controller, "_solve_qp", lambda: solved.append(1) or solve_qp())
+    solve_qp = controller.qp.solve
+    monkeypatch.setattr(controller.qp, "solve", lambda: solved.append(1) or solve_qp())
     state = rest(-1.0, 0.5, 2.5)
     controller.make_step(instance(0.0, state))  # the converged first solve: no QP
     qps = []
@@ -241,7 +237,7 @@ def solve_one_qp(
     model: VehicleModel, name: str, empty_slack: float | None = None, **options: object
 ) -> tuple[RtiController, tuple]:
     """One QP of instance ``name``, built at the converged plan of the instance from a state
-    0.3 m away and solved at tight tolerances: the controller and ``_solve_qp``'s result.
+    0.3 m away and solved at tight tolerances: the controller and its QP back end's result.
     ``empty_slack``: the iterate's s_h of the empty slots moved there first."""
     parameters = INSTANCES[name]()
     earlier = INSTANCES[name]()
@@ -255,8 +251,8 @@ def solve_one_qp(
         stages = controller.layout.stages(w)
         empty = np.flatnonzero(parameters.sphere_active < 0.5)
         stages[:, controller.layout.cbf_slack_columns.start + empty] = empty_slack
-    controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
-    return controller, controller._solve_qp()
+    controller.fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
+    return controller, controller.qp.solve()
 
 
 @pytest.mark.parametrize("name", list(INSTANCES))
@@ -266,7 +262,7 @@ def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, n
     results = {}
     for interface in ("casadi", "direct"):
         controller, results[interface] = solve_one_qp(model, name, qp_interface=interface)
-        assert (controller._direct is not None) == (interface == "direct")
+        assert isinstance(controller.qp, HpipmQp) == (interface == "direct")
     (via_casadi, ok_casadi, _, _), (direct, ok_direct, status, _) = results["casadi"], results["direct"]
     assert ok_casadi and ok_direct, status
     step_scale = max(1.0, np.abs(via_casadi["x"]).max())
@@ -283,7 +279,7 @@ def test_qp_without_the_empty_slots_takes_the_same_step(model: VehicleModel, nam
     results, widths = {}, {}
     for drop in (False, True):
         controller, results[drop] = solve_one_qp(model, name, empty_slack=0.4, qp_drop_empty_slots=drop)
-        reduced = controller._reduced
+        reduced = controller.qp.current
         assert reduced is not None
         widths[drop] = (reduced.solver.dims.nu, reduced.solver.dims.ng)
     dims = controller.layout.dims
@@ -302,20 +298,21 @@ def test_qp_without_the_empty_slots_takes_the_same_step(model: VehicleModel, nam
 def test_qp_workspaces_are_kept_to_their_bound(model: VehicleModel, monkeypatch: pytest.MonkeyPatch) -> None:
     """One workspace per set of slots in use, the least recently used given up beyond
     ``QP_WORKSPACES`` and set up again when that set comes back."""
-    monkeypatch.setattr(rti, "QP_WORKSPACES", 2)
+    monkeypatch.setattr(qp_workspaces, "QP_WORKSPACES", 2)
     controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+    kept, bounds = controller.qp.workspaces, controller.ocp.constraint_bounds
     workspaces = {}
     for name in INSTANCES:
-        workspaces[name] = controller._reduced_qp(*controller._constraint_bounds(INSTANCES[name]()))
+        workspaces[name] = kept.get(*bounds(INSTANCES[name]()))
     assert len({id(w.solver) for w in workspaces.values()}) == 3  # three different sets in use
-    assert len(controller._direct_qps) == 2
+    assert len(kept) == 2
     first = next(iter(INSTANCES))
-    again = controller._reduced_qp(*controller._constraint_bounds(INSTANCES[first]()))
+    again = kept.get(*bounds(INSTANCES[first]()))
     assert again is not workspaces[first]  # it had been given up
     np.testing.assert_array_equal(again.columns, workspaces[first].columns)
     last = list(INSTANCES)[-1]
-    assert controller._reduced_qp(*controller._constraint_bounds(INSTANCES[last]())) is workspaces[last]
-    assert len(controller._direct_qps) == 2
+    assert kept.get(*bounds(INSTANCES[last]())) is workspaces[last]
+    assert len(kept) == 2
 
 
 QP_SOLUTION_SCRIPT = """
@@ -339,13 +336,13 @@ def test_stage_calls_from_c_hand_hpipm_the_same_qp_as_from_python(
     """HPIPM's setters and getters called from the compiled helper (``agents.control.hpipm``,
     ``STAGE_CALLS_SOURCE``) and one ctypes call each: the same solution to the bit."""
     controller, batched = solve_one_qp(model, name)
-    solver = controller._reduced.solver
+    solver = controller.qp.current.solver
     assert solver._set_calls.batched and solver._get_calls.batched
     monkeypatch.setattr(solver._set_calls, "batched", False)
     monkeypatch.setattr(solver._get_calls, "batched", False)
     for key in solver.solution:
         solver.solution[key][:] = np.nan
-    one_by_one = controller._solve_qp()
+    one_by_one = controller.qp.solve()
     assert batched[1] and one_by_one[1] and batched[3] == one_by_one[3]
     for key in ("x", "lam_a"):
         np.testing.assert_array_equal(one_by_one[0][key], batched[0][key])
@@ -406,7 +403,7 @@ def test_qp_without_iterative_refinement_takes_the_same_step(model: VehicleModel
     results = {}
     for steps in (None, 0):
         controller, results[steps] = solve_one_qp(model, name, qp_refinement_steps=steps)
-        assert controller._direct.refinement_steps == (2 if steps is None else 0)
+        assert controller.qp.solver.refinement_steps == (2 if steps is None else 0)
     (refined, ok_refined, _, _), (plain, ok_plain, status, _) = results[None], results[0]
     assert ok_refined and ok_plain, status
     np.testing.assert_allclose(plain["x"], refined["x"], atol=1e-5 * max(1.0, np.abs(refined["x"]).max()))
@@ -420,7 +417,7 @@ def test_initial_barrier_reaches_hpipm_and_takes_the_same_step(model: VehicleMod
     results = {}
     for barrier in (None, 100.0):
         controller, results[barrier] = solve_one_qp(model, name, qp_initial_barrier=barrier)
-        assert controller._direct.initial_barrier == (10.0 if barrier is None else barrier)
+        assert controller.qp.solver.initial_barrier == (10.0 if barrier is None else barrier)
     (preset, ok_preset, _, _), (raised, ok_raised, status, _) = results[None], results[100.0]
     assert ok_preset and ok_raised, status
     np.testing.assert_allclose(raised["x"], preset["x"], atol=1e-5 * max(1.0, np.abs(preset["x"]).max()))
@@ -458,9 +455,9 @@ def test_one_qp_step_moves_toward_the_optimum(model: VehicleModel) -> None:
 
 
 def test_a_diverged_plan_gives_a_fallback_and_a_sane_next_plan(model: VehicleModel) -> None:
-    """CI's real-time run under load: a plan with a yaw rate far past its soft bound made the
-    stage data overflow and CasADi raise on a NaN bound, killing the vehicle's process. Such a
-    step must take the fallback, and the next plan must be finite and plausible."""
+    """A plan with a yaw rate far past its soft bound makes the stage data overflow and CasADi
+    raise on a NaN bound, which must not end the vehicle's process: such a step takes the
+    fallback, and the next plan is finite and plausible."""
     parameters = INSTANCES["obstacle ahead"]()
     controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
     controller.make_step(parameters)
@@ -510,15 +507,13 @@ def test_block_convexifier_equals_the_whole_block_floor(model: VehicleModel) -> 
 
 
 def test_not_definite_finds_the_same_blocks_batched_and_one_by_one(monkeypatch) -> None:
-    import agents.control.rti as rti
-
     rng = np.random.default_rng(5)
     blocks = rng.normal(size=(12, 8, 8))
     blocks = blocks @ blocks.transpose(0, 2, 1)
     blocks[[1, 4, 9]] -= 40.0 * np.eye(8)
-    batched = rti.not_definite(blocks)
-    monkeypatch.setattr(rti, "_batched_cholesky", None)
-    assert rti.not_definite(blocks) == batched == [1, 4, 9]
+    batched = numerics.not_definite(blocks)
+    monkeypatch.setattr(numerics, "_batched_cholesky", None)
+    assert numerics.not_definite(blocks) == batched == [1, 4, 9]
 
 
 def test_stage_parameters_columns_follow_the_horizon() -> None:

@@ -1,13 +1,14 @@
 """The fast path's OCP solved by acados' SQP-RTI: ``swarm bench``'s optional third column.
 
-The issue's peer to beat is acados. To compare like with like, this module hands acados the
-very stage problem the ``rti`` path solves (``agents.control.rti.build_stage_problem``: the same cost,
-dynamics F, CLF, CBF with decay-rate slack, range and soft state bounds, with the slacks as
-extra inputs), with the same settings: an exact Hessian with each stage block's eigenvalues
-floored at 1e-4 (acados' ``PROJECT`` regularization, whose default floor is that value), HPIPM
-on the uncondensed QP (``qp_solver_cond_N = N``), the mission's HPIPM mode, iteration cap and
-tolerances, one QP per step (three where the problem changed under the plan, as ``rti`` does),
-and the first iterate from the ``rti`` path's converged IPOPT solve.
+acados is the established peer of the ``rti`` path. To compare like with like, this module hands
+acados the very stage problem the ``rti`` path solves (``agents.control.stage_ocp.StageWiseOcp``:
+the same cost, dynamics F, CLF, CBF with decay-rate slack, range and soft state bounds, with the
+slacks as extra inputs), with the same settings: an exact Hessian with each stage block's
+eigenvalues floored at 1e-4 (acados' ``PROJECT`` regularization, whose default floor is that
+value), HPIPM on the uncondensed QP (``qp_solver_cond_N = N``), the mission's HPIPM mode,
+iteration cap and tolerances, one QP per step (three where the problem changed under the plan,
+as ``rti`` does), and the first iterate from the ``rti`` path's converged IPOPT solve
+(``agents.control.first_solve``).
 
 acados is optional and never required. It comes from the same ``comma-deps-acados`` wheel as
 the optimized BLASFEO (``agents.compiled.blasfeo``), installed aside in ``<prefix>/opt/acados``: its
@@ -38,15 +39,11 @@ import numpy as np
 from agents.compiled import blasfeo
 from agents.compiled.codegen import cache_dir
 from agents.control.controller import INJECTED_FAILURE, ControlStep, control_step, usable_input
+from agents.control.first_solve import ConvergedSolve
+from agents.control.numerics import plan_is_plausible
 from agents.control.ocp import OcpParameters, build_stage_functions, input_bound, state_bounds
-from agents.control.rti import (
-    N_SETTINGS,
-    RtiController,
-    build_stage_problem,
-    plan_is_plausible,
-    problem_changed,
-    stage_parameters,
-)
+from agents.control.stage import N_SETTINGS, StageProblem, build_stage_problem
+from agents.control.stage_ocp import StageWiseOcp, problem_changed
 from agents.vehicle.model import N_INPUT, N_STATE, VehicleModel
 from swarm.mission import ControllerSpec
 
@@ -153,16 +150,20 @@ class AcadosRtiController:
     def __init__(self, model: VehicleModel, spec: ControllerSpec, dt: float, n_slots: int) -> None:
         template = acados_template()
         self.spec = spec
-        self._initial = RtiController(model, spec, dt, n_slots, qp_solver=False)
-        """The rti path, for its converged solve at t = 0 only; its stage problem, layout and
-        settings are the ones acados is given."""
-        self.layout = self._initial.layout
-        self.problem = problem = self._initial.problem
-        self.settings = self._initial.settings
+        self.ocp = StageWiseOcp(model, spec, dt, n_slots)
+        """The rti path's stage-wise OCP: its stage problem, layout and settings are the ones
+        acados is given, its bookkeeping (rollout, shift, bounds) the one used here."""
+        self.first_solve = ConvergedSolve(self.ocp)
+        """The rti path's converged solve at t = 0: acados' first iterate."""
+        self.layout = self.ocp.layout
+        self.problem = problem = self.ocp.problem
+        self.settings = self.ocp.settings
         self._solver, _ = generated_solver(template, problem, spec, dt)
         self._stage_lower, self._stage_upper = _finite(problem.lbc), _finite(problem.ubc)
         self._bounds_set: tuple[np.ndarray, np.ndarray] | None = None
+        """The h bounds last given to acados, (lower, upper), shape (n_c,) each."""
         self._w: np.ndarray | None = None
+        """The plan in the rti path's layout, shape (n_w,)."""
         self._last_parameters: OcpParameters | None = None
         self.solves = 0
         self.first_solve_cached = False
@@ -177,10 +178,10 @@ class AcadosRtiController:
     # ---- Algorithm 1 -------------------------------------------------------------------------
     def prepare(self, parameters: OcpParameters) -> None:
         """The rti path's converged solve from the vehicle at rest: acados' first iterate."""
-        self._initial.prepare(parameters)
-        self.first_solve_cached = self._initial.first_solve_cached
-        self._w = self._initial._w.copy()
-        self._load_iterate(self._w, self._initial._lam)
+        first = self.first_solve.solve(parameters, self.ocp.stage_parameters(parameters))
+        self.first_solve_cached = first.cached
+        self._w = first.w.copy()
+        self._load_iterate(self._w, first.lam)
 
     def make_step(
         self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
@@ -192,7 +193,7 @@ class AcadosRtiController:
         options = self.spec.solver_options
         changed = problem_changed(self._last_parameters, parameters, options.target_jump_m)
         self._last_parameters = parameters
-        q = stage_parameters(parameters, layout.dims.n_slots)
+        q = self.ocp.stage_parameters(parameters)
         for k in range(n):
             solver.set(k, "p", np.concatenate([q[k], self.settings]))
         solver.set(n, "p", np.concatenate([q[-1], self.settings]))
@@ -206,7 +207,7 @@ class AcadosRtiController:
             if w is None:
                 # As the rti path: once more from the plan's inputs rolled out from the measured
                 # state, with zero multipliers, since the shifted plan would keep failing.
-                self._w = self._initial._fresh_iterate(parameters, self._w)
+                self._w = self.ocp.fresh_iterate(parameters, self._w)
                 self._load_iterate(self._w, None)
                 self.resets += 1
                 status, more_iterations, w, more_ms = self._attempt(n_qps)
@@ -219,7 +220,7 @@ class AcadosRtiController:
             w = self._w  # the shifted previous plan (or its rollout); acados restarts from it
             self._load_iterate(w, None)
         step = control_step(layout, w, parameters, status, iterations, fallback=not ok)
-        self._w = self._initial._shift_stages(w, terminal_state=True)
+        self._w = self.ocp.shift_stages(w, terminal_state=True)
         self._shift_solver(self._w)
         step.solve_ms = (time.perf_counter() - started) * 1e3
         self.solve_times_ms.append(step.solve_ms)
@@ -310,7 +311,7 @@ class AcadosRtiController:
     def _set_constraint_bounds(self, parameters: OcpParameters) -> None:
         """Each stage's h bounds, an empty CBF slot or an inactive range term left unbounded (as
         in the rti path); set only when they change."""
-        lower, upper = self._initial._constraint_bounds(parameters)
+        lower, upper = self.ocp.constraint_bounds(parameters)
         lower, upper = _finite(lower), _finite(upper)
         if self._bounds_set is not None and all(
             np.array_equal(a, b) for a, b in zip(self._bounds_set, (lower, upper), strict=True)
@@ -322,7 +323,9 @@ class AcadosRtiController:
         self._bounds_set = (lower, upper)
 
 
-def generated_solver(template: Any, problem: Any, spec: ControllerSpec, dt: float) -> tuple[Any, bool]:
+def generated_solver(
+    template: Any, problem: StageProblem, spec: ControllerSpec, dt: float
+) -> tuple[Any, bool]:
     """acados' solver of the stage problem ``problem`` with ``spec``'s settings, built now or
     loaded from the solver cache, and whether it was built now."""
     n = spec.horizon
@@ -399,10 +402,12 @@ def generated_solver(template: Any, problem: Any, spec: ControllerSpec, dt: floa
 
 
 def _finite(bounds: np.ndarray) -> np.ndarray:
+    """``bounds`` with ±inf (and beyond) clipped to acados' ±``INFINITY``."""
     return np.clip(np.asarray(bounds, dtype=float), -INFINITY, INFINITY)
 
 
-def _problem_key(problem: Any, options: dict[str, Any]) -> str:
+def _problem_key(problem: StageProblem, options: dict[str, Any]) -> str:
+    """A hash of the stage problem's expressions and of the options compiled into its solver."""
     function = ca.Function(
         "acados_stage",
         [problem.x, problem.z, problem.q, problem.settings],

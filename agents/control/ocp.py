@@ -95,8 +95,8 @@ def parameter_size(dims: OcpDimensions) -> int:
 class StageFunctions:
     """Per-stage pieces of the OCP, each a CasADi function of one stage's quantities.
 
-    Weights are inputs, not constants, so that a compiled copy of a stage (``agents.control.rti``) serves
-    every weight setting."""
+    Weights are inputs, not constants, so that a compiled copy of a stage (``agents.control.stage``)
+    serves every weight setting."""
 
     dynamics: ca.Function
     """F(ξ, τ, v_c) → ξ⁺ (RK4, paper eq. rk4)."""

@@ -1,0 +1,109 @@
+"""The real-time iteration's QP solved by HPIPM through its own OCP QP interface
+(``agents.control.hpipm``, ``qp_interface: direct``), the other back end being CasADi's
+``conic`` (``agents.control.qp_conic``).
+
+In HPIPM's form x_k = Δξ_k and u_k = Δz_k; the QP has only the boxes it really has (the
+measured state at stage 0, the linear speeds, the inputs and the slacks' lower bounds), the
+rows without a bound are masked out, and an empty CBF slot's row and slack are left out
+altogether (``agents.control.qp_workspaces``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.control.hpipm import OcpQpSolver
+from agents.control.qp import QpResult, StageQp
+from agents.control.qp_workspaces import QpWorkspaces, ReducedQp, hpipm_solver
+from agents.control.stage_ocp import StageWiseOcp
+from agents.vehicle.model import N_STATE
+
+
+class HpipmQp:
+    """``QpBackend`` through HPIPM's own interface, for ``ocp``. Raises ``HpipmUnavailable``
+    where libhpipm cannot be loaded."""
+
+    def __init__(self, ocp: StageWiseOcp) -> None:
+        self.layout = ocp.layout
+        self._lbw, self._ubw, self._speed_box = ocp.lbw, ocp.ubw, ocp.speed_box
+        self.solver: OcpQpSolver = hpipm_solver(ocp)
+        """The workspace of the whole QP, nothing left out."""
+        self.workspaces = QpWorkspaces(ocp, self.solver)
+        self.current: ReducedQp | None = None
+        """The workspace of the QP last filled."""
+
+    def fill(self, qp: StageQp) -> None:
+        """The QP in HPIPM's own form, with the columns and rows of its workspace."""
+        layout = self.layout
+        n, n_y, n_c = layout.horizon, layout.dims.n_y, layout.dims.n_c
+        w, grad, c, lbc, ubc = qp.w, qp.grad, qp.c, qp.lbc, qp.ubc
+        self.current = reduced = self.workspaces.get(lbc, ubc)
+        hessians = reduced.convexify(qp.hessians)
+        solver, columns, rows = reduced.solver, reduced.columns, reduced.rows
+        data = solver.data
+        jac_next = qp.jac_next.reshape(n, n_y, N_STATE)  # column-major ∂F/∂y: [k, column, row]
+        data["A"][:] = jac_next[:, :N_STATE]
+        data["B"][:] = jac_next[:, columns]
+        data["b"][:] = qp.gap
+        data["Q"][:n] = hessians[:, :N_STATE, :N_STATE]
+        data["S"][:] = hessians[:, :N_STATE, columns]
+        data["R"][:] = hessians[:, columns[:, None], columns]
+        data["q"][:n] = grad[:, :N_STATE]
+        data["r"][:] = grad[:, columns]
+        jac_c = qp.jac_c.reshape(n, n_y, n_c)
+        data["C"][:] = jac_c[:, :N_STATE, rows]
+        data["D"][:] = jac_c[:, columns[:, None], rows]
+        lower, upper = (lbc - c)[:, rows], (ubc - c)[:, rows]
+        finite_lower, finite_upper = np.isfinite(lower), np.isfinite(upper)
+        data["lg"][:] = np.where(finite_lower, lower, 0.0)
+        data["ug"][:] = np.where(finite_upper, upper, 0.0)
+        data["lg_mask"][:] = finite_lower
+        data["ug_mask"][:] = finite_upper
+        stages = layout.stages(w)
+        lower_y, upper_y = self._lbw[:n_y] - stages, self._ubw[:n_y] - stages
+        upper_z = upper_y[:, columns]
+        finite_upper_z = np.isfinite(upper_z)
+        data["lbu"][:] = lower_y[:, columns]
+        data["ubu"][:] = np.where(finite_upper_z, upper_z, 0.0)
+        data["ubu_mask"][:] = finite_upper_z
+        solver.lbx[0][:] = solver.ubx[0][:] = qp.state - w[:N_STATE]
+        states = layout.states(w)
+        boxed = self._speed_box
+        for k in range(1, n + 1):
+            solver.lbx[k][:] = self._lbw[boxed] - states[k, boxed]
+            solver.ubx[k][:] = self._ubw[boxed] - states[k, boxed]
+        dropped = reduced.dropped
+        if len(dropped):
+            # A dropped column's Hessian row is its diagonal alone: a one-variable quadratic.
+            curvature = hessians[:, dropped, dropped]
+            minimizer = -grad[:, dropped] / curvature
+            reduced.dropped_step[:] = np.clip(minimizer, lower_y[:, dropped], upper_y[:, dropped])
+
+    def warm_start(self, lam: np.ndarray, lam_x: np.ndarray) -> None:
+        """Not offered: HPIPM's own interface starts cold (the mission schema allows
+        ``qp_warm_start`` with ``qp_interface: casadi`` only)."""
+        raise NotImplementedError("qp_warm_start needs qp_interface: casadi")
+
+    def solve(self) -> QpResult:
+        layout, reduced = self.layout, self.current
+        if reduced is None:
+            raise RuntimeError("HpipmQp.solve before fill")
+        solver = reduced.solver
+        ok = solver.solve()
+        sol = solver.solution
+        n = layout.horizon
+        step = np.empty(layout.n_w)
+        stages = layout.stages(step)
+        stages[:, :N_STATE] = sol["x"][:n]
+        stages[:, reduced.columns] = sol["u"]
+        stages[:, reduced.dropped] = reduced.dropped_step
+        step[layout.terminal] = sol["x"][n]
+        lam = np.empty(layout.n_rows)
+        # HPIPM's π_k is CasADi's multiplier of the gap row F(ξ_k, τ_k) − ξ_{k+1}, sign included
+        # (tests/test_rti.py checks both conventions against each other).
+        lam[layout.gap_rows] = sol["pi"].ravel()
+        row_multipliers = np.zeros((n, layout.dims.n_c))  # a dropped row is unbounded: none
+        row_multipliers[:, reduced.rows] = sol["lam_ug"] - sol["lam_lg"]
+        lam[layout.constraint_rows] = row_multipliers.ravel()
+        result = {"x": step, "lam_a": lam, "lam_x": np.zeros(layout.n_w)}
+        return QpResult(result, ok, solver.status_name, solver.iterations)
