@@ -26,10 +26,10 @@ import time
 import numpy as np
 
 from agents.agent import AuvAgent, sense_obstacles
+from agents.control.outcome import StepOutcome
 from agents.vehicle.model import N_STATE, VehicleModel
 from swarm import wire
 from swarm.mission import Mission
-from swarm.results import DEADLINE_MISS_STATUS
 from swarm.runtime.bus import BusConfig
 from swarm.runtime.node import Node, Stopped
 from swarm.sim.plant import Plant
@@ -157,11 +157,12 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     missed_t = next_step * dt
                     missed_state = plant.state.copy()
                     plant.make_step(last_tau)
+                    missed_status = StepOutcome.DEADLINE_MISS.status()
                     if last_decision is None:
-                        held = agent.idle_decision(missed_state, DEADLINE_MISS_STATUS)
+                        held = agent.idle_decision(missed_state, missed_status)
                     else:
                         missed = dataclasses.replace(
-                            last_decision.step, status=DEADLINE_MISS_STATUS, fallback=True, solve_ms=0.0
+                            last_decision.step, status=missed_status, fallback=True, solve_ms=0.0
                         )
                         held = dataclasses.replace(
                             last_decision, step=missed, leader_message_age_s=float("nan")

@@ -20,6 +20,7 @@ import yaml
 
 from agents.agent import AuvAgent
 from agents.control.controller import INJECTED_FAILURE, usable_input
+from agents.control.outcome import StepOutcome
 from link_emulator.channel import AcousticChannel
 from swarm import wire
 from swarm.mission import ControllerSpec, MissionError, load_mission, mission_from_dict, reference_at
@@ -212,6 +213,23 @@ def test_injected_solver_failure_takes_the_fallback(solver: str) -> None:
     # The fallback is the previous plan shifted by one step.
     np.testing.assert_allclose(failed.tau, first.planned_inputs[1])
     assert controller.failures == 1
+
+
+def test_step_outcomes_are_recorded_as_the_readers_expect() -> None:
+    """Each outcome's ``status`` text in the time series, and the outcome and solver text read
+    back from it; only a new plan is no fallback."""
+    cases = [
+        (StepOutcome.SOLVED, "Solve_Succeeded", "Solve_Succeeded"),
+        (StepOutcome.SOLVED, "initial:Solve_Succeeded", "initial:Solve_Succeeded"),
+        (StepOutcome.FALLBACK, "max_iterations", "fallback:max_iterations"),
+        (StepOutcome.FALLBACK, "error:RuntimeError", "fallback:error:RuntimeError"),
+        (StepOutcome.INJECTED_FAILURE, "", "fallback:injected_failure"),
+        (StepOutcome.DEADLINE_MISS, "", "deadline_miss"),
+    ]
+    for outcome, solver_status, text in cases:
+        assert outcome.status(solver_status) == text
+        assert StepOutcome.parse(text) == (outcome, solver_status)
+        assert outcome.fallback == (outcome is not StepOutcome.SOLVED)
 
 
 def test_unusable_solver_output_is_refused() -> None:

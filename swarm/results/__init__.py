@@ -13,7 +13,6 @@ from swarm.results.metrics import (
     tracking_series,
 )
 from swarm.results.summary import (
-    DEADLINE_MISS_STATUS,
     compute_summary,
     print_summary_table,
     write_summary,
@@ -37,7 +36,6 @@ from swarm.results.timeseries import (
 
 __all__ = [
     "AGENT_COLUMNS",
-    "DEADLINE_MISS_STATUS",
     "FLUSH_EVERY_ROWS",
     "INTEGER_COLUMNS",
     "MISSION_FILE",

@@ -12,6 +12,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from agents.control.outcome import StepOutcome
 from swarm.results.metrics import (
     _fraction,
     _json_safe,
@@ -26,13 +27,10 @@ from swarm.results.metrics import (
 )
 from swarm.results.timeseries import SUMMARY_FILE, Run
 
-DEADLINE_MISS_STATUS = "deadline_miss"
-"""Status of a real-time step the vehicle missed (``agents.process``)."""
-
 
 def _solver_stats(columns: dict[str, np.ndarray]) -> dict[str, Any]:
     # Real time: a step the vehicle's computer missed holds the last input and solves nothing.
-    solved = columns["status"] != DEADLINE_MISS_STATUS
+    solved = columns["status"] != StepOutcome.DEADLINE_MISS.status()
     solve_ms = columns["solve_ms"][solved]
     timed = solve_ms[np.isfinite(solve_ms)]
     return {

@@ -4,8 +4,8 @@ The faults of a mission (``swarm.mission.FaultSpec``) act where they would at se
 - ``kill`` and ``freeze`` on a vehicle's computer: the launcher signals the agent's process by pid
   (``ProcessFaults``), at the mission time the agents' telemetry has reached;
 - ``link-down`` in the acoustic channel (``link_emulator.channel``: ``dropped_outage``);
-- ``solver-fail`` in the vehicle's controller (``agents.agent``: the step's status
-  ``injected_failure``, then the fallback);
+- ``solver-fail`` in the vehicle's controller (``agents.control.injection``: the solve is
+  skipped and the step takes the fallback, outcome ``StepOutcome.INJECTED_FAILURE``);
 - ``drop-coordinator`` in the base computer (``swarm.runtime.coordinator.Commander``: no command after it).
 
 ``fault_report`` gathers, for the summary, what was seen of each fault in the processes' counters
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.control.controller import INJECTED_FAILURE
+from agents.control.outcome import StepOutcome
 from swarm.mission import PROCESS_FAULT_KINDS, FaultSpec, Mission
 from swarm.runtime.spawner import Child
 
@@ -112,7 +112,8 @@ def _seen(
     if fault.kind == "solver-fail":
         columns = agents.get(fault.agent, {})
         status = columns.get("status", np.array([]))
-        failed = np.char.endswith(status.astype(str), INJECTED_FAILURE) if len(status) else np.zeros(0, bool)
+        outcomes = [StepOutcome.of(str(s)) for s in status]
+        failed = np.array([outcome is StepOutcome.INJECTED_FAILURE for outcome in outcomes], dtype=bool)
         times = columns.get("t", np.array([]))[failed]
         return {
             "steps_failed": int(np.count_nonzero(failed)),
