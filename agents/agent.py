@@ -19,9 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.control.controller import Controller, ControlStep
+from agents.control.controller import ControlStep
 from agents.control.estimator import CurrentEstimator
 from agents.control.factory import make_controller
+from agents.control.injection import InjectedSolverFailures
 from agents.control.ocp import OcpParameters
 from agents.control.safety_filter import SafetyFilter
 from agents.vehicle.model import N_STATE, VehicleModel, body_to_ned, body_to_ned_all, wrap_angle
@@ -133,7 +134,7 @@ class AuvAgent:
         self.n_obstacle_slots, self.n_vehicle_slots = cbf_slots(self.spec)
         n_slots = self.n_obstacle_slots + self.n_vehicle_slots
         self._build = (model, n_slots, cbf_slack_nonnegative, realtime)
-        self._controller: Controller | None = None
+        self._controller: InjectedSolverFailures | None = None
         self._safety_filter: SafetyFilter | None = None
         self._estimator: CurrentEstimator | None = None
         self.allocation = ThrusterAllocation()
@@ -151,16 +152,17 @@ class AuvAgent:
         if self._controller is not None:
             return
         model, n_slots, cbf_slack_nonnegative, realtime = self._build
-        self._controller = make_controller(
+        controller = make_controller(
             model, self.spec, self.dt, n_slots, cbf_slack_nonnegative, wall_time_caps=realtime
         )
+        self._controller = InjectedSolverFailures(controller, self.solver_failure_windows)
         self._safety_filter = SafetyFilter(
             model, self.dt, n_slots, self.spec.force_limit_n, self.spec.torque_limit_nm
         )
         self._estimator = CurrentEstimator(model, self.dt, enabled=self.mission.current.estimate)
 
     @property
-    def controller(self) -> Controller:
+    def controller(self) -> InjectedSolverFailures:
         self.prepare()
         return self._controller
 
@@ -350,8 +352,7 @@ class AuvAgent:
         xi_fb = np.asarray(state, dtype=float)
         current = self._estimate_current(xi_fb)
         parameters, target, mode, leader_age, spheres = self._ocp_parameters(t, xi_fb, obstacles, current)
-        injected = any(start - 1e-9 <= t < end - 1e-9 for start, end in self.solver_failure_windows)
-        plan = self.controller.make_step(parameters, initial=step == 0, injected_failure=injected)
+        plan = self.controller.make_step(parameters, initial=step == 0, t=t)
         tau = plan.tau
         filter_active = False
         if self.spec.safety_filter:

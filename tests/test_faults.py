@@ -19,7 +19,7 @@ import pytest
 import yaml
 
 from agents.agent import AuvAgent
-from agents.control.controller import INJECTED_FAILURE, usable_input
+from agents.control.controller import usable_input
 from agents.control.outcome import StepOutcome
 from link_emulator.channel import AcousticChannel
 from swarm import wire
@@ -201,15 +201,17 @@ def test_head_lost_leaves_its_follower_holding() -> None:
 @pytest.mark.parametrize("solver", ["baseline", "rti"])
 def test_injected_solver_failure_takes_the_fallback(solver: str) -> None:
     from agents.control.factory import make_controller
+    from agents.control.injection import InjectedSolverFailures
     from agents.vehicle.model import VehicleModel
     from tests.test_rti import INSTANCES
 
     controller = make_controller(VehicleModel(), ControllerSpec(solver=solver), 0.1, 3)
+    injected = InjectedSolverFailures(controller, [(0.1, 0.2)])
     parameters = INSTANCES["leader cruising"]()
-    first = controller.make_step(parameters)
+    first = injected.make_step(parameters, t=0.0)
     assert not first.fallback
-    failed = controller.make_step(parameters, injected_failure=True)
-    assert failed.fallback and failed.status == f"fallback:{INJECTED_FAILURE}"
+    failed = injected.make_step(parameters, t=0.1)
+    assert failed.fallback and failed.status == f"fallback:{StepOutcome.INJECTED_FAILURE.value}"
     # The fallback is the previous plan shifted by one step.
     np.testing.assert_allclose(failed.tau, first.planned_inputs[1])
     assert controller.failures == 1
@@ -230,6 +232,14 @@ def test_step_outcomes_are_recorded_as_the_readers_expect() -> None:
         assert outcome.status(solver_status) == text
         assert StepOutcome.parse(text) == (outcome, solver_status)
         assert outcome.fallback == (outcome is not StepOutcome.SOLVED)
+
+
+def test_injected_failures_fall_in_their_windows_only() -> None:
+    from agents.control.injection import InjectedSolverFailures
+
+    windows = InjectedSolverFailures(object(), [(1.0, 1.5), (3.0, 3.2)])
+    inside = [0.1 * k for k in range(40) if windows.failing_at(0.1 * k)]
+    np.testing.assert_allclose(inside, [1.0, 1.1, 1.2, 1.3, 1.4, 3.0, 3.1])
 
 
 def test_unusable_solver_output_is_refused() -> None:

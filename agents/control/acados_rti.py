@@ -38,10 +38,11 @@ import numpy as np
 
 from agents.compiled import blasfeo
 from agents.compiled.codegen import cache_dir
-from agents.control.controller import INJECTED_FAILURE, ControlStep, control_step, usable_input
+from agents.control.controller import ControlStep, control_step, usable_input
 from agents.control.first_solve import ConvergedSolve
 from agents.control.numerics import plan_is_plausible
 from agents.control.ocp import OcpParameters, build_stage_functions, input_bound, state_bounds
+from agents.control.outcome import StepOutcome
 from agents.control.stage import N_SETTINGS, StageProblem, build_stage_problem
 from agents.control.stage_ocp import StageWiseOcp, problem_changed
 from agents.vehicle.model import N_INPUT, N_STATE, VehicleModel
@@ -183,15 +184,43 @@ class AcadosRtiController:
         self._w = first.w.copy()
         self._load_iterate(self._w, first.lam)
 
-    def make_step(
-        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
-    ) -> ControlStep:
+    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep:
+        """``sqp_iterations`` SQP-RTI iterations (``sqp_iterations_on_change`` where the problem
+        changed under the plan), once more from a rollout where they fail; where that fails
+        too, the step takes the shifted previous plan."""
         started = time.perf_counter()
+        changed = self._pose(parameters)
+        options = self.spec.solver_options
+        n_qps = max(options.sqp_iterations, options.sqp_iterations_on_change if changed else 0)
+        status, iterations, w, internal_ms = self._attempt(n_qps)
+        if w is None:
+            # As the rti path: once more from the plan's inputs rolled out from the measured
+            # state, with zero multipliers, since the shifted plan would keep failing.
+            self._w = self.ocp.fresh_iterate(parameters, self._w)
+            self._load_iterate(self._w, None)
+            self.resets += 1
+            status, more_iterations, w, more_ms = self._attempt(n_qps)
+            iterations, internal_ms = iterations + more_iterations, internal_ms + more_ms
+        outcome = StepOutcome.FALLBACK if w is None else StepOutcome.SOLVED
+        return self._record(started, parameters, w, outcome, status, iterations, internal_ms)
+
+    def fallback_step(self, parameters: OcpParameters, outcome: StepOutcome) -> ControlStep:
+        """The step without an iteration: the shifted previous plan, counted as a failure, with
+        ``outcome`` (a fallback one, e.g. ``INJECTED_FAILURE``); acados is given the instance
+        all the same and restarts from that plan."""
+        if not outcome.fallback:
+            raise ValueError(f"a fallback step cannot have the outcome {outcome.name}")
+        started = time.perf_counter()
+        self._pose(parameters)
+        return self._record(started, parameters, None, outcome, "", 0, 0.0)
+
+    def _pose(self, parameters: OcpParameters) -> bool:
+        """Give acados the instance ``parameters`` (the converged solve first, with no plan yet);
+        whether the problem changed under the plan since the last step."""
         if self._w is None:
             self.prepare(parameters)
-        layout, solver, n = self.layout, self._solver, self.spec.horizon
-        options = self.spec.solver_options
-        changed = problem_changed(self._last_parameters, parameters, options.target_jump_m)
+        solver, n = self._solver, self.spec.horizon
+        changed = problem_changed(self._last_parameters, parameters, self.spec.solver_options.target_jump_m)
         self._last_parameters = parameters
         q = self.ocp.stage_parameters(parameters)
         for k in range(n):
@@ -200,26 +229,26 @@ class AcadosRtiController:
         solver.set(0, "lbx", parameters.state)
         solver.set(0, "ubx", parameters.state)
         self._set_constraint_bounds(parameters)
-        status, iterations, w, internal_ms = INJECTED_FAILURE, 0, None, 0.0
-        if not injected_failure:
-            n_qps = max(options.sqp_iterations, options.sqp_iterations_on_change if changed else 0)
-            status, iterations, w, internal_ms = self._attempt(n_qps)
-            if w is None:
-                # As the rti path: once more from the plan's inputs rolled out from the measured
-                # state, with zero multipliers, since the shifted plan would keep failing.
-                self._w = self.ocp.fresh_iterate(parameters, self._w)
-                self._load_iterate(self._w, None)
-                self.resets += 1
-                status, more_iterations, w, more_ms = self._attempt(n_qps)
-                iterations, internal_ms = iterations + more_iterations, internal_ms + more_ms
-        ok = w is not None
+        return changed
+
+    def _record(
+        self,
+        started: float,
+        parameters: OcpParameters,
+        w: np.ndarray | None,
+        outcome: StepOutcome,
+        solver_status: str,
+        iterations: int,
+        internal_ms: float,
+    ) -> ControlStep:
+        """The step's record from the new plan ``w``, or (None) from the shifted previous plan
+        (or its rollout), which acados restarts from; then both shifted to the next step."""
         self.solves += 1
         if w is None:
             self.failures += 1
-            status = f"fallback:{status}"
-            w = self._w  # the shifted previous plan (or its rollout); acados restarts from it
+            w = self._w
             self._load_iterate(w, None)
-        step = control_step(layout, w, parameters, status, iterations, fallback=not ok)
+        step = control_step(self.layout, w, parameters, outcome, solver_status, iterations)
         self._w = self.ocp.shift_stages(w, terminal_state=True)
         self._shift_solver(self._w)
         step.solve_ms = (time.perf_counter() - started) * 1e3

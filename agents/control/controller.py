@@ -1,8 +1,11 @@
 """The NMPC of one vehicle: paper Algorithm 1 around the OCP of ``agents.control.ocp``.
 
-Owns the solver instance (built once, reused every step), the warm start by shifting the
-previous solution, the caps on each solve, the fallback to the shifted previous plan when a
-solve fails, and the solve statistics. ``agents.control.factory`` builds the path a mission names.
+Owns what every solver path shares (the step record ``ControlStep``, the check that an input may
+be applied, the ``Controller`` interface the agent uses) and the paper-faithful ``baseline``
+path, ``NmpcController``: the solver instance (built once, reused every step), the warm start by
+shifting the previous solution, the caps on each solve, the fallback to the shifted previous
+plan when a solve fails, and the solve statistics. ``agents.control.factory`` builds the path a
+mission names.
 """
 
 from __future__ import annotations
@@ -15,12 +18,12 @@ import casadi as ca
 import numpy as np
 
 from agents.control.ocp import OcpParameters, TranscribedOcp, input_bound, transcribe
+from agents.control.outcome import StepOutcome
 from agents.vehicle.model import N_INPUT, N_STATE, VehicleModel
 from swarm.mission import ControllerSpec
 
 SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
-INJECTED_FAILURE = "injected_failure"
-"""Status of a step whose solve a ``solver-fail`` fault skipped."""
+"""IPOPT's return statuses of a converged solve."""
 
 
 def usable_input(tau: np.ndarray, spec: ControllerSpec) -> bool:
@@ -45,11 +48,24 @@ class ControlStep:
     cbf_slack_min: float
     """min over active slots of s_h(slot, 0); 1.0 with no active slot."""
     status: str
-    """Solver return status, or ``fallback:<status>`` when the shifted previous plan was used."""
+    """The time series' ``status`` text: ``StepOutcome.status`` of the outcome and the solver's
+    own text (``outcome`` and ``solver_status`` split it again)."""
     solve_ms: float
     """Wall time of the whole step (parameter packing, solve, extraction) [ms]."""
     iterations: int
+    """The solver's iterations in this step (IPOPT's, or the QPs' interior-point ones)."""
     fallback: bool
+    """The input is not from a new plan (``StepOutcome.fallback``)."""
+
+    @property
+    def outcome(self) -> StepOutcome:
+        """How the step ended (read from ``status``)."""
+        return StepOutcome.of(self.status)
+
+    @property
+    def solver_status(self) -> str:
+        """The solver's own return text; empty where no solver ran."""
+        return StepOutcome.parse(self.status)[1]
 
 
 class PlanLayout(Protocol):
@@ -62,9 +78,15 @@ class PlanLayout(Protocol):
 
 
 def control_step(
-    layout: PlanLayout, w: np.ndarray, parameters: OcpParameters, status: str, iterations: int, fallback: bool
+    layout: PlanLayout,
+    w: np.ndarray,
+    parameters: OcpParameters,
+    outcome: StepOutcome,
+    solver_status: str,
+    iterations: int,
 ) -> ControlStep:
-    """The step's record from the plan ``w`` it uses (the new solution, or the fallback)."""
+    """The step's record from the plan ``w`` it uses (the new solution, or the fallback); its
+    ``solve_ms`` is left for the caller to set."""
     states = layout.states(w)
     inputs = layout.inputs(w)
     active = parameters.sphere_active > 0.5
@@ -75,15 +97,16 @@ def control_step(
         planned_inputs=inputs.copy(),
         clf_slack=float(layout.clf_slacks(w)[0]),
         cbf_slack_min=float(s_h[active, 0].min()) if active.any() else 1.0,
-        status=status,
+        status=outcome.status(solver_status),
         solve_ms=0.0,
         iterations=iterations,
-        fallback=fallback,
+        fallback=outcome.fallback,
     )
 
 
 class NmpcController:
-    """``make_step(parameters)`` solves OCP_1/OCP_i and returns the first input (Algorithm 1)."""
+    """``make_step(parameters)`` solves OCP_1/OCP_i and returns the first input (Algorithm 1);
+    ``fallback_step`` takes the shifted previous plan without solving."""
 
     def __init__(
         self,
@@ -160,11 +183,8 @@ class NmpcController:
         return w, status, int(stats.get("iter_count", -1)), ok
 
     # ---- Algorithm 1 -----------------------------------------------------------------------
-    def make_step(
-        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
-    ) -> ControlStep:
-        """``injected_failure``: the solve is skipped and counted as failed (a ``solver-fail``
-        fault), so the step takes the fallback."""
+    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep:
+        """One solve from the shifted previous plan; on failure the step takes that plan."""
         started = time.perf_counter()
         if self._w is None:
             self._w = self._cold_start(parameters)
@@ -177,20 +197,36 @@ class NmpcController:
         # The measured state is pinned by an equality constraint; put it into the guess too.
         w0 = self._w.copy()
         w0[:N_STATE] = parameters.state
-        if injected_failure:
-            w, status, iterations, ok = w0, INJECTED_FAILURE, 0, False
-        else:
-            w, status, iterations, ok = self._solve(w0, parameters, cap)
-        self.solves += 1
+        w, status, iterations, ok = self._solve(w0, parameters, cap)
         if ok:
             self._w = w
-            used = w
-        else:
-            # The previous plan, shifted once per step since it was made, is the fallback.
+        outcome = StepOutcome.SOLVED if ok else StepOutcome.FALLBACK
+        return self._record(started, parameters, outcome, status, iterations)
+
+    def fallback_step(self, parameters: OcpParameters, outcome: StepOutcome) -> ControlStep:
+        """The step without a solve: the shifted previous plan (with none yet, the cold start),
+        counted as a failure, with ``outcome`` (a fallback one, e.g. ``INJECTED_FAILURE``)."""
+        if not outcome.fallback:
+            raise ValueError(f"a fallback step cannot have the outcome {outcome.name}")
+        started = time.perf_counter()
+        if self._w is None:
+            self._w = self._cold_start(parameters)
+        return self._record(started, parameters, outcome, "", 0)
+
+    def _record(
+        self,
+        started: float,
+        parameters: OcpParameters,
+        outcome: StepOutcome,
+        solver_status: str,
+        iterations: int,
+    ) -> ControlStep:
+        """The step's record from the plan now held (the new solution, or the previous plan,
+        shifted once per step since it was made, as the fallback); then the shift."""
+        self.solves += 1
+        if outcome.fallback:
             self.failures += 1
-            used = self._w
-            status = f"fallback:{status}"
-        step = control_step(self.layout, used, parameters, status, iterations, fallback=not ok)
+        step = control_step(self.layout, self._w, parameters, outcome, solver_status, iterations)
         self._shift()
         step.solve_ms = (time.perf_counter() - started) * 1e3
         self.solve_times_ms.append(step.solve_ms)
@@ -221,7 +257,8 @@ class NmpcController:
 
 
 class Controller(Protocol):
-    """What the agent needs of a solver path (``baseline`` here, ``rti`` in ``agents.control.rti``)."""
+    """What the agent needs of a solver path (``baseline`` here, ``rti`` in ``agents.control.rti``,
+    ``acados`` in ``agents.control.acados_rti``)."""
 
     solves: int
     failures: int
@@ -231,7 +268,8 @@ class Controller(Protocol):
 
     def prepare(self, parameters: OcpParameters) -> None: ...
 
-    def make_step(
-        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
-    ) -> ControlStep: ...
+    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep: ...
 
+    def fallback_step(self, parameters: OcpParameters, outcome: StepOutcome) -> ControlStep:
+        """The step without a solve: the shifted previous plan, counted as a failure."""
+        ...

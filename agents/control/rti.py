@@ -24,11 +24,12 @@ import time
 import numpy as np
 
 from agents.compiled.inplace import InPlaceCall
-from agents.control.controller import INJECTED_FAILURE, ControlStep, control_step, usable_input
+from agents.control.controller import ControlStep, control_step, usable_input
 from agents.control.first_solve import ConvergedSolve
 from agents.control.hpipm import HpipmUnavailable
 from agents.control.numerics import plan_is_plausible
 from agents.control.ocp import OcpParameters
+from agents.control.outcome import StepOutcome
 from agents.control.qp import QpBackend, StageQp
 from agents.control.qp_conic import ConicQp
 from agents.control.qp_hpipm import HpipmQp
@@ -102,20 +103,15 @@ class RtiController:
         self.solve_times_ms: list[float] = []
 
     # ---- Algorithm 1 -----------------------------------------------------------------------
-    def make_step(
-        self, parameters: OcpParameters, initial: bool = False, injected_failure: bool = False
-    ) -> ControlStep:
+    def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep:
         """One real-time iteration (the converged solve where there is no plan yet); where it
-        fails, the step takes the shifted previous plan. ``injected_failure``: the iteration is
-        skipped and counted as failed (a ``solver-fail`` fault), so the step takes the fallback."""
+        fails, the step takes the shifted previous plan."""
         started = time.perf_counter()
         q = self.ocp.stage_parameters(parameters)
         changed = problem_changed(self._last_parameters, parameters, self.spec.solver_options.target_jump_m)
         self._last_parameters = parameters
         if self._w is None:
             status, iterations, ok = self._converged_solve(parameters, q)
-        elif injected_failure:
-            status, iterations, ok = INJECTED_FAILURE, 0, False
         else:
             options = self.spec.solver_options
             n_qps = options.sqp_iterations
@@ -130,11 +126,34 @@ class RtiController:
                 status, iterations, ok = f"error:{type(error).__name__}", 0, False
                 self._w, self._lam = self.ocp.fresh_iterate(parameters, self._w), np.zeros_like(self._lam)
                 self.resets += 1
+        outcome = StepOutcome.SOLVED if ok else StepOutcome.FALLBACK
+        return self._record(started, parameters, outcome, status, iterations)
+
+    def fallback_step(self, parameters: OcpParameters, outcome: StepOutcome) -> ControlStep:
+        """The step without an iteration: the shifted previous plan, counted as a failure, with
+        ``outcome`` (a fallback one, e.g. ``INJECTED_FAILURE``). With no plan yet there is none
+        to fall back to: the step is ``make_step``'s converged solve."""
+        if not outcome.fallback:
+            raise ValueError(f"a fallback step cannot have the outcome {outcome.name}")
+        if self._w is None:
+            return self.make_step(parameters)
+        started = time.perf_counter()
+        self._last_parameters = parameters  # the next step's test of a change is against this one
+        return self._record(started, parameters, outcome, "", 0)
+
+    def _record(
+        self,
+        started: float,
+        parameters: OcpParameters,
+        outcome: StepOutcome,
+        solver_status: str,
+        iterations: int,
+    ) -> ControlStep:
+        """The step's record from the plan now held, then the shift to the next step's."""
         self.solves += 1
-        if not ok:
+        if outcome.fallback:
             self.failures += 1
-            status = f"fallback:{status}"
-        step = control_step(self.layout, self._w, parameters, status, iterations, fallback=not ok)
+        step = control_step(self.layout, self._w, parameters, outcome, solver_status, iterations)
         self._shift()
         step.solve_ms = (time.perf_counter() - started) * 1e3
         self.solve_times_ms.append(step.solve_ms)
