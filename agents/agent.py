@@ -32,8 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.control.controller import Controller, ControlStep, make_controller
+from agents.control.controller import ControlStep
 from agents.control.estimator import CurrentEstimator
+from agents.control.factory import make_controller
+from agents.control.injection import InjectedSolverFailures
 from agents.control.ocp import OcpParameters
 from agents.control.safety_filter import SafetyFilter
 from agents.knowledge import Knowledge, composed_entry, in_reach, nearest_live_above
@@ -103,7 +105,7 @@ class AuvAgent:
         self.horizon = self.spec.horizon
         model = model or VehicleModel()
         self._build = (model, sum(cbf_slots(self.spec)), cbf_slack_nonnegative, realtime)
-        self._controller: Controller | None = None
+        self._controller: InjectedSolverFailures | None = None
         self._safety_filter: SafetyFilter | None = None
         self._estimator: CurrentEstimator | None = None
         self.allocation = ThrusterAllocation()
@@ -122,16 +124,17 @@ class AuvAgent:
         if self._controller is not None:
             return
         model, n_slots, cbf_slack_nonnegative, realtime = self._build
-        self._controller = make_controller(
+        controller = make_controller(
             model, self.spec, self.dt, n_slots, cbf_slack_nonnegative, wall_time_caps=realtime
         )
+        self._controller = InjectedSolverFailures(controller, self.solver_failure_windows)
         self._safety_filter = SafetyFilter(
             model, self.dt, n_slots, self.spec.force_limit_n, self.spec.torque_limit_nm
         )
         self._estimator = CurrentEstimator(model, self.dt, enabled=self.mission.current.estimate)
 
     @property
-    def controller(self) -> Controller:
+    def controller(self) -> InjectedSolverFailures:
         self.prepare()
         return self._controller
 
@@ -264,8 +267,8 @@ class AuvAgent:
         parameters = self._assemble(xi_fb, current, target, leader_positions, mode, spheres)
 
         # solve: τ*_iN ← NMPC(P_i, Ξ^m), τ*(k) its first input (the fallback plan if it failed).
-        injected = any(start - 1e-9 <= t < end - 1e-9 for start, end in self.solver_failure_windows)
-        plan = self.controller.make_step(parameters, initial=step == 0, injected_failure=injected)
+        # (a mission's solver-fail windows wrap the controller: InjectedSolverFailures)
+        plan = self.controller.make_step(parameters, initial=step == 0, t=t)
 
         # guard: τ ← SafetyFilter(τ*(k)); never a non-finite input.
         tau, filter_active = self._guard(xi_fb, plan.tau, current, spheres)

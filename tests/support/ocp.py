@@ -84,7 +84,7 @@ def solve_one_qp(
     model: VehicleModel, name: str, empty_slack: float | None = None, **options: object
 ) -> tuple[RtiController, tuple]:
     """One QP of instance ``name``, built at the converged plan of the instance from a state
-    0.3 m away and solved at tight tolerances: the controller and ``_solve_qp``'s result.
+    0.3 m away and solved at tight tolerances: the controller and its QP back end's result.
     ``empty_slack``: the iterate's s_h of the empty slots moved there first."""
     parameters = INSTANCES[name]()
     earlier = INSTANCES[name]()
@@ -98,8 +98,8 @@ def solve_one_qp(
         stages = controller.layout.stages(w)
         empty = np.flatnonzero(parameters.sphere_active < 0.5)
         stages[:, controller.layout.cbf_slack_columns.start + empty] = empty_slack
-    controller._fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
-    return controller, controller._solve_qp()
+    controller.fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
+    return controller, controller.qp.solve()
 
 
 def padded(parameters: OcpParameters, n_slots: int = PAPER_SLOTS) -> OcpParameters:
