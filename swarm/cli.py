@@ -7,7 +7,6 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
@@ -17,9 +16,6 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from swarm.mission import Mission, MissionError, load_mission
 from swarm.runtime.spawner import DEFAULT_SPAWN
 from swarm.wire.keys import COORDINATOR_ID, EMULATOR_ID, RECORDER_ID
-
-if TYPE_CHECKING:
-    from swarm.runtime.plot_workers import PlotWorkers
 
 app = typer.Typer(
     add_completion=False,
@@ -70,26 +66,6 @@ def _load(
     return mission
 
 
-def _write_run_summary(
-    out: Path,
-    extra: dict | None = None,
-    from_run: Callable[[object], dict] | None = None,
-    run: object | None = None,
-) -> tuple[object, dict]:
-    """summary.json of the run in ``out`` (``run``: its time series, if already loaded), with
-    ``extra`` and what ``from_run(run)`` adds."""
-    from swarm.results import compute_summary, load_run, write_summary
-
-    run = run if run is not None else load_run(out)
-    summary = compute_summary(run)
-    if extra:
-        summary.update(extra)
-    if from_run is not None:
-        summary.update(from_run(run))
-    write_summary(out, summary)
-    return run, summary
-
-
 @contextlib.contextmanager
 def mission_progress(label: str, total_steps: int, dt: float) -> Iterator[Callable[[int, int, float], None]]:
     """A progress bar in mission time and real-time factor; yields the callback drivers call."""
@@ -111,47 +87,17 @@ def mission_progress(label: str, total_steps: int, dt: float) -> Iterator[Callab
         yield progress
 
 
-def _finish_run(
-    out: Path,
-    extra: dict | None = None,
-    plots: bool = True,
-    written: tuple | None = None,
-    plot_workers: PlotWorkers | None = None,
-    drawn: list[Path] | Exception | None = None,
-) -> dict:
-    """summary.json (unless ``written`` already holds the run and its summary), the plots (in
-    ``plot_workers`` when given, else here; ``drawn``: already drawn, or what stopped them), and
-    the summary table."""
+def _print_results(out: Path, summary: dict, plots: list[Path] | Exception | None) -> None:
+    """The figures drawn (``plots``: their paths, or the exception that stopped them, raised here),
+    the summary table, and where the results are."""
     from swarm.results import print_summary_table
 
-    run, summary = written if written is not None else _write_run_summary(out, extra)
-    if plots:
-        if isinstance(drawn, Exception):
-            raise drawn
-        if drawn is not None:
-            paths = drawn
-        elif plot_workers is not None:
-            paths = plot_workers.draw(run, out)
-        else:
-            from swarm.results.plots import make_plots  # matplotlib: only where this process draws
-
-            paths = make_plots(run, out)
-        for path in paths:
-            console.print(f"plot: {path}")
+    if isinstance(plots, Exception):
+        raise plots
+    for path in plots or ():
+        console.print(f"plot: {path}")
     print_summary_table(summary)
     console.print(f"results in {out}/ (timeseries/*.csv, summary.json, *.png)")
-    return summary
-
-
-@contextlib.contextmanager
-def _plot_workers(plots: bool, launch: bool = True) -> Iterator[PlotWorkers | None]:
-    if not plots:
-        yield None
-        return
-    from swarm.runtime.plot_workers import PlotWorkers
-
-    with PlotWorkers(launch=launch) as workers:
-        yield workers
 
 
 @app.command()
@@ -165,6 +111,7 @@ def simulate(
     overrides: list[str] | None = SetOption,
 ) -> None:
     """Run a mission in one process (every agent, its plant, the channel model) and write results."""
+    from swarm.runtime.commands import finish_results
     from swarm.sim.simulate import simulate as run_simulation
 
     mission = _load(mission_file, overrides, runs=True)
@@ -177,7 +124,8 @@ def simulate(
     with mission_progress(mission.name, total, dt) as progress:
         result = run_simulation(mission, out, mission_path=mission_file, progress=progress, steps=steps)
     console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
-    _finish_run(out, {"wall_s": result.wall_s, "links": result.links}, plots=plots)
+    finished = finish_results(out, {"wall_s": result.wall_s, "links": result.links}, plots=plots)
+    _print_results(out, finished.summary, finished.plots)
 
 
 @app.command("compile")
@@ -188,38 +136,21 @@ def compile_solvers(
     ($SWARM_CACHE_DIR, else ~/.cache/dnmpc-swarm), so that no run waits for the C compiler,
     and the plant's, the estimator's and the safety filter's functions; and, for a mission with
     ``solver: acados``, acados' generated solver too."""
-    from agents.agent import cbf_slots
-    from agents.compiled.codegen import CompilationError, cache_dir
-    from agents.control.rti import compile_stage_library
-    from agents.process import compile_step_functions
-    from agents.vehicle.model import VehicleModel
+    from agents.compiled.codegen import cache_dir
+    from swarm.runtime.commands import CompileFailed, compile_mission
 
-    model = VehicleModel()
     for path in mission_files:
         mission = _load(path, runs=True)
-        n_slots = sum(cbf_slots(mission.controller))
-        builders = [compile_stage_library]
-        refused: tuple[type[Exception], ...] = (CompilationError,)
-        if mission.controller.solver == "acados":
-            from agents.control.acados_rti import AcadosUnavailable, compile_acados_solver
-
-            builders.append(compile_acados_solver)
-            refused += (AcadosUnavailable,)
-        for build in builders:
-            try:
-                name, built = build(model, mission.controller, mission.timing.control_dt_s, n_slots)
-            except refused as exc:
-                _error(f"{path}: {exc}")
-                raise typer.Exit(code=1) from None
-            console.print(
-                f"{path}: {name} {'compiled' if built else 'already in'} {cache_dir()}", highlight=False
-            )
         try:
-            names = compile_step_functions(mission, model)
-        except CompilationError as exc:
+            for done in compile_mission(mission):
+                if done.built is None:
+                    what = f"{', '.join(done.names)} in"
+                else:
+                    what = f"{done.names[0]} {'compiled' if done.built else 'already in'}"
+                console.print(f"{path}: {what} {cache_dir()}", highlight=False)
+        except CompileFailed as exc:
             _error(f"{path}: {exc}")
             raise typer.Exit(code=1) from None
-        console.print(f"{path}: {', '.join(names)} in {cache_dir()}", highlight=False)
 
 
 @app.command()
@@ -310,14 +241,10 @@ def report(run_dir: Path = typer.Argument(..., help="A run directory written by 
     if not (run_dir / "timeseries").is_dir():
         _error(f"{run_dir}: no timeseries/ directory (not a run directory)")
         raise typer.Exit(code=2)
-    import json
+    from swarm.runtime.commands import report_run
 
-    extra = {}
-    summary_path = run_dir / "summary.json"
-    if summary_path.exists():
-        previous = json.loads(summary_path.read_text())
-        extra = {k: v for k, v in previous.items() if k not in ("mission", "team", "agents")}
-    _finish_run(run_dir, extra)
+    finished = report_run(run_dir)
+    _print_results(run_dir, finished.summary, finished.plots)
 
 
 @app.command()
@@ -411,8 +338,6 @@ def coordinator(
     mission, keys, bus = _process_context(mission_file, run_id, connect, COORDINATOR_ID)
     wait_for = ()
     if with_recorder:
-        from swarm.wire.keys import RECORDER_ID
-
         wait_for = (keys.alive("recorder", RECORDER_ID),)
     raise typer.Exit(code=run_coordinator(mission, keys, bus, realtime, wait_for=wait_for))
 
@@ -448,6 +373,7 @@ def replay(
 ) -> None:
     """Rebuild a run's time series and summary.json from its recording alone."""
     from swarm.results.replay import replay_recording, summary_differences
+    from swarm.runtime.commands import finish_results
 
     if not recording.is_file():
         _error(f"{recording}: no such file")
@@ -463,9 +389,10 @@ def replay(
             f"[yellow]recording truncated[/] ({outcome.truncated}): replayed up to its last complete chunk"
         )
     console.print(f"replayed {outcome.steps} steps from {recording}")
-    summary = _finish_run(out, outcome.extra, plots=plots)
+    finished = finish_results(out, outcome.extra, plots=plots)
+    _print_results(out, finished.summary, finished.plots)
     if outcome.recorded_summary is not None:
-        differences = summary_differences(summary, outcome.recorded_summary)
+        differences = summary_differences(finished.summary, outcome.recorded_summary)
         if differences:
             console.print("[bold red]the replayed summary differs from the recorded one:[/]")
             for line in differences[:20]:
@@ -481,20 +408,12 @@ def router(
     ),
 ) -> None:
     """A Zenoh router for a run whose processes live in several containers or on several machines."""
-    import signal
-    import threading
+    from swarm.runtime.commands import serve_router
 
-    from swarm.runtime.bus import BusConfig, open_session
-
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    session = open_session(BusConfig(mode="router", listen=listen))
-    console.print(f"zenoh router listening on {', '.join(listen)} (multicast scouting off)")
-    try:
-        stop.wait()
-    finally:
-        session.close()
+    serve_router(
+        listen,
+        lambda: console.print(f"zenoh router listening on {', '.join(listen)} (multicast scouting off)"),
+    )
 
 
 @app.command()
@@ -537,8 +456,7 @@ def run(
 ) -> None:
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,
     and the recorder (DIR/run.mcap)."""
-    from swarm.runtime.faults import fault_report
-    from swarm.runtime.launcher import run_swarm
+    from swarm.runtime.commands import run_session
     from swarm.runtime.spawner import SPAWN_METHODS, start_fork_server
 
     if spawn not in SPAWN_METHODS:
@@ -561,103 +479,42 @@ def run(
         except ValueError as exc:
             _error(str(exc))
             raise typer.Exit(code=2) from None
-    router = router or mission.network.router
     dt = mission.timing.control_dt_s
-    # The plot workers start with the mission clock, to import matplotlib while the run goes
-    # (swarm.runtime.plot_workers), not in the start-up, where it took CPU from the converged first solves.
-    with _plot_workers(plots, launch=False) as plot_workers:
-        with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as show_progress:
-
-            def progress(done: int, total: int, wall_s: float) -> None:
-                if plot_workers is not None:
-                    plot_workers.launch()
-                show_progress(done, total, wall_s)
-
-            written: list[tuple] = []
-            series: list[object] = []
-
-            def series_written(run: object) -> None:  # swarm.results.Run
-                # The figures need only the time series: the workers draw them while the
-                # processes exit, the summary is written and the recording ends.
-                series.append(run)
-                if plot_workers is not None:
-                    plot_workers.start(series[0], out)
-
-            drawn: list[list[Path] | Exception] = []
-
-            def while_recording_ends() -> None:
-                # The figures are collected while the recorder finishes run.mcap.
-                if plot_workers is not None and series:
-                    try:
-                        drawn.append(plot_workers.draw(series[0], out))
-                    except Exception as exc:  # raised where the plots are reported, as before
-                        drawn.append(exc)
-
-            def finalize(outcome) -> None:  # noqa: ANN001 - swarm.runtime.launcher.RunOutcome
-                # Before the recorder ends: it attaches this summary.json to run.mcap. The recorder's
-                # own exit code cannot be in it (see swarm.runtime.launcher).
-                emulator_stats = outcome.stats.get("emulator/emulator", {})
-                extra = {
-                    "wall_s": outcome.wall_s,
-                    "mode": "realtime" if realtime else "lockstep",
-                    "processes": outcome.processes,
-                    "exit_codes": outcome.exit_codes,
-                    "links": emulator_stats.get("links", {}),
-                    "process_stats": outcome.stats,
-                }
-                extra["lost_agents"] = outcome.stats.get("coordinator/coordinator", {}).get("lost", [])
-
-                def faults_seen(run) -> dict:  # noqa: ANN001 - swarm.results.Run
-                    return {"faults": fault_report(mission, outcome.stats, outcome.fault_log, run.agents)}
-
-                written.append(_write_run_summary(out, extra, faults_seen, series[0] if series else None))
-
-            outcome = run_swarm(
-                mission,
-                mission_file,
-                out,
-                realtime=realtime,
-                router=router,
-                progress=progress,
-                record=not no_record,
-                finalize=finalize,
-                run_id=run_id,
-                series_written=series_written,
-                while_recording_ends=while_recording_ends,
-                spawn_method=spawn,
-            )
-        console.print(
-            f"ran {max(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
-        )
-        failed = {
-            name: code
-            for name, code in outcome.exit_codes.items()
-            if code not in (0, None) and name not in outcome.killed
-        }
-        _finish_run(
+    with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
+        result = run_session(
+            mission,
+            mission_file,
             out,
+            realtime=realtime,
+            router=router,
             plots=plots,
-            written=written[0] if written else None,
-            plot_workers=plot_workers,
-            drawn=drawn[0] if drawn else None,
+            record=not no_record,
+            run_id=run_id,
+            spawn_method=spawn,
+            progress=progress,
         )
-        if not no_record:
-            console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
-        if failed or outcome.live_steps < mission.n_steps:
-            console.print(
-                f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {failed}"
-            )
-            raise typer.Exit(code=1)
+    outcome = result.outcome
+    console.print(
+        f"ran {max(outcome.steps_recorded.values()) * dt:.1f} s in {outcome.wall_s:.1f} s of wall time"
+    )
+    _print_results(out, result.summary, result.plots)
+    if not no_record:
+        console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
+    if not result.complete:
+        console.print(
+            f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {result.failed}"
+        )
+        raise typer.Exit(code=1)
 
 
 PROCESS_COMMANDS = frozenset({"agent", "link-emulator", "coordinator", "record"})
 """The commands of the processes ``swarm run`` starts. Run as a process of their own (``swarm
 ...``, ``python -m swarm.cli ...``), they end with ``os._exit`` once done: each has closed its
-Zenoh session and every file it writes by then, and the interpreter's own teardown of casadi,
-numpy and Zenoh took 90–240 ms a process (measured), which at the end of a run five processes
-spend at once while the launcher waits for their exit codes and the plots are drawn. ``run``
-itself ends as usual: its multiprocessing queues (the plot workers') are released by the
-interpreter's exit handlers."""
+Zenoh session and every file it writes by then, so the interpreter's own teardown of casadi,
+numpy and Zenoh would only add a tenth of a second or more to each process's end, which at the
+end of a run five processes spend at once while the launcher waits for their exit codes and the
+plots are drawn. ``run`` itself ends as usual: its multiprocessing queues (the plot workers')
+are released by the interpreter's exit handlers."""
 
 
 def main() -> None:  # pragma: no cover - console entry point
