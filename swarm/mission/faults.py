@@ -35,10 +35,15 @@ class FaultSpec(Strict):
       (the mission clock, which stands for physical time, goes on)."""
 
     kind: Literal["kill", "freeze", "link-down", "solver-fail", "drop-coordinator"]
+    """What fails (the list above)."""
     at_s: NonNegativeFloat
+    """When [s of mission time]; within the mission."""
     duration_s: PositiveFloat | None = None
+    """How long [s]: for ``freeze``, ``link-down`` and ``solver-fail`` only."""
     agent: str | None = None
+    """The agent it acts on: for ``kill``, ``freeze`` and ``solver-fail`` only."""
     link: tuple[str, str] | None = None
+    """The two agents of the cut link: for ``link-down`` only."""
 
     @model_validator(mode="after")
     def _fields_of_kind(self) -> FaultSpec:

@@ -34,7 +34,9 @@ class AffineVector(Strict):
 
 class Segment(Strict):
     start_s: NonNegativeFloat
+    """When the segment starts [s from mission start]."""
     end_s: PositiveFloat
+    """When it ends [s from mission start]; after start_s."""
 
     @model_validator(mode="after")
     def _ordered(self) -> Segment:
@@ -47,6 +49,7 @@ class ReferenceSegment(Segment):
     """AUV1's reference pose η_r(t) = a + b·t over [start_s, end_s] (NED, Euler zyx)."""
 
     pose: AffineVector
+    """η_r(t) = a + b·t: position [m; NED world] and Euler angles [rad]."""
 
 
 class FormationSegment(Segment):
@@ -57,6 +60,7 @@ class FormationSegment(Segment):
     """
 
     vectors: dict[str, AffineVector]
+    """Follower id → its A_i(t) = a + b·t."""
 
 
 

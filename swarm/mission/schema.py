@@ -42,6 +42,8 @@ SCHEMA_VERSION = 1
 
 
 class VehicleSpec(Strict):
+    """One vehicle of the team: its place in the chain and its initial state."""
+
     id: Annotated[str, Field(pattern=AGENT_ID_PATTERN)]
     """Agent id; also used in key expressions, so lower-case letters, digits, underscores."""
     leader: str | None = None
@@ -67,6 +69,8 @@ class ObstacleSpec(Strict):
 
 
 class GaussMarkov(Strict):
+    """First-order Gauss-Markov variation of the current about its mean, each NED component apart."""
+
     std_m_s: NonNegativeFloat = 0.05
     """Stationary standard deviation of each NED component [m/s]."""
     time_constant_s: PositiveFloat = 30.0
@@ -85,6 +89,8 @@ class CurrentSpec(Strict):
 
 
 class TimingSpec(Strict):
+    """The controller's period and the truth simulation's integration step."""
+
     control_dt_s: PositiveFloat = 0.1
     """Δt of the controller (paper eq. rk4)."""
     plant_dt_s: PositiveFloat = 0.01
@@ -99,6 +105,8 @@ class TimingSpec(Strict):
 
 
 class MetricsSpec(Strict):
+    """How the results judge tracking: which times the steady RMS tracking error leaves out."""
+
     settle_s: NonNegativeFloat = 20.0
     """RMS tracking error is taken over t ≥ settle_s."""
     transient_s: NonNegativeFloat = 10.0
@@ -124,27 +132,42 @@ class NetworkSpec(Strict):
 
 
 class Mission(Strict):
+    """A mission: the team and its chain, what AUV1 tracks, the formation each follower holds and
+    when, what is in the water, how the controllers are tuned and how the results are judged."""
+
     version: Literal[1]
     """Schema version of this file."""
     name: str
+    """The mission's name, in the results and the recording."""
     duration_s: PositiveFloat
+    """Length of the mission [s]; the run has duration_s / timing.control_dt_s control steps."""
     seed: int = 0
     """Seeds every random process (current, link losses) so a run is reproducible."""
     timing: TimingSpec = TimingSpec()
+    """Control period and integration step."""
     team: Annotated[list[VehicleSpec], Field(min_length=1)]
+    """The vehicles; their ``leader`` links form one chain from the head."""
     reference: Annotated[list[ReferenceSegment], Field(min_length=1)]
+    """AUV1's reference, in time order; the first segment starts at 0 s."""
     formation: list[FormationSegment] = []
+    """The followers' formation vectors, in time order; the first segment starts at 0 s and names
+    every follower (none needed for a team of one)."""
     obstacles: list[ObstacleSpec] = []
+    """Sphere obstacles, static or moving."""
     current: CurrentSpec = CurrentSpec()
+    """The ocean current; none by default."""
     controller: ControllerSpec = ControllerSpec()
+    """Every vehicle's NMPC-CLF-CBF controller and its solver."""
     communication_range_m: PositiveFloat = 20.0
     """d_c, acoustic communication range (paper eq. 3)."""
     sensing_range_m: PositiveFloat = 15.0
     """Obstacles farther than this from a vehicle are not sensed by it [m]."""
     metrics: MetricsSpec = MetricsSpec()
+    """How the results judge tracking."""
     link: LinkSettings = LinkSettings()
     """The acoustic channel between vehicles (``link_emulator.settings``)."""
     network: NetworkSpec = NetworkSpec()
+    """The run's Zenoh network and the coordinator's timing (``swarm run``)."""
     faults: list[FaultSpec] = []
     """Faults injected into ``swarm run`` (``--fault`` adds more); ``FaultSpec``."""
     security: SecuritySpec = SecuritySpec()
