@@ -1,7 +1,8 @@
+# yaml-language-server: $schema=mission.schema.json
 # The paper's Results section (Nguyen et al., "Real-Time Reconfiguration and Connectivity
 # Maintenance for AUVs Network Under External Disturbances using DNMPC"), exactly:
 # reference, initial poses, Table 1's four formation segments, two static obstacles and one
-# moving obstacle, no current. Controller settings are the documented defaults (swarm/mission.py).
+# moving obstacle, no current. Controller settings are the documented defaults (swarm/mission/).
 version: 1
 name: paper
 duration_s: 110

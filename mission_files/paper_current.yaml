@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=mission.schema.json
 # The paper's Results section (Nguyen et al., "Real-Time Reconfiguration and Connectivity
 # Maintenance for AUVs Network Under External Disturbances using DNMPC"), exactly:
 # reference, initial poses, Table 1's four formation segments, two static obstacles and one

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=mission.schema.json
 # Counterpart of the paper's SITL test (its Fig. 6): three BlueROV2s along a straight line from
 # 0 to 150 m at varying speed, with three formation changes. The paper gives no more detail;
 # what is chosen here:

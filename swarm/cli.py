@@ -66,6 +66,19 @@ def _load(
     return mission
 
 
+def _write(path: Path | None, text: str) -> None:
+    """``text`` into the file ``path`` (said on stderr), or on stdout for None."""
+    if path is None:
+        sys.stdout.write(text)
+        return
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        _error(f"{path}: cannot write: {exc.strerror or exc}")
+        raise typer.Exit(code=2) from None
+    console.print(f"wrote {path}", highlight=False)
+
+
 @contextlib.contextmanager
 def mission_progress(label: str, total_steps: int, dt: float) -> Iterator[Callable[[int, int, float], None]]:
     """A progress bar in mission time and real-time factor; yields the callback drivers call."""
@@ -233,6 +246,23 @@ def bench(
     print_bench(result, console)
     if as_json:
         print(json.dumps(result, indent=2, default=str))
+
+
+@app.command()
+def schema(
+    out: Path | None = typer.Option(None, "--out", "-o", help="Write the JSON Schema here."),
+    markdown: Path | None = typer.Option(
+        None, "--markdown", help="Write the mission reference page (docs/missions.md) here."
+    ),
+) -> None:
+    """The JSON Schema of a mission file, from the mission models; on stdout unless --out or
+    --markdown says where (the schema shipped in mission_files/ is what --out writes)."""
+    from swarm.mission.reference import reference_markdown, schema_text
+
+    if out is not None or markdown is None:
+        _write(out, schema_text())
+    if markdown is not None:
+        _write(markdown, reference_markdown())
 
 
 @app.command()
