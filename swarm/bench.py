@@ -18,12 +18,22 @@ Three measurements, printed as tables and returned as one JSON-ready dict:
 - **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs;
   for each n, the real-time factor (simulated seconds per wall-clock second of the mission loop,
   from the first step every agent reported to the last) and the whole run's wall time.
+
+Every result also says which machine it comes from (``host``: CPU model, cores, Python, and the
+time of a fixed pure-Python calibration loop), so that figures from two machines, or from one
+machine under two loads, can be told apart. ``bench_markdown`` renders a result as the
+generated page ``docs/benchmarks.md`` (``swarm bench-report``), with the same tables as
+``print_bench``.
 """
 
 from __future__ import annotations
 
+import os
+import platform
 import tempfile
+import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +50,75 @@ PEER_SOLVER = "acados"
 """The optional peer column: compared by default where acados is installed."""
 OWN_PROCESS_SOLVERS = frozenset({PEER_SOLVER})
 """Paths run in a process of their own: acados' HPIPM and the rti path's cannot share one."""
+
+
+CALIBRATION_ITERATIONS = 500_000
+CALIBRATION_REPEATS = 5
+CALIBRATION_RESULT = 39_698
+"""What ``calibration_work()`` returns. Another value means the loop's work was changed, and its
+times are no longer comparable with earlier ones."""
+
+
+def calibration_work(iterations: int = CALIBRATION_ITERATIONS) -> int:
+    """A fixed amount of pure-Python work (integer arithmetic, a dict store, a loop), the kind of
+    interpreter work the runtime's own code does between the compiled calls; deterministic."""
+    table: dict[int, int] = {}
+    acc = 0
+    for i in range(iterations):
+        acc = (acc * 31 + i) % 1_000_003
+        table[i & 1023] = acc
+    return acc + len(table)
+
+
+def calibration_ms(repeats: int = CALIBRATION_REPEATS) -> float:
+    """The best of ``repeats`` timings [ms] of ``calibration_work()`` (perf_counter): how fast
+    this interpreter, on this machine, under its present load, runs Python."""
+    best = float("inf")
+    for _ in range(repeats):
+        started = time.perf_counter()
+        done = calibration_work()
+        best = min(best, time.perf_counter() - started)
+        if done != CALIBRATION_RESULT:
+            raise RuntimeError(f"calibration_work() returned {done}, not {CALIBRATION_RESULT}")
+    return best * 1000.0
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo on Linux, else what ``platform`` says)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def host_info() -> dict[str, Any]:
+    """The machine a bench runs on: CPU model, logical cores (and those this process may use),
+    the Python, and the calibration loop's time."""
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "cores_usable": usable,
+        "python": f"{platform.python_implementation()} {platform.python_version()}",
+        "calibration_ms": calibration_ms(),
+        "calibration": f"swarm.bench.calibration_work, {CALIBRATION_ITERATIONS} iterations, "
+        f"best of {CALIBRATION_REPEATS}",
+    }
+
+
+def host_line(host: dict[str, Any]) -> str:
+    """``host_info()`` in one line."""
+    cores = f"{host['cores']} cores"
+    if host.get("cores_usable") not in (None, host["cores"]):
+        cores += f" ({host['cores_usable']} usable)"
+    return (
+        f"host: {host['cpu']}, {cores}, {host['python']}; "
+        f"calibration loop {host['calibration_ms']:.1f} ms ({host['calibration']})"
+    )
 
 
 def default_solvers() -> tuple[str, ...]:
@@ -218,8 +297,6 @@ def chain_mission(n: int, duration_s: float, solver: str = "rti") -> Mission:
 def scale_run(n: int, duration_s: float, out_dir: Path, solver: str = "rti") -> dict[str, Any]:
     """``swarm run`` (lockstep, separate processes) of ``chain_mission(n)``; the real-time factor
     of its mission loop."""
-    import time
-
     from swarm.runtime.launcher import run_swarm
 
     mission = chain_mission(n, duration_s, solver)
@@ -274,10 +351,8 @@ def paper_run(
     ($SWARM_CACHE_DIR; an empty folder measures a first run, compilation included; default: the
     usual one). ``cache`` in the result says what the folder held before the run: ``empty`` (no
     compiled solver) or ``warm``."""
-    import os
     import subprocess
     import sys
-    import time
 
     from agents.compiled.codegen import CACHE_ENV, LIBRARY_SUFFIX, cache_dir
 
@@ -352,12 +427,14 @@ def bench(
 ) -> dict[str, Any]:
     """``paper_runs`` whole runs of ``mission_path`` on the fast path (``paper_run``) after the
     solver comparison has filled the solver cache, and with ``cold_paper_run`` one more on an
-    empty cache. ``solvers``: by default ``default_solvers()``."""
+    empty cache. ``solvers``: by default ``default_solvers()``. The result's ``host`` is taken
+    first, on the machine as the bench finds it."""
     solvers = default_solvers() if solvers is None else solvers
+    host = host_info()
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as scratch:
         root = out_dir or Path(scratch)
         mission = excerpt(load_mission(mission_path), duration_s, n_agents=2)
-        result = compare_solvers(mission, root / "solvers", solvers, progress)
+        result = {"host": host, **compare_solvers(mission, root / "solvers", solvers, progress)}
         fast = [s for s in solvers if s != "baseline" and s not in OWN_PROCESS_SOLVERS]
         result["paper_runs"] = []
         runs = [(f"paper run {i + 1}", False) for i in range(paper_runs if fast else 0)]
@@ -383,31 +460,33 @@ def _fixed(value: float | None) -> str:
     return "—" if value is None else f"{value:.2f}"
 
 
-def _figures_table(title: str, columns: Sequence[str]) -> Any:
-    """A rich table of right-aligned figure columns, their units' brackets ("[s]") shown as
-    written rather than taken for markup."""
-    from rich.markup import escape
-    from rich.table import Table
-
-    table = Table(title=title)
-    for column in columns:
-        table.add_column(escape(column), justify="right")
-    return table
-
-
 def _cell(cell: Callable[[dict], str], figures: dict[str, Any]) -> str:
     return "n/a" if "error" in figures else cell(figures)
 
 
-def print_bench(result: dict[str, Any], console: Any) -> None:
-    from rich.markup import escape  # the units' brackets, "[ms]", are not markup
-    from rich.table import Table
+@dataclass
+class FigureTable:
+    """One table of a bench result, as text, for the console (``print_bench``) and the page
+    (``bench_markdown``) alike."""
 
+    title: str
+    columns: list[str]
+    rows: list[list[str]] = field(default_factory=list)
+    labelled: bool = False
+    """The first column names the rows (left-aligned); every other column is right-aligned."""
+    notes: list[tuple[str, bool]] = field(default_factory=list)
+    """Lines that follow the table, each with whether the console may highlight it."""
+
+
+def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
+    """The tables of a bench result: the solver paths, the paper runs, the scale runs (each
+    where the result has it)."""
     paths = result["paths"]
-    table = Table(title=f"solver paths: {result['mission']}, {result['duration_s']:g} s, leader + follower")
-    table.add_column("figure")
-    for solver in paths:
-        table.add_column(solver, justify="right")
+    solvers = FigureTable(
+        f"solver paths: {result['mission']}, {result['duration_s']:g} s, leader + follower",
+        ["figure", *paths],
+        labelled=True,
+    )
     rows: list[tuple[str, Callable[[dict], str]]] = [
         ("step median [ms]", lambda f: _fixed(f["step_ms"]["median"])),
         ("step p95 [ms]", lambda f: _fixed(f["step_ms"]["p95"])),
@@ -431,20 +510,21 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
                 lambda f: _fixed(f["internal_solve_ms"]["median"]) if f.get("internal_solve_ms") else "",
             ),
         )
-    for label, cell in rows:
-        table.add_row(escape(label), *(_cell(cell, paths[solver]) for solver in paths))
-    console.print(table)
+    solvers.rows = [[label, *(_cell(cell, paths[solver]) for solver in paths)] for label, cell in rows]
     for solver, figures in paths.items():
         if "error" in figures:
-            console.print(f"{escape(solver)}: not measured: {escape(figures['error'])}", highlight=False)
+            solvers.notes.append((f"{solver}: not measured: {figures['error']}", False))
     if result.get("ratio_median") is not None:
-        console.print(f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}")
+        solvers.notes.append(
+            (f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}", True)
+        )
     if result.get("blasfeo"):
-        console.print(f"HPIPM's BLASFEO: {result['blasfeo']}")
+        solvers.notes.append((f"HPIPM's BLASFEO: {result['blasfeo']}", True))
+    tables = [solvers]
     if result.get("paper_runs"):
-        runs = _figures_table(
+        runs = FigureTable(
             f"paper run: {result['paper_runs'][0]['command']}",
-            (
+            [
                 "solver cache",
                 "first solves cached",
                 "whole run [s]",
@@ -452,33 +532,97 @@ def print_bench(result: dict[str, Any], console: Any) -> None:
                 "mission loop [s]",
                 "end [s]",
                 "exit",
-            ),
+            ],
         )
         for row in result["paper_runs"]:
-            runs.add_row(
-                row["cache"],
-                row.get("first_solves_cached") or "—",
-                f"{row['wall_s']:.1f}",
-                *(_fixed(row[phase]) for phase in ("start_s", "loop_s", "end_s")),
-                str(row["exit_code"]),
+            runs.rows.append(
+                [
+                    row["cache"],
+                    row.get("first_solves_cached") or "—",
+                    f"{row['wall_s']:.1f}",
+                    *(_fixed(row[phase]) for phase in ("start_s", "loop_s", "end_s")),
+                    str(row["exit_code"]),
+                ]
             )
-        console.print(runs)
+        tables.append(runs)
     if result.get("scale"):
-        scale = _figures_table(
+        scale = FigureTable(
             "scale: swarm run, lockstep, chain of n AUVs",
-            ("n", "simulated [s]", "mission loop [s]", "real-time factor", "whole run [s]", "fallbacks"),
+            ["n", "simulated [s]", "mission loop [s]", "real-time factor", "whole run [s]", "fallbacks"],
         )
         for row in result["scale"]:
             rtf = row["real_time_factor"]
-            scale.add_row(
-                str(row["n"]),
-                f"{row['simulated_s']:.1f}",
-                f"{row['loop_wall_s']:.1f}",
-                "incomplete" if rtf is None else f"{rtf:.2f}",
-                f"{row['run_wall_s']:.1f}",
-                str(row["failures"]),
+            scale.rows.append(
+                [
+                    str(row["n"]),
+                    f"{row['simulated_s']:.1f}",
+                    f"{row['loop_wall_s']:.1f}",
+                    "incomplete" if rtf is None else f"{rtf:.2f}",
+                    f"{row['run_wall_s']:.1f}",
+                    str(row["failures"]),
+                ]
             )
-        console.print(scale)
+        tables.append(scale)
+    return tables
+
+
+def print_bench(result: dict[str, Any], console: Any) -> None:
+    """The bench's tables on a rich console; the units' brackets ("[ms]") are shown as written,
+    not taken for markup."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    if result.get("host"):
+        console.print(escape(host_line(result["host"])), highlight=False)
+    for figures in bench_tables(result):
+        table = Table(title=figures.title)
+        for index, column in enumerate(figures.columns):
+            table.add_column(escape(column), justify="left" if figures.labelled and index == 0 else "right")
+        for row in figures.rows:
+            table.add_row(*(escape(cell) for cell in row))
+        console.print(table)
+        for note, highlight in figures.notes:
+            console.print(escape(note), highlight=highlight)
+
+
+BENCHMARKS_PAGE = "docs/benchmarks.md"
+"""Where the generated page is kept, relative to the repository's root."""
+BENCH_REPORT_COMMAND = f"swarm bench-report BENCH_JSON --out {BENCHMARKS_PAGE}"
+
+
+def _markdown_cell(text: str) -> str:
+    return " ".join(text.split()).replace("|", "\\|")
+
+
+def bench_markdown(result: dict[str, Any]) -> str:
+    """A bench result (``swarm bench --json``) as the page ``docs/benchmarks.md``: the host, then
+    every table ``print_bench`` prints, with the lines that follow them."""
+    lines = [
+        f"<!-- Generated by `{BENCH_REPORT_COMMAND}`; do not edit by hand. -->",
+        "",
+        "# Benchmarks",
+        "",
+        f"Generated by `{BENCH_REPORT_COMMAND}`, BENCH_JSON being what `swarm bench --json` "
+        "printed (`swarm bench --markdown FILE` writes the page at once); do not edit it by hand. "
+        "What each figure measures: `swarm/bench.py`.",
+    ]
+    if result.get("host"):
+        lines += ["", f"**{host_line(result['host'])}**"]
+    for figures in bench_tables(result):
+        align = ["---:"] * len(figures.columns)
+        if figures.labelled:
+            align[0] = "---"
+        lines += [
+            "",
+            f"## {_markdown_cell(figures.title)}",
+            "",
+            "| " + " | ".join(_markdown_cell(column) for column in figures.columns) + " |",
+            "|" + "|".join(align) + "|",
+            *("| " + " | ".join(_markdown_cell(cell) for cell in row) + " |" for row in figures.rows),
+        ]
+        if figures.notes:
+            lines += ["", *(f"- {_markdown_cell(note)}" for note, _ in figures.notes)]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -214,13 +214,16 @@ def bench(
         False, "--cold-paper-run", help="One more whole run on an empty solver cache (compilation included)."
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),
+    markdown: Path | None = typer.Option(
+        None, "--markdown", help="Also write the figures as the benchmarks page (docs/benchmarks.md)."
+    ),
 ) -> None:
     """Measure the solver paths side by side on one closed loop, whole runs of the mission, and
     the runtime at scale."""
     import json
 
     from swarm.bench import bench as run_bench
-    from swarm.bench import default_solvers, print_bench
+    from swarm.bench import bench_markdown, default_solvers, print_bench
     from swarm.mission import ControllerSpec
 
     allowed = ControllerSpec.model_fields["solver"].annotation.__args__
@@ -244,8 +247,31 @@ def bench(
         mission_file, duration, solvers, sizes, scale_duration, out, progress, paper_runs, cold_paper_run
     )
     print_bench(result, console)
+    if markdown is not None:
+        _write(markdown, bench_markdown(json.loads(json.dumps(result, default=str))))
     if as_json:
         print(json.dumps(result, indent=2, default=str))
+
+
+@app.command("bench-report")
+def bench_report(
+    bench_json: Path = typer.Argument(..., help="What `swarm bench --json` printed, as a file."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Page to write (default: stdout)."),
+) -> None:
+    """Write the benchmarks page (docs/benchmarks.md) from a bench's JSON: the host and the tables."""
+    import json
+
+    from swarm.bench import bench_markdown
+
+    try:
+        page = bench_markdown(json.loads(bench_json.read_text(encoding="utf-8")))
+    except OSError as exc:
+        _error(f"{bench_json}: cannot read: {exc.strerror or exc}")
+        raise typer.Exit(code=2) from None
+    except (ValueError, KeyError, TypeError) as exc:
+        _error(f"{bench_json}: not the JSON of swarm bench --json ({type(exc).__name__}: {exc})")
+        raise typer.Exit(code=2) from None
+    _write(out, page)
 
 
 @app.command()

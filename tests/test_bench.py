@@ -136,3 +136,58 @@ def test_cold_paper_run_compiles_into_a_new_empty_cache_each_time(tmp_path: Path
     (first,) = caches[0]
     (second,) = caches[1] - caches[0]
     assert any(first.glob(f"*{LIBRARY_SUFFIX}")) and any(second.glob(f"*{LIBRARY_SUFFIX}"))  # each its own
+
+
+def test_the_benchmarks_page_shows_the_host_and_the_figures_of_a_real_bench(tmp_path: Path) -> None:
+    """The cheapest real bench (the fast path alone, one second of the leader and its follower, no
+    whole runs, no scale runs) through the command line: its JSON has the host beside every other
+    key, and the page written from it (``--markdown``, and ``swarm bench-report`` from the JSON)
+    says it is generated and shows the host line next to the figures."""
+    import json
+    import platform
+    import re
+
+    from typer.testing import CliRunner
+
+    from swarm.bench import BENCH_REPORT_COMMAND, bench_markdown, host_line
+    from swarm.cli import app
+
+    page_path = tmp_path / "benchmarks.md"
+    options = ["--mission", str(DEFAULT_MISSION), "--duration", "1", "--solver", "rti", "--scale", ""]
+    options += ["--paper-runs", "0", "--out", str(tmp_path / "runs"), "--json", "--markdown", str(page_path)]
+    runner = CliRunner()
+    done = runner.invoke(app, ["bench", *options])
+
+    assert done.exit_code == 0, done.output
+    # In this process CasADi hands what its solvers print (qpOASES' banner) to sys.stdout, which
+    # the runner captures ahead of the JSON; a `swarm bench --json` process prints the JSON alone.
+    printed_json = done.stdout[re.search(r"^\{$", done.stdout, re.MULTILINE).start() :]
+    result = json.loads(printed_json)
+    assert set(result) == {"host", "mission", "duration_s", "blasfeo", "paths", "paper_runs", "scale"}
+    host = result["host"]
+    assert host["cpu"] and host["cores"] >= 1 and host["calibration_ms"] > 0
+    assert host["python"] == f"{platform.python_implementation()} {platform.python_version()}"
+    assert host_line(host) in " ".join(done.stderr.split())  # printed with the tables
+
+    page = page_path.read_text(encoding="utf-8")
+    assert page == bench_markdown(result)
+    assert BENCH_REPORT_COMMAND in page.splitlines()[0]  # says at its top that it is generated, and how
+    lines = page.splitlines()
+    host_at = lines.index(f"**{host_line(host)}**")
+    rti = result["paths"]["rti"]
+    median_at = lines.index(f"| step median [ms] | {rti['step_ms']['median']:.2f} |")
+    assert host_at < median_at  # the host line, then the figures
+    assert f"| steps | {rti['steps']} |" in lines and rti["steps"] == 2 * 10
+
+    bench_json = tmp_path / "bench.json"
+    bench_json.write_text(printed_json, encoding="utf-8")
+    report = runner.invoke(app, ["bench-report", str(bench_json), "--out", str(tmp_path / "again.md")])
+    assert report.exit_code == 0, report.output
+    assert (tmp_path / "again.md").read_text(encoding="utf-8") == page
+    printed = runner.invoke(app, ["bench-report", str(bench_json)])
+    assert printed.exit_code == 0 and printed.stdout == page
+    missing = runner.invoke(app, ["bench-report", str(tmp_path / "missing.json")])
+    assert missing.exit_code == 2 and "cannot read" in " ".join(missing.output.split())
+    (tmp_path / "other.json").write_text('{"paths": 1}', encoding="utf-8")
+    other = runner.invoke(app, ["bench-report", str(tmp_path / "other.json")])
+    assert other.exit_code == 2 and "not the JSON of swarm bench --json" in " ".join(other.output.split())
