@@ -9,7 +9,8 @@ import numpy as np
 
 from agents.control.controller import NmpcController
 from agents.control.ocp import OcpParameters
-from agents.control.rti import RtiController, stage_parameters
+from agents.control.rti import RtiController
+from agents.control.stage import stage_parameters
 from agents.vehicle.model import N_STATE, VehicleModel
 from swarm.mission import ControllerSpec, SolverOptions
 
