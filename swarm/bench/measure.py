@@ -1,124 +1,31 @@
-"""``swarm bench``: the solver paths measured side by side, and the runtime at scale.
-
-Three measurements, printed as tables and returned as one JSON-ready dict:
-
-- **solvers**: the same closed loop (the paper mission's leader and first follower, its first
-  ``duration_s`` seconds: the start transient, the formation change at 30 s and the obstacle on
-  the leader's path at 40 s) run with each solver path, one after the other in this process
-  (the optional acados peer in a process of its own, since its HPIPM and the rti path's cannot
-  share one). For each path: the controller step time (parameter packing, solve and
-  extraction, from the controller's own clock, every step; the converged solve before the
-  mission clock starts is reported apart; acados' own solve time beside it), fallbacks, steps
-  without a command, tracking RMS and obstacle clearance; and ``ratio_median`` = baseline
-  median / fast median.
-- **paper run**: ``swarm run`` of the whole mission on the fast path, as a user types it, in a
-  fresh interpreter: its wall time from the command's start to its exit, split into start-up,
-  mission loop and end by the ticks in its run.mcap; after the solver comparison (a warm solver
-  cache) and, on request, once more on an empty cache (compilation included).
-- **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs;
-  for each n, the real-time factor (simulated seconds per wall-clock second of the mission loop,
-  from the first step every agent reported to the last) and the whole run's wall time.
-
-Every result also says which machine it comes from (``host``: CPU model, cores, Python, and the
-time of a fixed pure-Python calibration loop), so that figures from two machines, or from one
-machine under two loads, can be told apart. ``bench_markdown`` renders a result as the
-generated page ``docs/benchmarks.md`` (``swarm bench-report``), with the same tables as
-``print_bench``.
+"""The measurements of ``swarm bench``: the solver paths' closed loops, whole ``swarm run``s of the
+paper mission, and chains of n AUVs (what each measures: ``swarm.bench``).
 """
 
 from __future__ import annotations
 
 import os
-import platform
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from agents.vehicle.model import INPUT_NAMES
+from swarm.bench.host import host_info
 from swarm.mission import Mission, dump_mission, load_mission, mission_from_dict
 from swarm.results import compute_summary, load_run
 from swarm.wire.keys import TICK_PATH
 
-DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_files" / "paper.yaml"
+DEFAULT_MISSION = Path(__file__).resolve().parents[2] / "mission_files" / "paper.yaml"
 SOLVERS = ("baseline", "rti")
 PEER_SOLVER = "acados"
 """The optional peer column: compared by default where acados is installed."""
 OWN_PROCESS_SOLVERS = frozenset({PEER_SOLVER})
 """Paths run in a process of their own: acados' HPIPM and the rti path's cannot share one."""
 
-
-CALIBRATION_ITERATIONS = 500_000
-CALIBRATION_REPEATS = 5
-CALIBRATION_RESULT = 39_698
-"""What ``calibration_work()`` returns. Another value means the loop's work was changed, and its
-times are no longer comparable with earlier ones."""
-
-
-def calibration_work(iterations: int = CALIBRATION_ITERATIONS) -> int:
-    """A fixed amount of pure-Python work (integer arithmetic, a dict store, a loop), the kind of
-    interpreter work the runtime's own code does between the compiled calls; deterministic."""
-    table: dict[int, int] = {}
-    acc = 0
-    for i in range(iterations):
-        acc = (acc * 31 + i) % 1_000_003
-        table[i & 1023] = acc
-    return acc + len(table)
-
-
-def calibration_ms(repeats: int = CALIBRATION_REPEATS) -> float:
-    """The best of ``repeats`` timings [ms] of ``calibration_work()`` (perf_counter): how fast
-    this interpreter, on this machine, under its present load, runs Python."""
-    best = float("inf")
-    for _ in range(repeats):
-        started = time.perf_counter()
-        done = calibration_work()
-        best = min(best, time.perf_counter() - started)
-        if done != CALIBRATION_RESULT:
-            raise RuntimeError(f"calibration_work() returned {done}, not {CALIBRATION_RESULT}")
-    return best * 1000.0
-
-
-def cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo on Linux, else what ``platform`` says)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as info:
-            for line in info:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown"
-
-
-def host_info() -> dict[str, Any]:
-    """The machine a bench runs on: CPU model, logical cores (and those this process may use),
-    the Python, and the calibration loop's time."""
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return {
-        "cpu": cpu_model(),
-        "cores": os.cpu_count(),
-        "cores_usable": usable,
-        "python": f"{platform.python_implementation()} {platform.python_version()}",
-        "calibration_ms": calibration_ms(),
-        "calibration": f"swarm.bench.calibration_work, {CALIBRATION_ITERATIONS} iterations, "
-        f"best of {CALIBRATION_REPEATS}",
-    }
-
-
-def host_line(host: dict[str, Any]) -> str:
-    """``host_info()`` in one line."""
-    cores = f"{host['cores']} cores"
-    if host.get("cores_usable") not in (None, host["cores"]):
-        cores += f" ({host['cores_usable']} usable)"
-    return (
-        f"host: {host['cpu']}, {cores}, {host['python']}; "
-        f"calibration loop {host['calibration_ms']:.1f} ms ({host['calibration']})"
-    )
 
 
 def default_solvers() -> tuple[str, ...]:
@@ -256,7 +163,7 @@ def own_process_path(mission: Mission, run_dir: Path) -> dict[str, Any]:
     return path_figures(run_dir) | json.loads(figures_file.read_text())
 
 
-def _own_process_main(argv: Sequence[str]) -> int:
+def own_process_main(argv: Sequence[str]) -> int:
     """``python -m swarm.bench MISSION RUN_DIR``: the worker of ``own_process_path``."""
     import json
 
@@ -455,177 +362,3 @@ def bench(
             result["scale"].append(scale_run(n, scale_duration_s, root / f"scale{n}"))
     return result
 
-
-def _fixed(value: float | None) -> str:
-    return "—" if value is None else f"{value:.2f}"
-
-
-def _cell(cell: Callable[[dict], str], figures: dict[str, Any]) -> str:
-    return "n/a" if "error" in figures else cell(figures)
-
-
-@dataclass
-class FigureTable:
-    """One table of a bench result, as text, for the console (``print_bench``) and the page
-    (``bench_markdown``) alike."""
-
-    title: str
-    columns: list[str]
-    rows: list[list[str]] = field(default_factory=list)
-    labelled: bool = False
-    """The first column names the rows (left-aligned); every other column is right-aligned."""
-    notes: list[tuple[str, bool]] = field(default_factory=list)
-    """Lines that follow the table, each with whether the console may highlight it."""
-
-
-def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
-    """The tables of a bench result: the solver paths, the paper runs, the scale runs (each
-    where the result has it)."""
-    paths = result["paths"]
-    solvers = FigureTable(
-        f"solver paths: {result['mission']}, {result['duration_s']:g} s, leader + follower",
-        ["figure", *paths],
-        labelled=True,
-    )
-    rows: list[tuple[str, Callable[[dict], str]]] = [
-        ("step median [ms]", lambda f: _fixed(f["step_ms"]["median"])),
-        ("step p95 [ms]", lambda f: _fixed(f["step_ms"]["p95"])),
-        ("step p99 [ms]", lambda f: _fixed(f["step_ms"]["p99"])),
-        ("step max [ms]", lambda f: _fixed(f["step_ms"]["max"])),
-        ("solve at t = 0 [ms]", lambda f: _fixed(f["initial_solve_ms"])),
-        ("steps", lambda f: str(f["steps"])),
-        ("fallbacks", lambda f: str(f["failures"])),
-        ("steps without a command", lambda f: str(f["steps_without_command"])),
-        ("RMS tracking error [m]", lambda f: _fixed(f["rms_tracking_error_m"])),
-        ("min obstacle clearance [m]", lambda f: f"{f['min_obstacle_clearance_m']:+.3f}"),
-        ("min inter-agent distance [m]", lambda f: f"{f['min_inter_agent_distance_m']:.3f}"),
-        ("wall time [s]", lambda f: f"{f['wall_s']:.1f}"),
-    ]
-    if any(figures.get("internal_solve_ms") for figures in paths.values()):
-        # acados' own time, apart from its Python interface's set/get calls in the step.
-        rows.insert(
-            4,
-            (
-                "of which the solver's own [ms]",
-                lambda f: _fixed(f["internal_solve_ms"]["median"]) if f.get("internal_solve_ms") else "",
-            ),
-        )
-    solvers.rows = [[label, *(_cell(cell, paths[solver]) for solver in paths)] for label, cell in rows]
-    for solver, figures in paths.items():
-        if "error" in figures:
-            solvers.notes.append((f"{solver}: not measured: {figures['error']}", False))
-    if result.get("ratio_median") is not None:
-        solvers.notes.append(
-            (f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}", True)
-        )
-    if result.get("blasfeo"):
-        solvers.notes.append((f"HPIPM's BLASFEO: {result['blasfeo']}", True))
-    tables = [solvers]
-    if result.get("paper_runs"):
-        runs = FigureTable(
-            f"paper run: {result['paper_runs'][0]['command']}",
-            [
-                "solver cache",
-                "first solves cached",
-                "whole run [s]",
-                "start-up [s]",
-                "mission loop [s]",
-                "end [s]",
-                "exit",
-            ],
-        )
-        for row in result["paper_runs"]:
-            runs.rows.append(
-                [
-                    row["cache"],
-                    row.get("first_solves_cached") or "—",
-                    f"{row['wall_s']:.1f}",
-                    *(_fixed(row[phase]) for phase in ("start_s", "loop_s", "end_s")),
-                    str(row["exit_code"]),
-                ]
-            )
-        tables.append(runs)
-    if result.get("scale"):
-        scale = FigureTable(
-            "scale: swarm run, lockstep, chain of n AUVs",
-            ["n", "simulated [s]", "mission loop [s]", "real-time factor", "whole run [s]", "fallbacks"],
-        )
-        for row in result["scale"]:
-            rtf = row["real_time_factor"]
-            scale.rows.append(
-                [
-                    str(row["n"]),
-                    f"{row['simulated_s']:.1f}",
-                    f"{row['loop_wall_s']:.1f}",
-                    "incomplete" if rtf is None else f"{rtf:.2f}",
-                    f"{row['run_wall_s']:.1f}",
-                    str(row["failures"]),
-                ]
-            )
-        tables.append(scale)
-    return tables
-
-
-def print_bench(result: dict[str, Any], console: Any) -> None:
-    """The bench's tables on a rich console; the units' brackets ("[ms]") are shown as written,
-    not taken for markup."""
-    from rich.markup import escape
-    from rich.table import Table
-
-    if result.get("host"):
-        console.print(escape(host_line(result["host"])), highlight=False)
-    for figures in bench_tables(result):
-        table = Table(title=figures.title)
-        for index, column in enumerate(figures.columns):
-            table.add_column(escape(column), justify="left" if figures.labelled and index == 0 else "right")
-        for row in figures.rows:
-            table.add_row(*(escape(cell) for cell in row))
-        console.print(table)
-        for note, highlight in figures.notes:
-            console.print(escape(note), highlight=highlight)
-
-
-BENCHMARKS_PAGE = "docs/benchmarks.md"
-"""Where the generated page is kept, relative to the repository's root."""
-BENCH_REPORT_COMMAND = f"swarm bench-report BENCH_JSON --out {BENCHMARKS_PAGE}"
-
-
-def _markdown_cell(text: str) -> str:
-    return " ".join(text.split()).replace("|", "\\|")
-
-
-def bench_markdown(result: dict[str, Any]) -> str:
-    """A bench result (``swarm bench --json``) as the page ``docs/benchmarks.md``: the host, then
-    every table ``print_bench`` prints, with the lines that follow them."""
-    lines = [
-        f"<!-- Generated by `{BENCH_REPORT_COMMAND}`; do not edit by hand. -->",
-        "",
-        "# Benchmarks",
-        "",
-        f"Generated by `{BENCH_REPORT_COMMAND}`, BENCH_JSON being what `swarm bench --json` "
-        "printed (`swarm bench --markdown FILE` writes the page at once); do not edit it by hand. "
-        "What each figure measures: `swarm/bench.py`.",
-    ]
-    if result.get("host"):
-        lines += ["", f"**{host_line(result['host'])}**"]
-    for figures in bench_tables(result):
-        align = ["---:"] * len(figures.columns)
-        if figures.labelled:
-            align[0] = "---"
-        lines += [
-            "",
-            f"## {_markdown_cell(figures.title)}",
-            "",
-            "| " + " | ".join(_markdown_cell(column) for column in figures.columns) + " |",
-            "|" + "|".join(align) + "|",
-            *("| " + " | ".join(_markdown_cell(cell) for cell in row) + " |" for row in figures.rows),
-        ]
-        if figures.notes:
-            lines += ["", *(f"- {_markdown_cell(note)}" for note, _ in figures.notes)]
-    return "\n".join(lines) + "\n"
-
-
-if __name__ == "__main__":
-    import sys
-
-    sys.exit(_own_process_main(sys.argv[1:]))

@@ -1,0 +1,99 @@
+"""``swarm bench``: the solver paths measured side by side, and the runtime at scale.
+
+Three measurements, printed as tables and returned as one JSON-ready dict:
+
+- **solvers**: the same closed loop (the paper mission's leader and first follower, its first
+  ``duration_s`` seconds: the start transient, the formation change at 30 s and the obstacle on
+  the leader's path at 40 s) run with each solver path, one after the other in this process
+  (the optional acados peer in a process of its own, since its HPIPM and the rti path's cannot
+  share one). For each path: the controller step time (parameter packing, solve and
+  extraction, from the controller's own clock, every step; the converged solve before the
+  mission clock starts is reported apart; acados' own solve time beside it), fallbacks, steps
+  without a command, tracking RMS and obstacle clearance; and ``ratio_median`` = baseline
+  median / fast median.
+- **paper run**: ``swarm run`` of the whole mission on the fast path, as a user types it, in a
+  fresh interpreter: its wall time from the command's start to its exit, split into start-up,
+  mission loop and end by the ticks in its run.mcap; after the solver comparison (a warm solver
+  cache) and, on request, once more on an empty cache (compilation included).
+- **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs;
+  for each n, the real-time factor (simulated seconds per wall-clock second of the mission loop,
+  from the first step every agent reported to the last) and the whole run's wall time.
+
+Every result also says which machine it comes from (``host``: CPU model, cores, Python, and the
+time of a fixed pure-Python calibration loop), so that figures from two machines, or from one
+machine under two loads, can be told apart. ``bench_markdown`` renders a result as the
+generated page ``docs/benchmarks.md`` (``swarm bench-report``), with the same tables as
+``print_bench``.
+
+Modules: ``host`` (the machine), ``measure`` (the runs), ``report`` (tables and the page).
+"""
+
+from swarm.bench.host import (
+    CALIBRATION_ITERATIONS,
+    CALIBRATION_REPEATS,
+    CALIBRATION_RESULT,
+    calibration_ms,
+    calibration_work,
+    cpu_model,
+    host_info,
+    host_line,
+)
+from swarm.bench.measure import (
+    DEFAULT_MISSION,
+    OWN_PROCESS_SOLVERS,
+    PEER_SOLVER,
+    SOLVERS,
+    bench,
+    chain_mission,
+    compare_solvers,
+    default_solvers,
+    excerpt,
+    own_process_main,
+    own_process_path,
+    paper_run,
+    path_figures,
+    scale_run,
+    simulation_figures,
+    tick_log_times,
+)
+from swarm.bench.report import (
+    BENCH_REPORT_COMMAND,
+    BENCHMARKS_PAGE,
+    FigureTable,
+    bench_markdown,
+    bench_tables,
+    print_bench,
+)
+
+__all__ = [
+    "BENCHMARKS_PAGE",
+    "BENCH_REPORT_COMMAND",
+    "CALIBRATION_ITERATIONS",
+    "CALIBRATION_REPEATS",
+    "CALIBRATION_RESULT",
+    "DEFAULT_MISSION",
+    "FigureTable",
+    "OWN_PROCESS_SOLVERS",
+    "PEER_SOLVER",
+    "SOLVERS",
+    "bench",
+    "bench_markdown",
+    "bench_tables",
+    "calibration_ms",
+    "calibration_work",
+    "chain_mission",
+    "compare_solvers",
+    "cpu_model",
+    "default_solvers",
+    "excerpt",
+    "host_info",
+    "host_line",
+    "own_process_main",
+    "own_process_path",
+    "paper_run",
+    "path_figures",
+    "print_bench",
+    "scale_run",
+    "simulation_figures",
+    "tick_log_times",
+]

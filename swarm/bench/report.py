@@ -1,0 +1,181 @@
+"""A bench result as tables: in the terminal (``print_bench``) and as the generated page
+``docs/benchmarks.md`` (``bench_markdown``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from swarm.bench.host import host_line
+
+
+def _fixed(value: float | None) -> str:
+    return "—" if value is None else f"{value:.2f}"
+
+
+def _cell(cell: Callable[[dict], str], figures: dict[str, Any]) -> str:
+    return "n/a" if "error" in figures else cell(figures)
+
+
+@dataclass
+class FigureTable:
+    """One table of a bench result, as text, for the console (``print_bench``) and the page
+    (``bench_markdown``) alike."""
+
+    title: str
+    columns: list[str]
+    rows: list[list[str]] = field(default_factory=list)
+    labelled: bool = False
+    """The first column names the rows (left-aligned); every other column is right-aligned."""
+    notes: list[tuple[str, bool]] = field(default_factory=list)
+    """Lines that follow the table, each with whether the console may highlight it."""
+
+
+def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
+    """The tables of a bench result: the solver paths, the paper runs, the scale runs (each
+    where the result has it)."""
+    paths = result["paths"]
+    solvers = FigureTable(
+        f"solver paths: {result['mission']}, {result['duration_s']:g} s, leader + follower",
+        ["figure", *paths],
+        labelled=True,
+    )
+    rows: list[tuple[str, Callable[[dict], str]]] = [
+        ("step median [ms]", lambda f: _fixed(f["step_ms"]["median"])),
+        ("step p95 [ms]", lambda f: _fixed(f["step_ms"]["p95"])),
+        ("step p99 [ms]", lambda f: _fixed(f["step_ms"]["p99"])),
+        ("step max [ms]", lambda f: _fixed(f["step_ms"]["max"])),
+        ("solve at t = 0 [ms]", lambda f: _fixed(f["initial_solve_ms"])),
+        ("steps", lambda f: str(f["steps"])),
+        ("fallbacks", lambda f: str(f["failures"])),
+        ("steps without a command", lambda f: str(f["steps_without_command"])),
+        ("RMS tracking error [m]", lambda f: _fixed(f["rms_tracking_error_m"])),
+        ("min obstacle clearance [m]", lambda f: f"{f['min_obstacle_clearance_m']:+.3f}"),
+        ("min inter-agent distance [m]", lambda f: f"{f['min_inter_agent_distance_m']:.3f}"),
+        ("wall time [s]", lambda f: f"{f['wall_s']:.1f}"),
+    ]
+    if any(figures.get("internal_solve_ms") for figures in paths.values()):
+        # acados' own time, apart from its Python interface's set/get calls in the step.
+        rows.insert(
+            4,
+            (
+                "of which the solver's own [ms]",
+                lambda f: _fixed(f["internal_solve_ms"]["median"]) if f.get("internal_solve_ms") else "",
+            ),
+        )
+    solvers.rows = [[label, *(_cell(cell, paths[solver]) for solver in paths)] for label, cell in rows]
+    for solver, figures in paths.items():
+        if "error" in figures:
+            solvers.notes.append((f"{solver}: not measured: {figures['error']}", False))
+    if result.get("ratio_median") is not None:
+        solvers.notes.append(
+            (f"ratio_median (baseline median / fast median) = {result['ratio_median']:.1f}", True)
+        )
+    if result.get("blasfeo"):
+        solvers.notes.append((f"HPIPM's BLASFEO: {result['blasfeo']}", True))
+    tables = [solvers]
+    if result.get("paper_runs"):
+        runs = FigureTable(
+            f"paper run: {result['paper_runs'][0]['command']}",
+            [
+                "solver cache",
+                "first solves cached",
+                "whole run [s]",
+                "start-up [s]",
+                "mission loop [s]",
+                "end [s]",
+                "exit",
+            ],
+        )
+        for row in result["paper_runs"]:
+            runs.rows.append(
+                [
+                    row["cache"],
+                    row.get("first_solves_cached") or "—",
+                    f"{row['wall_s']:.1f}",
+                    *(_fixed(row[phase]) for phase in ("start_s", "loop_s", "end_s")),
+                    str(row["exit_code"]),
+                ]
+            )
+        tables.append(runs)
+    if result.get("scale"):
+        scale = FigureTable(
+            "scale: swarm run, lockstep, chain of n AUVs",
+            ["n", "simulated [s]", "mission loop [s]", "real-time factor", "whole run [s]", "fallbacks"],
+        )
+        for row in result["scale"]:
+            rtf = row["real_time_factor"]
+            scale.rows.append(
+                [
+                    str(row["n"]),
+                    f"{row['simulated_s']:.1f}",
+                    f"{row['loop_wall_s']:.1f}",
+                    "incomplete" if rtf is None else f"{rtf:.2f}",
+                    f"{row['run_wall_s']:.1f}",
+                    str(row["failures"]),
+                ]
+            )
+        tables.append(scale)
+    return tables
+
+
+def print_bench(result: dict[str, Any], console: Any) -> None:
+    """The bench's tables on a rich console; the units' brackets ("[ms]") are shown as written,
+    not taken for markup."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    if result.get("host"):
+        console.print(escape(host_line(result["host"])), highlight=False)
+    for figures in bench_tables(result):
+        table = Table(title=figures.title)
+        for index, column in enumerate(figures.columns):
+            table.add_column(escape(column), justify="left" if figures.labelled and index == 0 else "right")
+        for row in figures.rows:
+            table.add_row(*(escape(cell) for cell in row))
+        console.print(table)
+        for note, highlight in figures.notes:
+            console.print(escape(note), highlight=highlight)
+
+
+BENCHMARKS_PAGE = "docs/benchmarks.md"
+"""Where the generated page is kept, relative to the repository's root."""
+BENCH_REPORT_COMMAND = f"swarm bench-report BENCH_JSON --out {BENCHMARKS_PAGE}"
+
+
+def _markdown_cell(text: str) -> str:
+    return " ".join(text.split()).replace("|", "\\|")
+
+
+def bench_markdown(result: dict[str, Any]) -> str:
+    """A bench result (``swarm bench --json``) as the page ``docs/benchmarks.md``: the host, then
+    every table ``print_bench`` prints, with the lines that follow them."""
+    lines = [
+        f"<!-- Generated by `{BENCH_REPORT_COMMAND}`; do not edit by hand. -->",
+        "",
+        "# Benchmarks",
+        "",
+        f"Generated by `{BENCH_REPORT_COMMAND}`, BENCH_JSON being what `swarm bench --json` "
+        "printed (`swarm bench --markdown FILE` writes the page at once); do not edit it by hand. "
+        "What each figure measures: the docstring of `swarm/bench/__init__.py`.",
+    ]
+    if result.get("host"):
+        lines += ["", f"**{host_line(result['host'])}**"]
+    for figures in bench_tables(result):
+        align = ["---:"] * len(figures.columns)
+        if figures.labelled:
+            align[0] = "---"
+        lines += [
+            "",
+            f"## {_markdown_cell(figures.title)}",
+            "",
+            "| " + " | ".join(_markdown_cell(column) for column in figures.columns) + " |",
+            "|" + "|".join(align) + "|",
+            *("| " + " | ".join(_markdown_cell(cell) for cell in row) + " |" for row in figures.rows),
+        ]
+        if figures.notes:
+            lines += ["", *(f"- {_markdown_cell(note)}" for note, _ in figures.notes)]
+    return "\n".join(lines) + "\n"
+
