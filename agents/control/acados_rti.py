@@ -38,7 +38,7 @@ import numpy as np
 
 from agents.compiled import blasfeo
 from agents.compiled.codegen import cache_dir
-from agents.control.controller import ControlStep, control_step, usable_input
+from agents.control.controller import ControlStep, StepCounts, control_step, usable_input
 from agents.control.first_solve import ConvergedSolve
 from agents.control.numerics import plan_is_plausible
 from agents.control.ocp import OcpParameters, build_stage_functions, input_bound, state_bounds
@@ -144,7 +144,7 @@ def solver_name(n_slots: int) -> str:
     return f"auv_acados_s{n_slots}"
 
 
-class AcadosRtiController:
+class AcadosRtiController(StepCounts):
     """``controller.solver: acados``: the stage-wise OCP by acados' SQP-RTI, step for step as
     ``RtiController`` takes it (same first iterate, shift, QP count, checks and fallback)."""
 
@@ -166,12 +166,10 @@ class AcadosRtiController:
         self._w: np.ndarray | None = None
         """The plan in the rti path's layout, shape (n_w,)."""
         self._last_parameters: OcpParameters | None = None
-        self.solves = 0
+        StepCounts.__init__(self)
         self.first_solve_cached = False
-        self.failures = 0
         self.resets = 0
         """Steps whose QP failed from the shifted plan and was solved again from a rollout."""
-        self.solve_times_ms: list[float] = []
         self.internal_solve_ms: list[float] = []
         """acados' own time (``time_tot``) of each step's QPs [ms], without the Python
         interface's ``set``/``get`` calls that the step time includes."""
@@ -208,8 +206,7 @@ class AcadosRtiController:
         """The step without an iteration: the shifted previous plan, counted as a failure, with
         ``outcome`` (a fallback one, e.g. ``INJECTED_FAILURE``); acados is given the instance
         all the same and restarts from that plan."""
-        if not outcome.fallback:
-            raise ValueError(f"a fallback step cannot have the outcome {outcome.name}")
+        outcome.require_fallback()
         started = time.perf_counter()
         self._pose(parameters)
         return self._record(started, parameters, None, outcome, "", 0, 0.0)
@@ -243,18 +240,15 @@ class AcadosRtiController:
     ) -> ControlStep:
         """The step's record from the new plan ``w``, or (None) from the shifted previous plan
         (or its rollout), which acados restarts from; then both shifted to the next step."""
-        self.solves += 1
+        self.count(outcome)  # a fallback outcome exactly when there is no new plan
         if w is None:
-            self.failures += 1
             w = self._w
             self._load_iterate(w, None)
         step = control_step(self.layout, w, parameters, outcome, solver_status, iterations)
         self._w = self.ocp.shift_stages(w, terminal_state=True)
         self._shift_solver(self._w)
-        step.solve_ms = (time.perf_counter() - started) * 1e3
-        self.solve_times_ms.append(step.solve_ms)
         self.internal_solve_ms.append(internal_ms)
-        return step
+        return self.timed(step, started)
 
     def _attempt(self, n_qps: int) -> tuple[str, int, np.ndarray | None, float]:
         """``n_qps`` SQP-RTI iterations from acados' current iterate: status, QP iterations, the

@@ -104,7 +104,31 @@ def control_step(
     )
 
 
-class NmpcController:
+class StepCounts:
+    """What every controller counts of its steps, for the process's stats and the bench."""
+
+    def __init__(self) -> None:
+        self.solves = 0
+        """Steps taken (solved or fallen back)."""
+        self.failures = 0
+        """Steps whose input came from the previous plan (a fallback outcome)."""
+        self.solve_times_ms: list[float] = []
+        """Each step's time [ms], from the controller's own clock."""
+
+    def count(self, outcome: StepOutcome) -> None:
+        """One more step, with ``outcome``."""
+        self.solves += 1
+        if outcome.fallback:
+            self.failures += 1
+
+    def timed(self, step: ControlStep, started: float) -> ControlStep:
+        """``step`` with its time since ``started`` (``time.perf_counter``), kept."""
+        step.solve_ms = (time.perf_counter() - started) * 1e3
+        self.solve_times_ms.append(step.solve_ms)
+        return step
+
+
+class NmpcController(StepCounts):
     """``make_step(parameters)`` solves OCP_1/OCP_i and returns the first input (Algorithm 1);
     ``fallback_step`` takes the shifted previous plan without solving."""
 
@@ -129,10 +153,8 @@ class NmpcController:
             for cap in (spec.solver_options.max_solve_time_s, spec.solver_options.initial_solve_time_s)
         }
         self._w: np.ndarray | None = None
-        self.solves = 0
+        StepCounts.__init__(self)
         self.first_solve_cached = False  # the baseline always solves
-        self.failures = 0
-        self.solve_times_ms: list[float] = []
 
     def _build_solver(self, time_cap_s: float) -> ca.Function:
         ocp = self.ocp
@@ -206,8 +228,7 @@ class NmpcController:
     def fallback_step(self, parameters: OcpParameters, outcome: StepOutcome) -> ControlStep:
         """The step without a solve: the shifted previous plan (with none yet, the cold start),
         counted as a failure, with ``outcome`` (a fallback one, e.g. ``INJECTED_FAILURE``)."""
-        if not outcome.fallback:
-            raise ValueError(f"a fallback step cannot have the outcome {outcome.name}")
+        outcome.require_fallback()
         started = time.perf_counter()
         if self._w is None:
             self._w = self._cold_start(parameters)
@@ -223,14 +244,10 @@ class NmpcController:
     ) -> ControlStep:
         """The step's record from the plan now held (the new solution, or the previous plan,
         shifted once per step since it was made, as the fallback); then the shift."""
-        self.solves += 1
-        if outcome.fallback:
-            self.failures += 1
+        self.count(outcome)
         step = control_step(self.layout, self._w, parameters, outcome, solver_status, iterations)
         self._shift()
-        step.solve_ms = (time.perf_counter() - started) * 1e3
-        self.solve_times_ms.append(step.solve_ms)
-        return step
+        return self.timed(step, started)
 
     def _shift(self) -> None:
         """Shift the plan one step: Algorithm 1's Shift(ξ*, τ*), the next warm start."""

@@ -33,6 +33,12 @@ class StepOutcome(str, Enum):
         """Whether the step's input comes from anything but a new plan (the ``fallback`` column)."""
         return self is not StepOutcome.SOLVED
 
+    def require_fallback(self) -> StepOutcome:
+        """This outcome, checked to be one a fallback step can have (``fallback_step``)."""
+        if not self.fallback:
+            raise ValueError(f"a fallback step cannot have the outcome {self.name}")
+        return self
+
     def status(self, solver_status: str = "") -> str:
         """The ``status`` column's text: the solver's text for ``SOLVED``,
         ``fallback:<solver text>`` for ``FALLBACK``, ``fallback:injected_failure`` and

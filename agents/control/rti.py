@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from agents.compiled.inplace import InPlaceCall
-from agents.control.controller import ControlStep, control_step, usable_input
+from agents.control.controller import ControlStep, StepCounts, control_step, usable_input
 from agents.control.first_solve import ConvergedSolve
 from agents.control.hpipm import HpipmUnavailable
 from agents.control.numerics import plan_is_plausible
@@ -52,7 +52,7 @@ def qp_backend(ocp: StageWiseOcp) -> QpBackend:
     return ConicQp(ocp)
 
 
-class RtiController:
+class RtiController(StepCounts):
     """``make_step(parameters)``: one real-time iteration of OCP_1/OCP_i (Algorithm 1 with the
     fast path). Same interface and statistics as ``agents.control.controller.NmpcController``.
 
@@ -96,11 +96,9 @@ class RtiController:
         """The constraint rows' multipliers, shape (n_rows,) (CasADi's sign convention)."""
         self._lam_x = np.zeros(layout.n_w)
         """The variable bounds' multipliers, shape (n_w,) (the ``conic`` back end's warm start)."""
-        self.solves = 0
-        self.failures = 0
+        StepCounts.__init__(self)
         self.resets = 0
         """Steps whose QP failed from the shifted plan and was solved again from a fresh rollout."""
-        self.solve_times_ms: list[float] = []
 
     # ---- Algorithm 1 -----------------------------------------------------------------------
     def make_step(self, parameters: OcpParameters, initial: bool = False) -> ControlStep:
@@ -133,8 +131,7 @@ class RtiController:
         """The step without an iteration: the shifted previous plan, counted as a failure, with
         ``outcome`` (a fallback one, e.g. ``INJECTED_FAILURE``). With no plan yet there is none
         to fall back to: the step is ``make_step``'s converged solve."""
-        if not outcome.fallback:
-            raise ValueError(f"a fallback step cannot have the outcome {outcome.name}")
+        outcome.require_fallback()
         if self._w is None:
             return self.make_step(parameters)
         started = time.perf_counter()
@@ -150,14 +147,10 @@ class RtiController:
         iterations: int,
     ) -> ControlStep:
         """The step's record from the plan now held, then the shift to the next step's."""
-        self.solves += 1
-        if outcome.fallback:
-            self.failures += 1
+        self.count(outcome)
         step = control_step(self.layout, self._w, parameters, outcome, solver_status, iterations)
         self._shift()
-        step.solve_ms = (time.perf_counter() - started) * 1e3
-        self.solve_times_ms.append(step.solve_ms)
-        return step
+        return self.timed(step, started)
 
     def _iterate(self, parameters: OcpParameters, q: np.ndarray, n_qps: int) -> tuple[str, int, bool]:
         """``n_qps`` real-time iterations from the shifted previous solution. If a QP fails, once
