@@ -507,7 +507,7 @@ def run(
         DEFAULT_SPAWN,
         "--spawn",
         help="How the processes start: fork-server (forked from one process that has done the "
-        "imports, 0.3-0.5 s of CPU saved per process) or exec (a fresh interpreter each).",
+        "imports once) or exec (a fresh interpreter each).",
     ),
 ) -> None:
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,

@@ -97,8 +97,8 @@ void call_with_shared_first(int count, stage_call *calls, const int *stages, voi
 }
 """
 """Why: a QP's data goes to HPIPM through some 400 setter calls a step (20 stages, a dozen
-fields each) and comes back through 100 getters; from Python each is a ctypes call, 0.23 and
-0.04 ms a step together (median, `swarm bench`'s excerpt), against a few microseconds in C."""
+fields each) and comes back through 100 getters; from Python each is a ctypes call, from C a
+function call: one ctypes call each way instead of hundreds."""
 STAGE_CALLS_HELPER = "hpipm_stage_calls"
 """The helper library's name in the cache."""
 

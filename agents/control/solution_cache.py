@@ -1,13 +1,13 @@
 """Converged solutions kept in the solver cache, keyed by everything they were computed from.
 
 The fast path's converged first solve (IPOPT at t = 0, before the mission clock starts) is the
-longest thing a vehicle does before its first step: 0.6–0.9 s for the paper mission's head, most
-of a run's start-up. Its result is a function of its inputs alone: the compiled stage
-derivatives (their library key: the expression graph, CasADi's version, the compiler flags), the
-code that assembles the NLP around them, IPOPT's options, the first iterate, the bounds and the
-parameters. A run that asks for the very same solve again (the same mission, started the same
-way) takes the stored result, which is what the solve would return, bit for bit; any other
-input, or another version of the code, gives another key and a solve of its own.
+longest thing a vehicle does before its first step, most of a run's start-up. Its result is a
+function of its inputs alone: the compiled stage derivatives (their library key: the expression
+graph, CasADi's version, the compiler flags), the code that assembles the NLP around them, IPOPT's
+options, the first iterate, the bounds and the parameters. A run that asks for the very same solve
+again (the same mission, started the same way) takes the stored result, which is what the solve
+would return, bit for bit; any other input, or another version of the code, gives another key and a
+solve of its own.
 
 Only converged results are kept (``SUCCESS_STATUSES``): a solve cut short by its wall-time cap
 depends on the machine's load. A file that cannot be read, or does not fit the problem, is

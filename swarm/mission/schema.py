@@ -125,7 +125,8 @@ class NetworkSpec(Strict):
     agent_silence_s: PositiveFloat = 60.0
     """An agent whose liveliness token is still up but that reports no step done for this long
     (lockstep: seconds of wall time; real time: of mission time) is counted lost, as one whose
-    token disappeared (a hung computer). Longer than the slowest single solve seen (~25 s)."""
+    token disappeared (a hung computer). Longer than the slowest single solve a vehicle may
+    take (the baseline's IPOPT can take tens of seconds)."""
     command_horizon_s: PositiveFloat = 10.0
     """Each command covers the next this many seconds only: AUV1 that loses the coordinator flies
     to the end of what it was last sent and holds there."""
