@@ -4,8 +4,11 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from swarm.bench.host import host_line
@@ -146,6 +149,9 @@ BENCH_REPORT_COMMAND = f"swarm bench-report BENCH_JSON --out {BENCHMARKS_PAGE}"
 
 
 def _markdown_cell(text: str) -> str:
+    """``text`` on one line for a Markdown table, with the machine's own paths left out: a path
+    inside the environment is shown from the environment's root (``.venv/...``)."""
+    text = text.replace(f"{sys.prefix}{os.sep}", f"{Path(sys.prefix).name}{os.sep}")
     return " ".join(text.split()).replace("|", "\\|")
 
 
