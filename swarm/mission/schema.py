@@ -88,19 +88,30 @@ class CurrentSpec(Strict):
     """Controllers estimate the current from their own motion and use it in their model."""
 
 
+MAX_PLANT_STEPS = 1000
+"""Plant integration steps per control step at most: RK4 at a millisecond already resolves the
+vehicle's fastest dynamics, and finer steps only make a run take hours."""
+
+
 class TimingSpec(Strict):
     """The controller's period and the truth simulation's integration step."""
 
     control_dt_s: PositiveFloat = 0.1
     """Δt of the controller (paper eq. rk4)."""
     plant_dt_s: PositiveFloat = 0.01
-    """Integration step of the truth simulation; must divide control_dt_s."""
+    """Integration step of the truth simulation; must divide control_dt_s, at most
+    ``MAX_PLANT_STEPS`` times."""
 
     @model_validator(mode="after")
     def _divides(self) -> TimingSpec:
         ratio = self.control_dt_s / self.plant_dt_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(f"plant_dt_s ({self.plant_dt_s}) must divide control_dt_s ({self.control_dt_s})")
+        if round(ratio) > MAX_PLANT_STEPS:
+            raise ValueError(
+                f"plant_dt_s ({self.plant_dt_s}) gives {round(ratio)} plant steps a control step; "
+                f"at most {MAX_PLANT_STEPS} (plant_dt_s >= {self.control_dt_s / MAX_PLANT_STEPS:g} s)"
+            )
         return self
 
 
@@ -229,6 +240,14 @@ class Mission(Strict):
                     raise ValueError(
                         f"team: {ids[i]} and {ids[j]} start {d:.2f} m apart, "
                         f"closer than 2·r_rb = {2 * r_rb} m"
+                    )
+        for ob_index, (centre, radius) in enumerate(self.obstacle_spheres(0.0)):
+            for vid, position in zip(ids, positions, strict=True):
+                d = float(np.linalg.norm(position - centre))
+                if d < radius + r_rb:
+                    raise ValueError(
+                        f"team: {vid} starts {d:.2f} m from obstacles[{ob_index}]'s centre, inside its "
+                        f"radius + r_rb = {radius + r_rb:g} m (a collision from t = 0)"
                     )
         for seg_index, seg in enumerate(self.formation):
             for vid in seg.vectors:

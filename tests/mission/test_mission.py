@@ -233,6 +233,21 @@ INVALID_CASES: list[tuple[str, Edit | object, list[str]]] = [
         ["timing", "plant_dt_s (0.03) must divide control_dt_s (0.1)"],
     ),
     ("plant_dt_longer_than_control_dt", _set("timing", {"plant_dt_s": 0.2}), ["timing", "plant_dt_s (0.2)"]),
+    (
+        "plant_dt_far_too_fine",
+        _set("timing", {"plant_dt_s": 1e-7}),
+        ["timing", "1000000 plant steps a control step", "at most 1000"],
+    ),
+    (
+        "vehicle_starts_inside_an_obstacle",
+        _set("obstacles.0.position", [0.5, 0, 0]),
+        ["team", "auv2 starts 0.50 m from obstacles[0]'s centre", "radius + r_rb = 1.5 m"],
+    ),
+    (
+        "vehicle_starts_within_r_rb_of_an_obstacle",
+        _set("obstacles.0.position", [0, -8.4, 1]),
+        ["team", "auv3 starts 1.40 m from obstacles[0]'s centre", "radius + r_rb = 1.5 m"],
+    ),
     ("bad_literal", _set("controller", {"solver": "fast"}), ["controller.solver", "baseline"]),
     (
         "horizon_too_short",
@@ -291,6 +306,8 @@ def test_validation_reports_every_problem(tmp_path: Path) -> None:
         ("cli_type", _set("duration_s", "long"), "duration_s"),
         ("cli_chain", _set("team.2.leader", "auv9"), "auv3.leader"),
         ("cli_missing", MISSING, "cannot read mission file"),
+        ("cli_inside_obstacle", _set("obstacles.0.position", [-3, -3, -2]), "obstacles[0]"),
+        ("cli_plant_dt", _set("timing", {"plant_dt_s": 1e-7}), "plant_dt_s"),
     ],
 )
 def test_cli_validate_bad_file_exits_2(tmp_path: Path, name: str, edit: Edit | object, field: str) -> None:
