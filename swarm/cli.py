@@ -171,13 +171,14 @@ def credentials(
     mission_file: Path = typer.Argument(..., help="Mission file (YAML): its team names the agents."),
     out: Path = typer.Option(..., "--out", "-o", help="Credentials file to write (user:password lines)."),
     overwrite: bool = typer.Option(False, help="Replace an existing file."),
+    overrides: list[str] | None = SetOption,
 ) -> None:
     """Write a credentials file with a fresh random password for every process of the mission
     (coordinator, emulator, recorder, launcher, each agent), for its ``security:`` section."""
     from swarm.mission.security import SecurityError
     from swarm.runtime.security import create_credentials, principals
 
-    mission = _load(mission_file)
+    mission = _load(mission_file, overrides)
     try:
         create_credentials(out, principals(mission.chain_order()), overwrite=overwrite)
     except (SecurityError, OSError) as exc:
@@ -304,9 +305,12 @@ def report(run_dir: Path = typer.Argument(..., help="A run directory written by 
 
 
 @app.command()
-def validate(mission_file: Path = typer.Argument(..., help="Mission file (YAML).")) -> None:
-    """Check a mission file and print what it holds."""
-    mission = _load(mission_file)
+def validate(
+    mission_file: Path = typer.Argument(..., help="Mission file (YAML)."),
+    overrides: list[str] | None = SetOption,
+) -> None:
+    """Check a mission file (with its ``--set`` overrides) and print what it holds."""
+    mission = _load(mission_file, overrides)
     chain = " → ".join(mission.chain_order())
     console.print(
         f"{mission_file}: valid (schema v{mission.version}); chain {chain}; {mission.duration_s} s; "
@@ -329,15 +333,16 @@ RealtimeOption = typer.Option(False, "--realtime", help="Wall-clock control loop
 
 
 def _process_context(
-    mission_file: Path, run_id: str, connect: str, principal: str
+    mission_file: Path, run_id: str, connect: str, principal: str, overrides: list[str] | None
 ) -> tuple[Mission, object, object]:
-    """The mission, the run's keys, and this process's way onto the bus: as ``principal`` (its
-    own user, with the mission's ``security:`` on)."""
+    """The mission (with its ``--set`` overrides), the run's keys, and this process's way onto the
+    bus: as ``principal`` (its own user, with the mission's ``security:`` on). Every process of a
+    run must be given the same overrides."""
     from swarm.mission.security import SecurityError
     from swarm.runtime.security import secured_client_config
     from swarm.wire.keys import Keys
 
-    mission = _load(mission_file, runs=True)
+    mission = _load(mission_file, overrides, runs=True)
     try:
         keys = Keys(run_id)
         bus = secured_client_config(connect, mission.security, principal)
@@ -354,11 +359,12 @@ def agent(
     run_id: str = RunIdOption,
     connect: str = ConnectOption,
     realtime: bool = RealtimeOption,
+    overrides: list[str] | None = SetOption,
 ) -> None:
     """One AUV: its plant and its NMPC, on the Zenoh network."""
     from agents.process import run_agent
 
-    mission, keys, bus = _process_context(mission_file, run_id, connect, agent_id)
+    mission, keys, bus = _process_context(mission_file, run_id, connect, agent_id, overrides)
     raise typer.Exit(code=run_agent(mission, agent_id, keys, bus, realtime))
 
 
@@ -368,11 +374,12 @@ def link_emulator(
     run_id: str = RunIdOption,
     connect: str = ConnectOption,
     realtime: bool = RealtimeOption,
+    overrides: list[str] | None = SetOption,
 ) -> None:
     """The acoustic channel between agents: range, delay, air time, loss."""
     from link_emulator.process import run_link_emulator
 
-    mission, keys, bus = _process_context(mission_file, run_id, connect, EMULATOR_ID)
+    mission, keys, bus = _process_context(mission_file, run_id, connect, EMULATOR_ID, overrides)
     raise typer.Exit(code=run_link_emulator(mission, keys, bus, realtime))
 
 
@@ -382,6 +389,7 @@ def coordinator(
     run_id: str = RunIdOption,
     connect: str = ConnectOption,
     realtime: bool = RealtimeOption,
+    overrides: list[str] | None = SetOption,
     with_recorder: bool = typer.Option(
         False,
         "--with-recorder",
@@ -391,7 +399,7 @@ def coordinator(
     """The base computer: mission clock, and AUV1's reference and formation schedule."""
     from swarm.runtime.coordinator import run_coordinator
 
-    mission, keys, bus = _process_context(mission_file, run_id, connect, COORDINATOR_ID)
+    mission, keys, bus = _process_context(mission_file, run_id, connect, COORDINATOR_ID, overrides)
     wait_for = ()
     if with_recorder:
         wait_for = (keys.alive("recorder", RECORDER_ID),)
@@ -405,6 +413,7 @@ def record(
     connect: str = ConnectOption,
     out: Path = typer.Option(Path("runs/record"), "--out", "-o", help="Directory for run.mcap."),
     realtime: bool = RealtimeOption,
+    overrides: list[str] | None = SetOption,
     await_summary: float = typer.Option(
         0.0,
         "--await-summary",
@@ -415,7 +424,13 @@ def record(
     """Record a run's whole key space to DIR/run.mcap (raw messages + Foxglove scene and plots)."""
     from swarm.runtime.recorder import run_recorder
 
-    mission, keys, bus = _process_context(mission_file, run_id, connect, RECORDER_ID)
+    mission, keys, bus = _process_context(mission_file, run_id, connect, RECORDER_ID, overrides)
+    if overrides:  # the recording keeps the mission that was flown, overrides applied
+        from swarm.mission import dump_mission
+
+        out.mkdir(parents=True, exist_ok=True)
+        mission_file = out / "mission.yaml"
+        dump_mission(mission, mission_file)
     raise typer.Exit(code=run_recorder(mission, mission_file, keys, bus, out, realtime, await_summary))
 
 

@@ -330,6 +330,36 @@ def test_cli_validate_good_file() -> None:
     assert "110.0 s; 3 obstacle(s); d_c = 20.0 m" in output
 
 
+MISSION_COMMANDS = (
+    ["validate", "MISSION"],
+    ["simulate", "MISSION"],
+    ["run", "MISSION"],
+    ["credentials", "MISSION", "--out", "CREDS"],
+    ["agent", "--mission", "MISSION", "--id", "auv1"],
+    ["coordinator", "--mission", "MISSION"],
+    ["link-emulator", "--mission", "MISSION"],
+    ["record", "--mission", "MISSION"],
+)
+"""Every command that loads a mission, with its arguments (MISSION and CREDS filled in)."""
+
+
+def test_cli_validate_applies_set_overrides() -> None:
+    result = CliRunner().invoke(app, ["validate", str(PAPER), "--set", "duration_s=15"])
+    assert result.exit_code == 0, result.output
+    assert "15.0 s;" in " ".join(result.output.split())
+
+
+@pytest.mark.parametrize("command", MISSION_COMMANDS, ids=lambda c: c[0])
+def test_every_mission_command_refuses_a_bad_override_with_exit_2(tmp_path: Path, command: list[str]) -> None:
+    """``--set`` works on every command that loads a mission: a setting that makes the mission
+    invalid is refused before anything starts, naming the field."""
+    args = [str(PAPER) if a == "MISSION" else str(tmp_path / "creds") if a == "CREDS" else a for a in command]
+    result = CliRunner().invoke(app, [*args, "--set", "timing.plant_dt_s=1e-7"])
+    assert result.exit_code == 2, result.output
+    assert "plant_dt_s" in " ".join(result.output.split())
+    assert not (tmp_path / "creds").exists()
+
+
 # ---- schedules -------------------------------------------------------------------------------
 def test_reference_at_paper_values(paper_mission: Mission) -> None:
     # 0-70 s: [0.7t − 3, −3, 2, 0, 0, 0], rate [0.7, 0, …].
