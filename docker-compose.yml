@@ -7,8 +7,8 @@
 # Results land in ./runs/compose/ (the recorder's --out). Every swarm service runs the same
 # subcommand and flags as `swarm run` starts on one machine (swarm/runtime/launcher.py, process_commands),
 # in client mode against tcp/router:7447, with one shared --run-id; nothing here is
-# compose-only (tests/cli/test_deploy.py checks this file against the CLI).
-name: dnmpc-swarm
+# compose-only (tests/cli/test_deploy.py checks this file against the CLI). No top-level `name:`:
+# Compose v1 refuses it; the project takes the folder's name, or `-p NAME`.
 
 x-swarm: &swarm
   build: .
