@@ -14,6 +14,7 @@ from swarm.results.metrics import (
 )
 from swarm.results.summary import (
     compute_summary,
+    longest_run,
     print_summary_table,
     write_summary,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "TimeSeriesWriter",
     "TrackingSeries",
     "compute_summary",
+    "longest_run",
     "leader_distances",
     "load_run",
     "obstacle_clearances",

@@ -28,15 +28,26 @@ from swarm.results.metrics import (
 from swarm.results.timeseries import SUMMARY_FILE, Run
 
 
-def _solver_stats(columns: dict[str, np.ndarray]) -> dict[str, Any]:
+def longest_run(mask: np.ndarray) -> int:
+    """The length of the longest run of consecutive ``True`` in a 1-D boolean array."""
+    if not mask.any():
+        return 0
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return int((np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max())
+
+
+def _solver_stats(columns: dict[str, np.ndarray], dt: float) -> dict[str, Any]:
     # Real time: a step the vehicle's computer missed holds the last input and solves nothing.
     solved = columns["status"] != StepOutcome.DEADLINE_MISS.status()
     solve_ms = columns["solve_ms"][solved]
     timed = solve_ms[np.isfinite(solve_ms)]
+    no_new_plan = columns["fallback"] == 1  # fallbacks and missed steps alike
     return {
         "solves": int(np.count_nonzero(solved)),
-        "failures": int(np.count_nonzero((columns["fallback"] == 1) & solved)),
+        "failures": int(np.count_nonzero(no_new_plan & solved)),
         "deadline_misses": int(np.count_nonzero(~solved)),
+        "fallback_fraction": _fraction(no_new_plan),
+        "longest_fallback_streak_s": longest_run(no_new_plan) * dt,
         "median_ms": float(np.median(timed)) if timed.size else None,
         "p99_ms": float(np.percentile(timed, 99)) if timed.size else None,
         "max_ms": float(np.max(timed)) if timed.size else None,
@@ -100,7 +111,7 @@ def compute_summary(run: Run) -> dict[str, Any]:
             "max_tracking_error_m": _max(series.error[series.settled]),
             "steady_fraction": _fraction(series.steady),
             "min_obstacle_clearance_m": _min(clearances[agent_id].reshape(-1)),
-            "solver": _solver_stats(columns),
+            "solver": _solver_stats(columns, mission.timing.control_dt_s),
             "input_saturation_fraction": _fraction(columns["saturated"] == 1),
             "filter_active_fraction": _fraction(columns["filter_active"] == 1),
             "hold_fraction": _fraction(columns["mode"] == "hold"),
@@ -159,6 +170,7 @@ def _agent_cells(agent: dict[str, Any]) -> list[tuple[str, str]]:
         ("steady fraction", _cell(agent.get("steady_fraction"), 2)),
         ("min obstacle clearance [m]", _cell(agent.get("min_obstacle_clearance_m"))),
         ("solves / failures", f"{_cell(solver.get('solves'))} / {_cell(solver.get('failures'))}"),
+        ("longest fallback streak [s]", _cell(solver.get("longest_fallback_streak_s"), 1)),
         ("solve median / p99 / max [ms]", timings),
         ("input saturation fraction", _cell(agent.get("input_saturation_fraction"), 2)),
         ("filter active fraction", _cell(agent.get("filter_active_fraction"), 2)),

@@ -34,6 +34,7 @@ from swarm.results import (
     TimeSeriesWriter,
     compute_summary,
     load_run,
+    longest_run,
     print_summary_table,
     read_csv_columns,
     tracking_series,
@@ -372,6 +373,8 @@ def test_solver_and_mode_statistics(tiny_run: Path) -> None:
         "solves": 81,
         "failures": 9,
         "deadline_misses": 0,
+        "fallback_fraction": pytest.approx(9 / 81, abs=1e-15),
+        "longest_fallback_streak_s": pytest.approx(DT, abs=1e-15),  # every tenth step, alone
         "median_ms": 40.0,
         "p99_ms": pytest.approx(79.2, abs=1e-9),
         "max_ms": 80.0,
@@ -380,6 +383,13 @@ def test_solver_and_mode_statistics(tiny_run: Path) -> None:
     assert agent["filter_active_fraction"] == pytest.approx(41 / 81, abs=1e-15)
     assert agent["hold_fraction"] == pytest.approx(3 / 81, abs=1e-15)
     assert agent["min_obstacle_clearance_m"] == pytest.approx(0.3, abs=1e-12)
+
+
+def test_longest_run_of_consecutive_steps() -> None:
+    assert longest_run(np.zeros(0, dtype=bool)) == 0
+    assert longest_run(np.array([False, False])) == 0
+    assert longest_run(np.array([True, False, True, True, True, False, True, True])) == 3
+    assert longest_run(np.ones(5, dtype=bool)) == 5
 
 
 def test_summary_json_is_plain_and_nan_free(tiny_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
