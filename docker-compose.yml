@@ -3,7 +3,11 @@
 #
 #   docker compose up --build                # logs of every process; Ctrl-C once the recorder has exited
 #   docker compose up --build -d && docker compose wait recorder && docker compose down
+#   SWARM_SET="duration_s=15" docker compose up --build   # a shorter run: --set for every process
+#   docker compose -f docker-compose.yml -f docker-compose.local.yml up --build
+#                                            # the router from this image (`swarm router`), no eclipse/zenoh
 #
+# Compose v2 (`docker compose`) and v1 (`docker-compose` 1.29, Debian's) both accept this file.
 # Results land in ./runs/compose/ (the recorder's --out). Every swarm service runs the same
 # subcommand and flags as `swarm run` starts on one machine (swarm/runtime/launcher.py, process_commands),
 # in client mode against tcp/router:7447, with one shared --run-id; nothing here is
@@ -16,6 +20,10 @@ x-swarm: &swarm
   init: true
   volumes:
     - ./mission_files:/missions:ro
+  # Mission overrides for every process alike (`swarm ... --set` reads SWARM_SET when given no
+  # --set): passed through from the shell that runs compose, unset by default.
+  environment:
+    - SWARM_SET
   depends_on:
     - router
   # A Zenoh client gives up at once when its router is not listening yet, and depends_on only

@@ -35,10 +35,15 @@ PROGRESS_REFRESH_HZ = 2.0
 """How often the progress bar redraws (rich's default is 10 Hz): enough to read, and the launcher
 shares the machine's cores with the vehicles."""
 
+SET_ENVIRONMENT_VARIABLE = "SWARM_SET"
+"""Overrides for a process given no ``--set``: KEY=VALUE words separated by spaces (how a compose
+file hands the same overrides to every container: docker-compose.yml passes it through)."""
 SetOption = typer.Option(
     None,
     "--set",
-    help="Override a mission setting, KEY=VALUE (YAML value); repeatable. E.g. link.preset=modem",
+    envvar=SET_ENVIRONMENT_VARIABLE,
+    help="Override a mission setting, KEY=VALUE (YAML value); repeatable. E.g. link.preset=modem. "
+    f"Without --set: ${SET_ENVIRONMENT_VARIABLE}, space-separated.",
 )
 
 

@@ -2,8 +2,16 @@
 
 - ``docker-compose.yml`` against the CLI itself: every service but the router runs a real
   ``swarm`` subcommand with flags that exist (parsed by the click command typer builds), every
-  AUV of the mission has its service, and all share one run id and the router's endpoint.
-- ``Dockerfile`` and ``.dockerignore``: what the image is built from.
+  AUV of the mission has its service, and all share one run id and the router's endpoint; the
+  file is one that Compose v1 accepts too (no top-level ``name:``), and passes ``SWARM_SET`` (the
+  ``--set`` overrides) to every swarm process.
+- ``docker-compose.local.yml``: the override that swaps the project's own ``swarm router`` in
+  for ``eclipse/zenoh``, and nothing else.
+- ``Dockerfile`` and ``.dockerignore``: what the image is built from (its base a build argument,
+  ``python:3.11-slim`` by default), and that the compiler and apt's lists leave in the layer that
+  brought them.
+- The images really built and the mission really flown under compose: ``tests/containers/e2e.sh``
+  (a CI step of its own after the acceptance runs, in a Docker engine of its own).
 - The multi-host proof (acceptance): every process of the paper mission's first 20 s in a Linux
   network namespace of its own, joined by veth pairs to a bridge on a private link
   (10.77.0.0/24, inside the namespaces only, no default route), with the compose services'
@@ -39,6 +47,7 @@ from tests.support.repo import PAPER, REPO_ROOT
 from tests.support.runs import STATE_COLUMNS
 
 COMPOSE = REPO_ROOT / "docker-compose.yml"
+LOCAL_OVERRIDE = REPO_ROOT / "docker-compose.local.yml"
 DOCKERFILE = REPO_ROOT / "Dockerfile"
 DOCKERIGNORE = REPO_ROOT / ".dockerignore"
 ROUTER_SERVICE = "router"
@@ -230,18 +239,69 @@ def test_compose_runs_what_the_launcher_runs(compose: dict, cli: Any, paper_miss
         assert not extra, f"swarm {key[0]}: flags {sorted(extra)} that a local run does not use"
 
 
-def test_compose_file_passes_docker_compose_config() -> None:
-    """Where Docker Compose v2 is installed: its own validation of the file (no engine needed)."""
-    docker = shutil.which("docker")
-    if docker is None or subprocess.run([docker, "compose", "version"], capture_output=True).returncode:
-        pytest.skip("Docker Compose v2 (`docker compose`) is not installed here")
-    result = subprocess.run(
-        [docker, "compose", "-f", str(COMPOSE), "config", "--quiet"],
-        capture_output=True,
-        text=True,
-        cwd=REPO_ROOT,
+def test_compose_file_is_one_compose_v1_accepts_too(compose: dict) -> None:
+    """Compose v1 (Debian's docker-compose 1.29) refuses a top-level ``name:``; only ``services``
+    and ``x-`` extension fields at the top."""
+    assert "name" not in compose, "Compose v1 refuses a top-level name: (use -p NAME)"
+    assert set(compose) - {"services"} <= {key for key in compose if key.startswith("x-")}, sorted(compose)
+
+
+@pytest.mark.parametrize("name", SWARM_SERVICES)
+def test_every_swarm_service_passes_the_set_overrides_through(compose: dict, name: str) -> None:
+    """``SWARM_SET="duration_s=15" docker compose up``: the same overrides for every process,
+    taken from the shell that runs compose (no value in the file: unset unless the shell sets it),
+    read by every ``--set`` of the CLI."""
+    from swarm.cli import SET_ENVIRONMENT_VARIABLE, SetOption
+
+    assert SetOption.envvar == SET_ENVIRONMENT_VARIABLE
+    environment = compose["services"][name].get("environment")
+    assert isinstance(environment, list) and SET_ENVIRONMENT_VARIABLE in environment, (
+        f"{name}: environment must pass {SET_ENVIRONMENT_VARIABLE} through (a bare name), got {environment!r}"
     )
-    assert result.returncode == 0, result.stderr
+    command = service_command(compose, name)
+    assert "--set" not in command, f"{name}: overrides come from {SET_ENVIRONMENT_VARIABLE}"
+
+
+def test_local_override_runs_the_projects_own_router(compose: dict, cli: Any) -> None:
+    """``-f docker-compose.yml -f docker-compose.local.yml``: the router is ``swarm router`` from
+    the project's image, listening where zenohd did; every other service is left as it is."""
+    override = yaml.safe_load(LOCAL_OVERRIDE.read_text())
+    assert set(override) == {"services"} and set(override["services"]) == {ROUTER_SERVICE}, override
+    router = override["services"][ROUTER_SERVICE]
+    swarm_image = {compose["services"][name]["image"] for name in SWARM_SERVICES}
+    assert len(swarm_image) == 1 and router["image"] in swarm_image, router["image"]
+    assert router.get("build") in (".", {"context": "."}), "build: . (compose builds the image for it)"
+    assert "entrypoint" not in router, "keep the image's `swarm` entrypoint"
+    command = router["command"]
+    assert isinstance(command, list) and command[0] == "router", command
+    _, flags = parse(cli, command)
+    assert flags["--listen"] in ([f"tcp/0.0.0.0:{ROUTER_PORT}"], (f"tcp/0.0.0.0:{ROUTER_PORT}",)), flags
+    # what the override does not say is the base file's: the loopback-only port, init
+    assert "ports" not in router and compose["services"][ROUTER_SERVICE].get("init") is True
+
+
+def compose_tools() -> list[tuple[str, list[str]]]:
+    tools = []
+    docker = shutil.which("docker")
+    if docker and subprocess.run([docker, "compose", "version"], capture_output=True).returncode == 0:
+        tools.append(("v2", [docker, "compose"]))
+    v1 = shutil.which("docker-compose")
+    if v1 and subprocess.run([v1, "version"], capture_output=True).returncode == 0:
+        tools.append(("v1", [v1]))
+    return tools
+
+
+@pytest.mark.parametrize("files", [[COMPOSE], [COMPOSE, LOCAL_OVERRIDE]], ids=["compose", "compose+local"])
+def test_compose_files_pass_docker_compose_config(files: list[Path]) -> None:
+    """Where Docker Compose v2 (`docker compose`) or v1 (`docker-compose`) is installed: their
+    own validation of the file, and of the file with the local override (no engine needed)."""
+    tools = compose_tools()
+    if not tools:
+        pytest.skip("neither Compose v2 (`docker compose`) nor v1 (`docker-compose`) is installed here")
+    for version, tool in tools:
+        argv = [*tool, *(a for f in files for a in ("-f", str(f))), "config", "--quiet"]
+        result = subprocess.run(argv, capture_output=True, text=True, cwd=REPO_ROOT)
+        assert result.returncode == 0, f"Compose {version}: {result.stderr}"
 
 
 # ---- Dockerfile ---------------------------------------------------------------------------------
@@ -285,7 +345,10 @@ def dockerignored(relative: str) -> bool:
 
 def test_dockerfile_installs_the_package_only_with_swarm_as_entrypoint() -> None:
     instructions = dockerfile_instructions()
-    assert instructions[0] == ("FROM", "python:3.11-slim")
+    # the base is a build argument, python:3.11-slim unless told
+    assert instructions[0] == ("ARG", "BASE=python:3.11-slim"), instructions[0]
+    assert instructions[1] == ("FROM", "${BASE}"), instructions[1]
+    assert [op for op, _ in instructions].count("FROM") == 1
     assert ("ENTRYPOINT", '["swarm"]') in instructions
     installs = [arg for op, arg in instructions if op == "RUN" and "pip install" in arg]
     assert len(installs) == 1 and re.search(r"pip install \.(\s|$)", installs[0]), installs
@@ -309,12 +372,60 @@ def test_dockerfile_installs_the_package_only_with_swarm_as_entrypoint() -> None
     assert project["project"]["scripts"]["swarm"] == "swarm.entry:main"
 
 
+def test_dockerfile_leaves_no_compiler_and_no_apt_lists_behind() -> None:
+    """``swarm compile`` needs a C compiler at build time: it is installed, used and purged in one
+    RUN, which also empties apt's lists and caches, so that no layer of the image keeps them."""
+    runs = [arg for op, arg in dockerfile_instructions() if op == "RUN"]
+    installs = [arg for arg in runs if "apt-get install" in arg]
+    assert installs, "the compiler comes from apt"
+    for arg in installs:
+        assert "--no-install-recommends" in arg, arg
+        assert "apt-get update" in arg, "update and install in one layer"
+        assert re.search(r"rm -rf /var/lib/apt/lists/\*", arg), "apt's lists removed in the same layer"
+        if "gcc" in arg:
+            assert "swarm compile" in arg, "compile in the layer that has the compiler"
+            purge = arg[arg.index("apt-get purge") :] if "apt-get purge" in arg else ""
+            assert "gcc" in purge and arg.index("swarm compile") < arg.index("apt-get purge"), (
+                "purge the compiler after compiling, in the same RUN"
+            )
+
+
+def test_extra_ca_certificates_come_from_the_build_context_and_are_never_committed() -> None:
+    """docker/ca-certificates/: the host's certificates are copied in for a build (a proxy that
+    intercepts TLS); the folder is in the build context, its certificates are gitignored, and the
+    install step drops them from the trust store again."""
+    instructions = dockerfile_instructions()
+    copies = [
+        arg
+        for op, arg in instructions
+        if op == "COPY" and arg.split()[0].rstrip("/") == "docker/ca-certificates"
+    ]
+    assert len(copies) == 1, copies
+    target = copies[0].split()[-1]
+    run = next(arg for op, arg in instructions if op == "RUN" and "pip install" in arg)
+    assert "update-ca-certificates" in run and f"rm -rf {target}" in run, run
+    assert not dockerignored("docker/ca-certificates/host.crt")
+    ignored = subprocess.run(
+        ["git", "check-ignore", "-q", "docker/ca-certificates/host.crt"], cwd=REPO_ROOT, capture_output=True
+    )
+    if ignored.returncode == 128:
+        pytest.skip(f"not a git checkout: {ignored.stderr.decode().strip()}")
+    assert ignored.returncode == 0, "docker/ca-certificates/*.crt must be gitignored"
+    kept = subprocess.run(
+        ["git", "check-ignore", "-q", "docker/ca-certificates/README.md"], cwd=REPO_ROOT, capture_output=True
+    )
+    assert kept.returncode == 1, "the folder's README is committed (so that COPY finds the folder)"
+
+
 def test_dockerignore_keeps_the_context_small() -> None:
     for path in (".venv", "runs", ".git", ".pytest_cache", ".ruff_cache", ".hypothesis", "x.egg-info"):
         assert dockerignored(path), f".dockerignore should exclude {path}"
     for path in ("__pycache__", "swarm/__pycache__", "agents/__pycache__/model.cpython-311.pyc"):
         assert dockerignored(path), f".dockerignore should exclude {path}"
-    for path in ("swarm", "agents", "link_emulator", "mission_files", "pyproject.toml", "README.md"):
+    assert dockerignored("docker-compose.local.yml"), ".dockerignore should exclude docker-compose.local.yml"
+    kept = ("swarm", "agents", "link_emulator", "mission_files", "pyproject.toml", "README.md")
+    kept += ("docker/ca-certificates",)
+    for path in kept:
         assert not dockerignored(path), f".dockerignore must keep {path}"
 
 
