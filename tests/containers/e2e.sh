@@ -174,7 +174,6 @@ leftovers() {  # prints what is left behind, nothing if the machine is as it was
     comm -13 <(echo "$NFT_TABLES_BEFORE") <(nft list tables 2>/dev/null | sort) | sed 's/^/nft table left: /'
     [ "$(cat /proc/sys/net/ipv4/ip_forward)" = "$IP_FORWARD_BEFORE" ] || echo "net.ipv4.ip_forward is $(cat /proc/sys/net/ipv4/ip_forward), was $IP_FORWARD_BEFORE"
     findmnt -rn -o TARGET 2>/dev/null | grep -F -- "$WORK" | sed 's/^/mount left: /'
-    [ -d "$WORK" ] && [ "${SWARM_E2E_KEEP:-0}" != 1 ] && echo "temp folder left: $WORK"
     for crt in "${CERTS_COPIED[@]}"; do [ -e "$crt" ] && echo "certificate copy left: $crt"; done
 }
 
@@ -219,11 +218,15 @@ teardown() {
     fi
     findmnt -rn -o TARGET 2>/dev/null | grep -F -- "$WORK" | sort -r | while read -r mount; do umount -l "$mount"; done
     for crt in "${CERTS_COPIED[@]}"; do rm -f "$crt"; done
-    if [ -d "$WORK" ]; then
-        mkdir -p /tmp/swarm-e2e-logs && cp "$WORK"/*.log /tmp/swarm-e2e-logs/ 2>/dev/null
-        [ "${SWARM_E2E_KEEP:-0}" = 1 ] && log "kept $WORK" || rm -rf "$WORK"
+    left=$(leftovers)  # compared with the state kept in $WORK, so before it goes
+    mkdir -p /tmp/swarm-e2e-logs && cp "$WORK"/*.log /tmp/swarm-e2e-logs/ 2>/dev/null
+    if [ "${SWARM_E2E_KEEP:-0}" = 1 ]; then
+        log "kept $WORK"
+    else
+        rm -rf "$WORK"
+        [ -e "$WORK" ] && left+=$'\n'"temp folder left: $WORK"
     fi
-    left=$(leftovers)
+    left=$(echo "$left" | sed '/^$/d')
     phase ""
     echo
     echo "container test: phase durations (total $(($(date +%s) - T0)) s)"
@@ -317,7 +320,7 @@ if [ -n "$OUTWARD" ]; then
             "import socket; socket.create_connection(('$target', 80), timeout=5)" >/dev/null 2>&1; then
             die "a container reached $target:80 outside the machine"
         fi
-        CHECKS+=("a container cannot reach outside the machine ($target:80 refused by DOCKER-USER)")
+        CHECKS+=("a container cannot reach outside the machine ($target:80 dropped by DOCKER-USER)")
     fi
 fi
 "$DOCKER" run --rm "$IMAGE" validate mission_files/paper.yaml >"$WORK/validate.log" 2>&1 ||
