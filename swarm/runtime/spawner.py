@@ -58,9 +58,20 @@ SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 per role, and BLAS threads in each of them only contend for the same cores."""
 
 
+LAUNCHER_ONLY = ("SWARM_SET",)
+"""Not handed on to the children: ``SWARM_SET`` (``swarm.cli.SET_ENVIRONMENT_VARIABLE``, the
+``--set`` overrides) was applied by the launcher already, and every child loads the run's own
+mission.yaml with them in; read again by a child, it would win over an explicit ``--set`` of
+``swarm run``."""
+
+
 def child_environment() -> dict[str, str]:
-    """The environment every process of a run gets: the launcher's, with the defaults above."""
-    return {**SINGLE_THREADED_BLAS, **os.environ, **CHILD_ENVIRONMENT}
+    """The environment every process of a run gets: the launcher's, with the defaults above, less
+    ``LAUNCHER_ONLY``."""
+    environment = {**SINGLE_THREADED_BLAS, **os.environ, **CHILD_ENVIRONMENT}
+    for name in LAUNCHER_ONLY:
+        environment.pop(name, None)
+    return environment
 
 
 class Child(Protocol):

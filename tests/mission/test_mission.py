@@ -349,6 +349,31 @@ def test_cli_validate_applies_set_overrides() -> None:
     assert "15.0 s;" in " ".join(result.output.split())
 
 
+def test_cli_takes_set_overrides_from_swarm_set_when_given_no_set() -> None:
+    """``SWARM_SET`` (space-separated KEY=VALUE): how docker compose hands every container the same
+    overrides; an explicit ``--set`` wins over it."""
+    env = {"SWARM_SET": "duration_s=15 link.preset=modem"}
+    result = CliRunner().invoke(app, ["validate", str(PAPER)], env=env)
+    assert result.exit_code == 0, result.output
+    assert "15.0 s;" in " ".join(result.output.split())
+    result = CliRunner().invoke(app, ["validate", str(PAPER), "--set", "duration_s=20"], env=env)
+    assert result.exit_code == 0, result.output
+    assert "20.0 s;" in " ".join(result.output.split())
+    result = CliRunner().invoke(app, ["validate", str(PAPER)], env={"SWARM_SET": "timing.plant_dt_s=1e-7"})
+    assert result.exit_code == 2 and "plant_dt_s" in " ".join(result.output.split()), result.output
+
+
+def test_swarm_set_is_not_handed_on_to_the_processes_of_a_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    """`swarm run` applies the overrides itself and hands its processes the mission with them in:
+    they must not apply SWARM_SET once more (it would win over `swarm run --set`)."""
+    from swarm.cli import SET_ENVIRONMENT_VARIABLE
+    from swarm.runtime.spawner import LAUNCHER_ONLY, child_environment
+
+    assert SET_ENVIRONMENT_VARIABLE in LAUNCHER_ONLY
+    monkeypatch.setenv(SET_ENVIRONMENT_VARIABLE, "duration_s=15")
+    assert SET_ENVIRONMENT_VARIABLE not in child_environment()
+
+
 @pytest.mark.parametrize("command", MISSION_COMMANDS, ids=lambda c: c[0])
 def test_every_mission_command_refuses_a_bad_override_with_exit_2(tmp_path: Path, command: list[str]) -> None:
     """``--set`` works on every command that loads a mission: a setting that makes the mission
