@@ -56,7 +56,9 @@ A mission file is YAML, validated against these models before anything runs: a k
 listed here is an error, and so is a number that is not finite. Positions are [m; NED world],
 velocities [m/s; NED world], angles [rad] and times [s] from mission start unless a field says
 otherwise. `swarm validate MISSION` checks a file; `--set KEY=VALUE` overrides one setting for
-one run (`swarm simulate`, `swarm run`).
+one run (`swarm simulate`, `swarm run` and every command that loads a mission). A command given no
+`--set` takes its overrides from `SWARM_SET`, space-separated (`SWARM_SET="duration_s=15
+link.preset=modem"`): that is how docker compose gives every container the same ones.
 
 Editors with the YAML language server complete and check mission files against the JSON Schema
 [`mission_files/mission.schema.json`](../mission_files/mission.schema.json), which every shipped
