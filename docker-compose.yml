@@ -65,6 +65,10 @@ services:
     volumes:
       - ./mission_files:/missions:ro
       - ./runs:/runs
+    # The live Foxglove server (swarm run --live) listens on the compose network; its port is
+    # published on this host's loopback only: ws://127.0.0.1:8765.
+    ports:
+      - "127.0.0.1:8765:8765"
     command:
       - record
       - --mission
@@ -75,6 +79,11 @@ services:
       - tcp/router:7447
       - --out
       - /runs/compose
+      - --live
+      - --live-host
+      - 0.0.0.0
+      - --live-port
+      - "8765"
 
   auv1:
     <<: *swarm

@@ -42,6 +42,36 @@ SetOption = typer.Option(
 )
 
 
+LiveOption = typer.Option(
+    False,
+    "--live",
+    help="Serve the run to Foxglove (or Lichtblick) on a WebSocket as it goes: the recording's "
+    "channels, through the Foxglove SDK (docs/recording.md).",
+)
+LiveHostOption = typer.Option("127.0.0.1", "--live-host", help="Address the live server listens on.")
+LivePortOption = typer.Option(8765, "--live-port", help="Port of the live server (0: any free port).")
+LiveWaitOption = typer.Option(
+    0.0,
+    "--live-wait-client",
+    help="Hold the start until a client has subscribed to a channel, up to this many seconds "
+    "(0: do not wait).",
+)
+
+
+def _live_settings(live: bool, host: str, port: int, wait_client_s: float):
+    """The live server's settings, its port checked free now (a busy one: exit 2, naming it)."""
+    if not live:
+        return None
+    from swarm.runtime.live import LivePortBusy, LiveSettings, check_port_free
+
+    try:
+        check_port_free(host, port)
+    except LivePortBusy as exc:
+        _error(str(exc))
+        raise typer.Exit(code=2) from None
+    return LiveSettings(host, port, wait_client_s)
+
+
 def _load(
     mission_path: Path,
     overrides: list[str] | None = None,
@@ -122,6 +152,10 @@ def simulate(
     ),
     plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
     overrides: list[str] | None = SetOption,
+    live: bool = LiveOption,
+    live_host: str = LiveHostOption,
+    live_port: int = LivePortOption,
+    live_wait_client: float = LiveWaitOption,
 ) -> None:
     """Run a mission in one process (every agent, its plant, the channel model) and write results."""
     from swarm.runtime.commands import finish_results
@@ -132,10 +166,25 @@ def simulate(
         labels = [f.label() for f in mission.process_faults()]
         _error(f"{mission_file}: faults {labels} act on processes; use swarm run")
         raise typer.Exit(code=2)
+    settings = _live_settings(live, live_host, live_port, live_wait_client)
     total = mission.n_steps if steps is None else min(steps, mission.n_steps)
     dt = mission.timing.control_dt_s
-    with mission_progress(mission.name, total, dt) as progress:
-        result = run_simulation(mission, out, mission_path=mission_file, progress=progress, steps=steps)
+    with contextlib.ExitStack() as stack:
+        on_step = None
+        if settings is not None:
+            from swarm.runtime.live import LivePortBusy, LiveSimulation
+
+            try:
+                watched = stack.enter_context(LiveSimulation(mission, settings))
+            except LivePortBusy as exc:
+                _error(str(exc))
+                raise typer.Exit(code=2) from None
+            console.print(f"live on ws://{settings.host}:{watched.port} (open it in Foxglove or Lichtblick)")
+            on_step = watched.step
+        with mission_progress(mission.name, total, dt) as progress:
+            result = run_simulation(
+                mission, out, mission_path=mission_file, progress=progress, steps=steps, on_step=on_step
+            )
     console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
     finished = finish_results(out, {"wall_s": result.wall_s, "links": result.links}, plots=plots)
     _print_results(out, finished.summary, finished.plots)
@@ -420,6 +469,10 @@ def record(
         help="After the stop tick, wait up to this many seconds for the launcher's summary.json "
         "(what `swarm run` does); 0: end once every process's stats are in.",
     ),
+    live: bool = LiveOption,
+    live_host: str = LiveHostOption,
+    live_port: int = LivePortOption,
+    live_wait_client: float = LiveWaitOption,
 ) -> None:
     """Record a run's whole key space to DIR/run.mcap (raw messages + Foxglove scene and plots)."""
     from swarm.runtime.recorder import run_recorder
@@ -431,7 +484,13 @@ def record(
         out.mkdir(parents=True, exist_ok=True)
         mission_file = out / "mission.yaml"
         dump_mission(mission, mission_file)
-    raise typer.Exit(code=run_recorder(mission, mission_file, keys, bus, out, realtime, await_summary))
+    settings = None
+    if live:
+        from swarm.runtime.live import LiveSettings
+
+        settings = LiveSettings(live_host, live_port, live_wait_client)
+    code = run_recorder(mission, mission_file, keys, bus, out, realtime, await_summary, live=settings)
+    raise typer.Exit(code=code)
 
 
 @app.command()
@@ -470,6 +529,49 @@ def replay(
                 console.print(f"  {line}", highlight=False)
             raise typer.Exit(code=1)
         console.print("replayed summary equals the recorded one (mission, team, agents)")
+
+
+@app.command()
+def serve(
+    run_dir: Path = typer.Argument(..., help="A run directory holding run.mcap (or the run.mcap itself)."),
+    speed: float = typer.Option(1.0, "--speed", help="Times real time (2: twice as fast)."),
+    live_host: str = LiveHostOption,
+    live_port: int = LivePortOption,
+    wait_client: float = typer.Option(
+        60.0, "--wait-client", help="Start playing once a client subscribes, or after this many seconds."
+    ),
+    hold: float = typer.Option(1.0, "--hold", help="Keep serving this many seconds after the last message."),
+) -> None:
+    """Play a finished recording to Foxglove's WebSocket, as `swarm run --live` serves a run."""
+    from swarm.runtime.live import LivePortBusy, serve_recording
+
+    path = run_dir / "run.mcap" if run_dir.is_dir() else run_dir
+    if not path.is_file():
+        _error(f"{path}: no such file")
+        raise typer.Exit(code=2)
+    if speed <= 0:
+        _error(f"--speed {speed:g}: must be > 0")
+        raise typer.Exit(code=2)
+    settings = _live_settings(True, live_host, live_port, 0.0)
+
+    def ready(port: int) -> None:
+        console.print(
+            f"serving {path} on ws://{settings.host}:{port} (at {speed:g}x, once a client subscribes)"
+        )
+
+    try:
+        played = serve_recording(path, live_host, live_port, speed, wait_client, hold, on_ready=ready)
+    except LivePortBusy as exc:
+        _error(str(exc))
+        raise typer.Exit(code=2) from None
+    except ValueError as exc:
+        _error(str(exc))
+        raise typer.Exit(code=2) from None
+    except KeyboardInterrupt:
+        raise typer.Exit(code=130) from None
+    console.print(
+        f"played {played.messages} messages on {played.channels} channels in {played.duration_s:.1f} s"
+    )
 
 
 @app.command()
@@ -524,6 +626,10 @@ def run(
         help="How the processes start: fork-server (forked from one process that has done the "
         "imports once) or exec (a fresh interpreter each).",
     ),
+    live: bool = LiveOption,
+    live_host: str = LiveHostOption,
+    live_port: int = LivePortOption,
+    live_wait_client: float = LiveWaitOption,
 ) -> None:
     """Run a mission as separate OS processes over Zenoh: coordinator, link emulator, one per AUV,
     and the recorder (DIR/run.mcap)."""
@@ -533,6 +639,10 @@ def run(
     if spawn not in SPAWN_METHODS:
         _error(f"--spawn {spawn!r}: choose one of {', '.join(SPAWN_METHODS)}")
         raise typer.Exit(code=2)
+    if live and no_record:
+        _error("--live serves the recorder's channels: it cannot go with --no-record")
+        raise typer.Exit(code=2)
+    settings = _live_settings(live, live_host, live_port, live_wait_client)
     if spawn == "fork-server":
         start_fork_server()  # it imports on the other core while this one loads the mission
     if credentials is not None:
@@ -551,6 +661,8 @@ def run(
             _error(str(exc))
             raise typer.Exit(code=2) from None
     dt = mission.timing.control_dt_s
+    if settings is not None:
+        console.print(f"live on ws://{settings.host}:{settings.port} (open it in Foxglove or Lichtblick)")
     with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
         result = run_session(
             mission,
@@ -563,6 +675,7 @@ def run(
             run_id=run_id,
             spawn_method=spawn,
             progress=progress,
+            recorder_flags=settings.flags() if settings is not None else (),
         )
     outcome = result.outcome
     console.print(

@@ -1,4 +1,12 @@
-"""The run's MCAP file (``run.mcap``): every message as it travelled, plus the Foxglove channels.
+"""The run's MCAP file (``run.mcap``), written through the Foxglove SDK: every message as it
+travelled, plus the Foxglove channels.
+
+Every channel is made on one ``foxglove.Context``; the SDK's MCAP writer is a sink of that
+context, and so is the live WebSocket server when there is one (``swarm.runtime.live``): a
+message is logged once and both get it. The raw channels (message encoding ``msgpack``, no
+schema) are made with ``Context._create_channel``, because the SDK's public ``Channel`` takes no
+schemaless channel of an encoding other than JSON. The SDK writes a message's ``publish_time``
+equal to its ``log_time`` (its ``log`` takes no other); the mission time is in every message.
 """
 
 from __future__ import annotations
@@ -8,16 +16,18 @@ import time
 from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
-from mcap.writer import CompressionType, Writer
+import foxglove
+from foxglove.channels import FrameTransformChannel, SceneUpdateChannel
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from swarm import wire
 from swarm.mission import Mission
 from swarm.results.scene import (
     CHUNK_BYTES,
     FORMATION_ERROR_TOPIC,
-    FRAME_TRANSFORM_SCHEMA,
+    LEADER_DISTANCE_TOPIC,
     LINK_DELAY_TOPIC,
     MISSION_ATTACHMENT,
     MISSION_METADATA,
@@ -25,22 +35,88 @@ from swarm.results.scene import (
     RECORDER_METADATA,
     RUN_METADATA,
     SCENE_TOPIC,
-    SCENE_UPDATE_SCHEMA,
     SOLVE_TIME_TOPIC,
     SUMMARY_ATTACHMENT,
     TF_TOPIC,
     SceneBuilder,
     _finite_or_none,
     dumps,
+    link_field,
     plot_schema,
 )
 from swarm.wire.keys import Keys
 
+# ---- the Foxglove channels --------------------------------------------------------------------
+
+
+class FoxgloveChannels:
+    """The drawn channels on a Foxglove context: ``/scene`` and ``/tf`` (the SDK's protobuf
+    schemas) and the JSON plot channels, one message each per control step (``step``). The
+    recording logs on them, and so does ``swarm simulate --live``, which has no recording."""
+
+    def __init__(self, context: foxglove.Context, builder: SceneBuilder) -> None:
+        self.builder = builder
+        order = builder.order
+        self._scene = SceneUpdateChannel(SCENE_TOPIC, context=context)
+        self._tf = FrameTransformChannel(TF_TOPIC, context=context)
+        plots = {
+            FORMATION_ERROR_TOPIC: ("swarm.plot.FormationError", order, "controller target error [m]"),
+            SOLVE_TIME_TOPIC: ("swarm.plot.SolveTime", order, "NMPC solve time [ms]"),
+            LINK_DELAY_TOPIC: (
+                "swarm.plot.LinkDelay",
+                builder.links,
+                "age of each delivered broadcast when its receiver's step takes it [s], per link",
+            ),
+            LEADER_DISTANCE_TOPIC: (
+                "swarm.plot.LeaderDistance",
+                [*builder.leaders, "d_c"],
+                "each follower's true distance to its leader [m], and d_c, the communication range",
+            ),
+        }
+        self._plots = {
+            topic: foxglove.Channel(
+                topic, schema=plot_schema(title, fields, description), context=context
+            ).base
+            for topic, (title, fields, description) in plots.items()
+        }
+
+    def step(
+        self,
+        step: int,
+        t: float,
+        rows: Mapping[str, Mapping[str, Any]],
+        delays: Mapping[str, float | None],
+        log_ns: int,
+    ) -> None:
+        """Step ``step`` (mission time t): the agents' telemetry rows, the link delays taken since
+        the last step, logged at ``log_ns``."""
+        builder = self.builder
+        builder.advance(t, rows)
+        self._scene.log(builder.scene_update(step, t, rows, log_ns), log_time=log_ns)
+        for transform in builder.frame_transforms(rows, log_ns):
+            self._tf.log(transform, log_time=log_ns)
+        plots = self._plots
+        plots[FORMATION_ERROR_TOPIC].log(dumps(builder.formation_error(step, t, rows)), log_ns)
+        plots[SOLVE_TIME_TOPIC].log(dumps(builder.solve_time(step, t, rows)), log_ns)
+        plots[LEADER_DISTANCE_TOPIC].log(dumps(builder.leader_distance(step, t, rows)), log_ns)
+        plots[LINK_DELAY_TOPIC].log(dumps({"t": t, "step": step, **delays}), log_ns)
+
+
 # ---- the file ----------------------------------------------------------------------------------
 
 
+def write_options(chunk_bytes: int = CHUNK_BYTES) -> MCAPWriteOptions:
+    """zstd chunks of ``chunk_bytes``, compressed in the writing thread (``compression_threads=0``:
+    the recorder is not to take a core from the vehicles' solvers)."""
+    return MCAPWriteOptions(
+        compression=MCAPCompression.Zstd, profile="", chunk_size=chunk_bytes, compression_threads=0
+    )
+
+
 class McapRecording:
-    """One run's MCAP file, written as messages come (no Zenoh here: ``record`` takes raw samples)."""
+    """One run's MCAP file, written as messages come (no Zenoh here: ``record`` takes raw samples).
+    ``context``: the Foxglove context to log on (the live server's, when there is one); a fresh
+    one otherwise."""
 
     def __init__(
         self,
@@ -50,6 +126,7 @@ class McapRecording:
         keys: Keys,
         run_info: Mapping[str, str] | None = None,
         chunk_bytes: int = CHUNK_BYTES,
+        context: foxglove.Context | None = None,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -57,38 +134,24 @@ class McapRecording:
         self.keys = keys
         self.order = mission.chain_order()
         self.builder = SceneBuilder(mission)
-        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="dnmpc-swarm recorder (mcap-python)")
+        self.context = context if context is not None else foxglove.Context()
+        self._writer = foxglove.open_mcap(
+            self.path, allow_overwrite=True, context=self.context, writer_options=write_options(chunk_bytes)
+        )
         now = time.time_ns()
-        self._writer.add_metadata(MISSION_METADATA, {"yaml": mission_text, "name": mission.name})
-        self._writer.add_metadata(
+        self._writer.write_metadata(MISSION_METADATA, {"yaml": mission_text, "name": mission.name})
+        self._writer.write_metadata(
             RUN_METADATA, {"run_id": keys.run_id, "prefix": keys.prefix, **(run_info or {})}
         )
-        self._writer.add_attachment(now, now, MISSION_ATTACHMENT, "application/yaml", mission_text.encode())
-        self._channels: dict[str, int] = {}
-        scene = self._writer.register_schema("foxglove.SceneUpdate", "jsonschema", dumps(SCENE_UPDATE_SCHEMA))
-        tf = self._writer.register_schema(
-            "foxglove.FrameTransform", "jsonschema", dumps(FRAME_TRANSFORM_SCHEMA)
+        self._writer.attach(
+            log_time=now,
+            create_time=now,
+            name=MISSION_ATTACHMENT,
+            media_type="application/yaml",
+            data=mission_text.encode(),
         )
-        self._scene = self._writer.register_channel(SCENE_TOPIC, "json", scene)
-        self._tf = self._writer.register_channel(TF_TOPIC, "json", tf)
-        links = self.builder.links
-        plots = {
-            FORMATION_ERROR_TOPIC: ("swarm.plot.FormationError", self.order, "controller target error [m]"),
-            SOLVE_TIME_TOPIC: ("swarm.plot.SolveTime", self.order, "NMPC solve time [ms]"),
-            LINK_DELAY_TOPIC: (
-                "swarm.plot.LinkDelay",
-                links,
-                "age of each delivered broadcast when its receiver's step takes it [s], per link",
-            ),
-        }
-        self._plots = {}
-        for topic, (title, fields, description) in plots.items():
-            schema = self._writer.register_schema(
-                title, "jsonschema", dumps(plot_schema(title, fields, description))
-            )
-            self._plots[topic] = self._writer.register_channel(topic, "json", schema)
+        self._channels: dict[str, Any] = {}
+        self.foxglove = FoxgloveChannels(self.context, self.builder)
         # Telemetry per agent, until every agent has reached a step.
         self._pending: dict[str, dict[int, dict]] = {a: {} for a in self.order}
         self._last_step = dict.fromkeys(self.order, -1)
@@ -101,7 +164,7 @@ class McapRecording:
         self.counts: Counter[str] = Counter()
         self._closed = False
         self._flushed_at = time.monotonic()
-        self.flush()
+        self._writer.flush()  # the mission on disk before the first message
 
     @property
     def expected_stats(self) -> set[str]:
@@ -114,11 +177,11 @@ class McapRecording:
     def _channel(self, key: str) -> int:
         channel = self._channels.get(key)
         if channel is None:
-            channel = self._writer.register_channel(
+            channel = self.context._create_channel(
                 self.topic_of(key),
-                RAW_ENCODING,
-                0,
-                {"key": key, "wire_schema_version": str(wire.SCHEMA_VERSION)},
+                message_encoding=RAW_ENCODING,
+                schema=None,
+                metadata={"key": key, "wire_schema_version": str(wire.SCHEMA_VERSION)},
             )
             self._channels[key] = channel
         return channel
@@ -130,8 +193,7 @@ class McapRecording:
         except wire.WireError:
             message = None
             self.counts["invalid"] += 1
-        publish_ns = int(round(max(message.t, 0.0) * 1e9)) if message is not None else 0
-        self._writer.add_message(self._channel(key), log_ns, payload, publish_ns)
+        self._channel(key).log(payload, log_ns)
         self.counts["messages"] += 1
         self.counts["bytes"] += len(payload)
         if message is None:
@@ -166,7 +228,7 @@ class McapRecording:
             except wire.WireError:
                 continue
             age = round(message.t - broadcast.t, 9)  # mission times: k·dt, rounded to whole ns
-            self._delays.setdefault(message.step, {})[f"{sender}->{message.receiver}"] = age
+            self._delays.setdefault(message.step, {})[link_field(sender, message.receiver)] = age
 
     def _on_telemetry(self, message: wire.Telemetry, log_ns: int) -> None:
         agent_id = message.sender
@@ -191,38 +253,28 @@ class McapRecording:
             if self.order[0] in rows
             else step * self.mission.timing.control_dt_s
         )
-        publish_ns = int(round(max(t, 0.0) * 1e9))
-        builder = self.builder
-        builder.advance(t, rows)
-        self._writer.add_message(
-            self._scene, log_ns, dumps(builder.scene_update(step, t, rows, log_ns)), publish_ns
-        )
-        for transform in builder.frame_transforms(rows, log_ns):
-            self._writer.add_message(self._tf, log_ns, dumps(transform), publish_ns)
-        self._writer.add_message(
-            self._plots[FORMATION_ERROR_TOPIC],
-            log_ns,
-            dumps(builder.formation_error(step, t, rows)),
-            publish_ns,
-        )
-        self._writer.add_message(
-            self._plots[SOLVE_TIME_TOPIC], log_ns, dumps(builder.solve_time(step, t, rows)), publish_ns
-        )
-        delays: dict[str, Any] = {"t": t, "step": step}
+        delays: dict[str, float | None] = {}
         for s in sorted(d for d in self._delays if d <= step):
             delays.update({link: _finite_or_none(v) for link, v in self._delays.pop(s).items()})
-        self._writer.add_message(self._plots[LINK_DELAY_TOPIC], log_ns, dumps(delays), publish_ns)
+        self.foxglove.step(step, t, rows, delays, log_ns)
         self.counts["scenes"] += 1
 
     def attach_summary(self, text: bytes) -> None:
         now = time.time_ns()
-        self._writer.add_attachment(now, now, SUMMARY_ATTACHMENT, "application/json", bytes(text))
+        self._writer.attach(
+            log_time=now,
+            create_time=now,
+            name=SUMMARY_ATTACHMENT,
+            media_type="application/json",
+            data=bytes(text),
+        )
         self.summary_attached = True
 
     def flush(self, every_s: float = 0.0) -> None:
-        """Hand what is written to the OS (at most every ``every_s``)."""
+        """Finish the chunk being filled and hand the file to the OS (at most every ``every_s``):
+        what a recorder killed outright loses is then at most that long."""
         if time.monotonic() - self._flushed_at >= every_s:
-            self._file.flush()
+            self._writer.flush()
             self._flushed_at = time.monotonic()
 
     def close(self, extra: Mapping[str, Any] | None = None) -> None:
@@ -236,9 +288,6 @@ class McapRecording:
         counters["steps"] = str(self.next_scene_step)
         counters["summary_attached"] = str(self.summary_attached).lower()
         try:
-            self._writer.add_metadata(RECORDER_METADATA, counters)
-            self._writer.finish()
+            self._writer.write_metadata(RECORDER_METADATA, counters)
         finally:
-            self._file.close()
-
-
+            self._writer.close()

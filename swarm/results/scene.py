@@ -1,8 +1,9 @@
 """What Foxglove draws of a run: the scene, transforms and plot channels built from telemetry.
 
-Foxglove's JSON schemas (``foxglove.SceneUpdate``, ``foxglove.FrameTransform``) and the builder
-that turns one control step's telemetry into a scene; positions are turned from NED into
-Foxglove's z-up ENU by the ``world`` → ``ned`` transform.
+The builder turns one control step's telemetry into the Foxglove SDK's own message types
+(``foxglove.messages.SceneUpdate``, ``FrameTransform``: protobuf, with the SDK's schemas), and
+into flat JSON records for the plot channels (their JSON schemas are ours, ``plot_schema``).
+Positions are turned from NED into Foxglove's z-up ENU by the ``world`` → ``ned`` transform.
 """
 
 from __future__ import annotations
@@ -14,6 +15,24 @@ from typing import Any
 
 import numpy as np
 import orjson
+from foxglove.messages import (
+    Color,
+    CubePrimitive,
+    Duration,
+    FrameTransform,
+    KeyValuePair,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
 
 from swarm.mission import Mission
 
@@ -30,12 +49,14 @@ TF_TOPIC = "/tf"
 FORMATION_ERROR_TOPIC = "/plot/formation_error"
 SOLVE_TIME_TOPIC = "/plot/solve_time"
 LINK_DELAY_TOPIC = "/plot/link_delay"
+LEADER_DISTANCE_TOPIC = "/plot/leader_distance"
+PLOT_TOPICS = (FORMATION_ERROR_TOPIC, SOLVE_TIME_TOPIC, LINK_DELAY_TOPIC, LEADER_DISTANCE_TOPIC)
 NED_FRAME = "ned"
 WORLD_FRAME = "world"
 
 CHUNK_BYTES = 64 * 1024
 """Uncompressed chunk size: about three control steps of a three-vehicle run (a step is some
-18-25 kB, two thirds of it the scene), which is what a recorder killed outright loses."""
+a few kB in protobuf, most of it the scene), which is what a recorder killed outright loses."""
 FLUSH_EVERY_S = 0.5
 STATS_GRACE_S = 5.0
 """Standalone: how long after the stop tick the recorder waits for every process's stats."""
@@ -63,171 +84,9 @@ NED_TO_ENU = {"x": math.sqrt(0.5), "y": math.sqrt(0.5), "z": 0.0, "w": 0.0}
 y_N = x_E, z_U = −z_D."""
 
 
-# ---- Foxglove JSON schemas ---------------------------------------------------------------------
-# Written from Foxglove's published schema definitions (foxglove.SceneUpdate, foxglove.FrameTransform
-# and the types they use): the same titles, field names, types and required fields.
-
-
-def _object(title: str | None, properties: dict[str, Any], description: str = "") -> dict[str, Any]:
-    schema: dict[str, Any] = {"type": "object", "properties": properties, "required": list(properties)}
-    if title:
-        schema["title"] = title
-    if description:
-        schema["description"] = description
-    return schema
-
-
-def _array(items: dict[str, Any]) -> dict[str, Any]:
-    return {"type": "array", "items": items}
-
-
-_NUMBER = {"type": "number"}
-_BOOLEAN = {"type": "boolean"}
-_STRING = {"type": "string"}
-_TIME = _object("time", {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}})
-_DURATION = _object("duration", {"sec": {"type": "integer"}, "nsec": {"type": "integer", "minimum": 0}})
-_VECTOR3 = _object("foxglove.Vector3", {"x": _NUMBER, "y": _NUMBER, "z": _NUMBER})
-_POINT3 = _object("foxglove.Point3", {"x": _NUMBER, "y": _NUMBER, "z": _NUMBER})
-_QUATERNION = _object("foxglove.Quaternion", {"x": _NUMBER, "y": _NUMBER, "z": _NUMBER, "w": _NUMBER})
-_COLOR = _object("foxglove.Color", {"r": _NUMBER, "g": _NUMBER, "b": _NUMBER, "a": _NUMBER})
-_POSE = _object("foxglove.Pose", {"position": _VECTOR3, "orientation": _QUATERNION})
-_LINE_TYPE = {
-    "title": "foxglove.LineType",
-    "oneOf": [
-        {"title": "LINE_STRIP", "const": 0},
-        {"title": "LINE_LOOP", "const": 1},
-        {"title": "LINE_LIST", "const": 2},
-    ],
-}
-_ENTITY = _object(
-    "foxglove.SceneEntity",
-    {
-        "timestamp": _TIME,
-        "frame_id": _STRING,
-        "id": _STRING,
-        "lifetime": _DURATION,
-        "frame_locked": _BOOLEAN,
-        "metadata": _array(_object("foxglove.KeyValuePair", {"key": _STRING, "value": _STRING})),
-        "arrows": _array(
-            _object(
-                "foxglove.ArrowPrimitive",
-                {
-                    "pose": _POSE,
-                    "shaft_length": _NUMBER,
-                    "shaft_diameter": _NUMBER,
-                    "head_length": _NUMBER,
-                    "head_diameter": _NUMBER,
-                    "color": _COLOR,
-                },
-            )
-        ),
-        "cubes": _array(
-            _object("foxglove.CubePrimitive", {"pose": _POSE, "size": _VECTOR3, "color": _COLOR})
-        ),
-        "spheres": _array(
-            _object("foxglove.SpherePrimitive", {"pose": _POSE, "size": _VECTOR3, "color": _COLOR})
-        ),
-        "cylinders": _array(
-            _object(
-                "foxglove.CylinderPrimitive",
-                {
-                    "pose": _POSE,
-                    "size": _VECTOR3,
-                    "bottom_scale": _NUMBER,
-                    "top_scale": _NUMBER,
-                    "color": _COLOR,
-                },
-            )
-        ),
-        "lines": _array(
-            _object(
-                "foxglove.LinePrimitive",
-                {
-                    "type": _LINE_TYPE,
-                    "pose": _POSE,
-                    "thickness": _NUMBER,
-                    "scale_invariant": _BOOLEAN,
-                    "points": _array(_POINT3),
-                    "color": _COLOR,
-                    "colors": _array(_COLOR),
-                    "indices": _array({"type": "integer", "minimum": 0}),
-                },
-            )
-        ),
-        "triangles": _array(
-            _object(
-                "foxglove.TriangleListPrimitive",
-                {
-                    "pose": _POSE,
-                    "points": _array(_POINT3),
-                    "color": _COLOR,
-                    "colors": _array(_COLOR),
-                    "indices": _array({"type": "integer", "minimum": 0}),
-                },
-            )
-        ),
-        "texts": _array(
-            _object(
-                "foxglove.TextPrimitive",
-                {
-                    "pose": _POSE,
-                    "billboard": _BOOLEAN,
-                    "font_size": _NUMBER,
-                    "scale_invariant": _BOOLEAN,
-                    "color": _COLOR,
-                    "text": _STRING,
-                },
-            )
-        ),
-        "models": _array(
-            _object(
-                "foxglove.ModelPrimitive",
-                {
-                    "pose": _POSE,
-                    "scale": _VECTOR3,
-                    "color": _COLOR,
-                    "override_color": _BOOLEAN,
-                    "url": _STRING,
-                    "media_type": _STRING,
-                    "data": {"type": "string", "contentEncoding": "base64"},
-                },
-            )
-        ),
-    },
-    "A visual element in a 3D scene",
-)
-_DELETION = _object(
-    "foxglove.SceneEntityDeletion",
-    {
-        "timestamp": _TIME,
-        "type": {
-            "title": "foxglove.SceneEntityDeletionType",
-            "oneOf": [{"title": "MATCHING_ID", "const": 0}, {"title": "ALL", "const": 1}],
-        },
-        "id": _STRING,
-    },
-)
-SCENE_UPDATE_SCHEMA = _object(
-    "foxglove.SceneUpdate",
-    {"deletions": _array(_DELETION), "entities": _array(_ENTITY)},
-    "An update to the entities displayed in a 3D scene",
-)
-FRAME_TRANSFORM_SCHEMA = _object(
-    "foxglove.FrameTransform",
-    {
-        "timestamp": _TIME,
-        "parent_frame_id": _STRING,
-        "child_frame_id": _STRING,
-        "translation": _VECTOR3,
-        "rotation": _QUATERNION,
-    },
-    "A transform between two reference frames in 3D space",
-)
-
-
 def plot_schema(title: str, fields: Iterable[str], description: str) -> dict[str, Any]:
     """A flat JSON record: mission time, step, then one nullable number per field."""
-    properties: dict[str, Any] = {"t": _NUMBER, "step": {"type": "integer", "minimum": 0}}
+    properties: dict[str, Any] = {"t": {"type": "number"}, "step": {"type": "integer", "minimum": 0}}
     for name in fields:
         properties[name] = {"type": ["number", "null"]}
     return {
@@ -242,8 +101,8 @@ def plot_schema(title: str, fields: Iterable[str], description: str) -> dict[str
 # ---- scene geometry ----------------------------------------------------------------------------
 
 
-def stamp(ns: int) -> dict[str, int]:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+def stamp(ns: int) -> Timestamp:
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> dict[str, float]:
@@ -259,58 +118,80 @@ def quaternion_from_euler(phi: float, theta: float, psi: float) -> dict[str, flo
     }
 
 
-def _point(p: Iterable[float]) -> dict[str, float]:
-    x, y, z = (round(float(v), 4) for v in p)
-    return {"x": x, "y": y, "z": z}
+POSITION_DECIMALS = 4
+"""Positions in the scene and the transforms are rounded to 0.1 mm (the recorded precision):
+the trails and the reference path then compress well."""
 
 
-def _color(rgb: tuple[float, float, float], a: float = 1.0) -> dict[str, float]:
-    return {"r": rgb[0], "g": rgb[1], "b": rgb[2], "a": a}
+def _xyz(p: Iterable[float]) -> tuple[float, float, float]:
+    x, y, z = (round(float(v), POSITION_DECIMALS) for v in p)
+    return x, y, z
 
 
-_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-_ORIGIN_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY}
+def _point(p: Iterable[float]) -> Point3:
+    x, y, z = _xyz(p)
+    return Point3(x=x, y=y, z=z)
 
 
-def _pose(position: Iterable[float], orientation: dict[str, float] | None = None) -> dict[str, Any]:
-    return {"position": _point(position), "orientation": orientation or _IDENTITY}
+def _vector(p: Iterable[float]) -> Vector3:
+    x, y, z = _xyz(p)
+    return Vector3(x=x, y=y, z=z)
 
 
-def _sphere(centre: Iterable[float], diameter: float, color: dict[str, float]) -> dict[str, Any]:
+def _color(rgb: tuple[float, float, float], a: float = 1.0) -> Color:
+    return Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
+
+
+def _quaternion(q: Mapping[str, float] | None = None) -> Quaternion:
+    q = q or {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    return Quaternion(x=q["x"], y=q["y"], z=q["z"], w=q["w"])
+
+
+def _pose(position: Iterable[float], orientation: Mapping[str, float] | None = None) -> Pose:
+    return Pose(position=_vector(position), orientation=_quaternion(orientation))
+
+
+def _sphere(centre: Iterable[float], diameter: float, color: Color) -> SpherePrimitive:
     d = round(float(diameter), 6)
-    return {"pose": _pose(centre), "size": {"x": d, "y": d, "z": d}, "color": color}
+    return SpherePrimitive(pose=_pose(centre), size=Vector3(x=d, y=d, z=d), color=color)
 
 
-def _line(kind: int, points: list[dict[str, float]], thickness: float, color: dict[str, float]) -> dict:
-    return {
-        "type": kind,
-        "pose": _ORIGIN_POSE,
-        "thickness": thickness,
-        "scale_invariant": True,
-        "points": points,
-        "color": color,
-        "colors": [],
-        "indices": [],
-    }
+LINE_STRIP, LINE_LOOP, LINE_LIST = (
+    LinePrimitiveLineType.LineStrip,
+    LinePrimitiveLineType.LineLoop,
+    LinePrimitiveLineType.LineList,
+)
 
 
-LINE_STRIP, LINE_LOOP, LINE_LIST = 0, 1, 2
+def _line(kind: LinePrimitiveLineType, points: list[Point3], thickness: float, color: Color) -> LinePrimitive:
+    return LinePrimitive(
+        type=kind,
+        pose=_pose((0.0, 0.0, 0.0)),
+        thickness=thickness,
+        scale_invariant=True,
+        points=points,
+        color=color,
+    )
 
 
 def _entity(
-    entity_id: str, ts: dict[str, int], metadata: Mapping[str, str] | None = None, **primitives
-) -> dict:
-    entity: dict[str, Any] = {
-        "timestamp": ts,
-        "frame_id": NED_FRAME,
-        "id": entity_id,
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False,
-        "metadata": [{"key": k, "value": v} for k, v in (metadata or {}).items()],
-    }
-    for name in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
-        entity[name] = primitives.get(name, [])
-    return entity
+    entity_id: str, ts: Timestamp, metadata: Mapping[str, str] | None = None, **primitives
+) -> SceneEntity:
+    return SceneEntity(
+        timestamp=ts,
+        frame_id=NED_FRAME,
+        id=entity_id,
+        lifetime=Duration(sec=0, nsec=0),
+        frame_locked=False,
+        metadata=[KeyValuePair(key=k, value=v) for k, v in (metadata or {}).items()],
+        **primitives,
+    )
+
+
+def link_field(sender: str, receiver: str) -> str:
+    """The link-delay plot's field of a link: ``auv1_to_auv2`` (a plain name, which a Foxglove
+    message path reaches as ``/plot/link_delay.auv1_to_auv2``)."""
+    return f"{sender}_to_{receiver}"
 
 
 def _finite_or_none(value: Any) -> float | None:
@@ -330,13 +211,15 @@ class SceneBuilder:
         self.order = mission.chain_order()
         self.r_rb = mission.controller.safety_radius_m
         self.colors = {a: PALETTE[i % len(PALETTE)] for i, a in enumerate(self.order)}
-        self.trails: dict[str, deque[tuple[float, dict[str, float]]]] = {a: deque() for a in self.order}
+        self.trails: dict[str, deque[tuple[float, Point3]]] = {a: deque() for a in self.order}
         self.last_delivery: dict[tuple[str, str], float] = {}
         samples = np.arange(0.0, mission.duration_s + 1e-9, REFERENCE_SAMPLE_S)
         if samples[-1] < mission.duration_s:
             samples = np.append(samples, mission.duration_s)
         self.reference_path = [_point(pose[:3]) for pose in mission.reference_along(samples)[0]]
-        self.links = [f"{a}->{b}" for a in self.order for b in self.order if a != b]
+        self.links = [link_field(a, b) for a in self.order for b in self.order if a != b]
+        self.leaders = {v.id: v.leader for v in mission.team if v.leader is not None}
+        """Follower → its leader: the pairs of the leader-distance plot."""
 
     # -- inputs --
     def note_delivery(self, sender: str, receiver: str, t: float) -> None:
@@ -364,7 +247,9 @@ class SceneBuilder:
         return self.order.index(agent_id) if agent_id in self.order else len(self.order)
 
     # -- outputs --
-    def scene_update(self, step: int, t: float, rows: Mapping[str, Mapping[str, Any]], log_ns: int) -> dict:
+    def scene_update(
+        self, step: int, t: float, rows: Mapping[str, Mapping[str, Any]], log_ns: int
+    ) -> SceneUpdate:
         """The ``foxglove.SceneUpdate`` of one control step (frame ``ned``): every vehicle (a box
         at its true pose, its safety sphere, its controller target, its trail, its label), the
         obstacles at t, AUV1's reference path, and the acoustic links up."""
@@ -378,23 +263,23 @@ class SceneBuilder:
             rgb = self.colors[agent_id]
             position = (row["x"], row["y"], row["z"])
             orientation = quaternion_from_euler(float(row["phi"]), float(row["theta"]), float(row["psi"]))
-            size = dict(zip("xyz", BLUEROV2_SIZE_M, strict=True))
+            size = Vector3(x=BLUEROV2_SIZE_M[0], y=BLUEROV2_SIZE_M[1], z=BLUEROV2_SIZE_M[2])
             label_at = (row["x"], row["y"], float(row["z"]) - 0.8)  # above it: up is −z in NED
             entities.append(
                 _entity(
                     f"vehicle/{agent_id}",
                     ts,
                     {**info, "mode": str(row.get("mode", "")), "status": str(row.get("status", ""))},
-                    cubes=[{"pose": _pose(position, orientation), "size": size, "color": _color(rgb)}],
+                    cubes=[CubePrimitive(pose=_pose(position, orientation), size=size, color=_color(rgb))],
                     texts=[
-                        {
-                            "pose": _pose(label_at),
-                            "billboard": True,
-                            "font_size": 14.0,
-                            "scale_invariant": True,
-                            "color": _color(rgb),
-                            "text": agent_id,
-                        }
+                        TextPrimitive(
+                            pose=_pose(label_at),
+                            billboard=True,
+                            font_size=14.0,
+                            scale_invariant=True,
+                            color=_color(rgb),
+                            text=agent_id,
+                        )
                     ],
                 )
             )
@@ -448,36 +333,47 @@ class SceneBuilder:
                 else [],
             )
         )
-        return {"deletions": [], "entities": entities}
+        return SceneUpdate(deletions=[], entities=entities)
 
-    def frame_transforms(self, rows: Mapping[str, Mapping[str, Any]], log_ns: int) -> list[dict]:
+    def frame_transforms(self, rows: Mapping[str, Mapping[str, Any]], log_ns: int) -> list[FrameTransform]:
         """``world`` → ``ned`` (so that a 3D panel in ``world`` shows up as up), then ``ned`` → ``<id>``."""
         ts = stamp(log_ns)
         transforms = [
-            {
-                "timestamp": ts,
-                "parent_frame_id": WORLD_FRAME,
-                "child_frame_id": NED_FRAME,
-                "translation": {"x": 0.0, "y": 0.0, "z": 0.0},
-                "rotation": NED_TO_ENU,
-            }
+            FrameTransform(
+                timestamp=ts,
+                parent_frame_id=WORLD_FRAME,
+                child_frame_id=NED_FRAME,
+                translation=Vector3(x=0.0, y=0.0, z=0.0),
+                rotation=_quaternion(NED_TO_ENU),
+            )
         ]
         for agent_id in self.order:
             row = rows.get(agent_id)
             if row is None:
                 continue
             transforms.append(
-                {
-                    "timestamp": ts,
-                    "parent_frame_id": NED_FRAME,
-                    "child_frame_id": agent_id,
-                    "translation": _point((row["x"], row["y"], row["z"])),
-                    "rotation": quaternion_from_euler(
-                        float(row["phi"]), float(row["theta"]), float(row["psi"])
+                FrameTransform(
+                    timestamp=ts,
+                    parent_frame_id=NED_FRAME,
+                    child_frame_id=agent_id,
+                    translation=_vector((row["x"], row["y"], row["z"])),
+                    rotation=_quaternion(
+                        quaternion_from_euler(float(row["phi"]), float(row["theta"]), float(row["psi"]))
                     ),
-                }
+                )
             )
         return transforms
+
+    def leader_distance(self, step: int, t: float, rows: Mapping[str, Mapping[str, Any]]) -> dict:
+        """Each follower's true distance to its leader [m] (field ``<follower>``), with d_c beside
+        them (field ``d_c``): the connectivity the controller is to keep."""
+        record: dict[str, Any] = {"t": t, "step": step, "d_c": self.mission.communication_range_m}
+        for follower, leader in self.leaders.items():
+            a, b = rows.get(follower), rows.get(leader)
+            if a is not None and b is not None:
+                delta = [float(a[c]) - float(b[c]) for c in "xyz"]
+                record[follower] = _finite_or_none(math.sqrt(sum(d * d for d in delta)))
+        return record
 
     def formation_error(self, step: int, t: float, rows: Mapping[str, Mapping[str, Any]]) -> dict:
         """‖(target_x, target_y, target_z) − (x, y, z)‖ per agent [m]: the controller's own target."""
@@ -504,5 +400,3 @@ def dumps(message: Any) -> bytes:
     without an exponent). A number that is not finite is written as ``null``, so the file stays
     valid JSON."""
     return orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-
-

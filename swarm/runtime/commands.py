@@ -19,7 +19,7 @@ for the commands that do not use them.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -131,6 +131,7 @@ def run_session(
     run_id: str | None = None,
     spawn_method: SpawnMethod = DEFAULT_SPAWN,
     progress: Progress | None = None,
+    recorder_flags: Sequence[str] = (),
 ) -> SessionResult:
     """``swarm run``: the mission's processes over Zenoh (``swarm.runtime.launcher.run_swarm``),
     then its summary.json (with the processes' counters and the faults seen) and, with ``plots``,
@@ -207,6 +208,7 @@ def run_session(
             series_written=series_written,
             while_recording_ends=while_recording_ends,
             spawn_method=spawn_method,
+            recorder_flags=recorder_flags,
         )
         run, summary = written[0] if written else write_run_summary(out)
         figures: list[Path] | Exception | None = None

@@ -23,7 +23,7 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -92,9 +92,11 @@ def process_commands(
     endpoint: str,
     realtime: bool,
     record_to: Path | None = None,
+    recorder_flags: Sequence[str] = (),
 ) -> dict[str, list[str]]:
     """The command line of every process of the run, by role name (same flags as typed by hand),
-    in start order: the recorder first when ``record_to`` names its output directory."""
+    in start order: the recorder first when ``record_to`` names its output directory, with
+    ``recorder_flags`` added (``--live ...``)."""
     base = list(COMMAND_PREFIX)
     common = ["--mission", str(mission_path), "--run-id", run_id, "--connect", endpoint]
     if realtime:
@@ -102,7 +104,7 @@ def process_commands(
     commands: dict[str, list[str]] = {}
     if record_to is not None:
         wait = ["--await-summary", f"{AWAIT_SUMMARY_S:g}"]
-        commands[RECORDER_ID] = [*base, "record", *common, "--out", str(record_to), *wait]
+        commands[RECORDER_ID] = [*base, "record", *common, "--out", str(record_to), *wait, *recorder_flags]
     commands["coordinator"] = [*base, "coordinator", *common, *(["--with-recorder"] if record_to else [])]
     commands["link_emulator"] = [*base, "link-emulator", *common]
     for agent_id in mission.chain_order():
@@ -123,6 +125,7 @@ def run_swarm(
     series_written: Callable[[Run], None] | None = None,
     while_recording_ends: Callable[[], None] | None = None,
     spawn_method: SpawnMethod = DEFAULT_SPAWN,
+    recorder_flags: Sequence[str] = (),
 ) -> RunOutcome:
     """Run the mission's processes to the end. ``series_written`` is called as soon as the time
     series are complete and closed, before the processes are waited for, with what
@@ -207,7 +210,13 @@ def run_swarm(
             dropped += 1
 
     commands = process_commands(
-        mission_path, mission, run_id, endpoint, realtime, record_to=out_dir if record else None
+        mission_path,
+        mission,
+        run_id,
+        endpoint,
+        realtime,
+        record_to=out_dir if record else None,
+        recorder_flags=recorder_flags,
     )
     outcome: RunOutcome | None = None
     try:

@@ -6,28 +6,32 @@ It subscribes to the run's whole key space (``swarm/<run>/**``) and streams ``DI
   its ``swarm/<run>/`` prefix (``telemetry/auv1``, ``acoustic/rx/auv2``, ``clock/tick``, …; the
   full key is in the channel's metadata), message encoding ``msgpack`` (``swarm.wire``), no
   schema. ``log_time`` is the wall-clock receive time [ns since the Unix epoch];
-  ``publish_time`` is the message's mission time t [ns] (0 for a message that fails to decode,
-  which is still recorded and counted);
-- what Foxglove draws, in Foxglove's JSON schemas (schema encoding ``jsonschema``, message
-  encoding ``json``): ``/scene`` (``foxglove.SceneUpdate``), one message per control step, sent
-  when every agent's telemetry of that step has arrived; ``/tf`` (``foxglove.FrameTransform``):
-  ``ned`` → ``<id>`` per vehicle and ``world`` → ``ned`` (NED turned into Foxglove's z-up ENU),
-  every step; plain JSON channels for plots: ``/plot/formation_error``, ``/plot/solve_time``,
-  ``/plot/link_delay``. Their ``log_time`` is the receive time of the telemetry that completed
-  the step, their ``publish_time`` the step's mission time; header timestamps are the log time,
-  so that they agree with Foxglove's playback clock (mission time is a field of every plot
-  message and in each entity's metadata);
+  ``publish_time`` equals it (the SDK's writer; the mission time t is in the message). A
+  message that fails to decode is still recorded, and counted;
+- what Foxglove draws, in the Foxglove SDK's own schemas (protobuf): ``/scene``
+  (``foxglove.SceneUpdate``), one message per control step, sent when every agent's telemetry
+  of that step has arrived; ``/tf`` (``foxglove.FrameTransform``): ``ned`` → ``<id>`` per
+  vehicle and ``world`` → ``ned`` (NED turned into Foxglove's z-up ENU), every step; JSON
+  channels for plots: ``/plot/formation_error``, ``/plot/solve_time``, ``/plot/link_delay``,
+  ``/plot/leader_distance`` (with d_c). Their ``log_time`` is the receive time of the telemetry
+  that completed the step; header timestamps are the log time, so that they agree with
+  Foxglove's playback clock (mission time is a field of every plot message and in each
+  entity's metadata);
 - the mission: its YAML text as metadata ``mission`` (key ``yaml``) and as the attachment
   ``mission.yaml``, written first; run facts as metadata ``run``; at the end the launcher's
   ``summary.json`` as an attachment (handed over on ``swarm/<run>/recorder/summary``, see
   ``swarm.runtime.launcher``) and the recorder's own counters as metadata ``recorder``.
 
-The file is written as the run goes: chunks of ``CHUNK_BYTES`` (zstd), the file flushed to the
-OS twice a second. SIGTERM or the coordinator's stop tick end it properly (``finish()``: summary
-section, indexes, footer). A recorder killed outright leaves a file without a summary section:
-every chunk completed before the kill is readable by a streaming reader (``swarm replay`` does
-so and says the recording is truncated), only the chunk being filled (and the last ``BATCH_S``
-of samples, still queued) is lost.
+With ``live`` (``swarm record --live``, ``swarm run --live``) the same channels are served to
+Foxglove over a WebSocket as they are recorded (``swarm.runtime.live``).
+
+The file is written as the run goes, by the SDK's MCAP writer: chunks of ``CHUNK_BYTES`` (zstd),
+the chunk being filled finished and the file flushed to the OS twice a second. SIGTERM or the
+coordinator's stop tick end it properly (``close()``: summary section, indexes, footer). A
+recorder killed outright leaves a file without a summary section: every chunk completed before
+the kill is readable by a streaming reader (``swarm replay`` does so and says the recording is
+truncated), only what came since the last flush (and the last ``BATCH_S`` of samples, still
+queued) is lost.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from swarm.results.scene import (
     SUMMARY_DRAIN_S,
 )
 from swarm.runtime.bus import BusConfig
+from swarm.runtime.live import LiveSettings
 from swarm.runtime.node import Node, in_receiving_thread
 from swarm.runtime.priority import yield_cpu
 from swarm.wire.keys import RECORDER_ID, Keys
@@ -76,15 +81,42 @@ def run_recorder(
     out_dir: Path,
     realtime: bool = False,
     await_summary_s: float = 0.0,
+    live: LiveSettings | None = None,
 ) -> int:
     """Record the run until its stop tick (then wait for the stats, or for the launcher's summary
-    when ``await_summary_s`` > 0), or until SIGTERM; finish the file in every case."""
+    when ``await_summary_s`` > 0), or until SIGTERM; finish the file in every case. With
+    ``live``, serve the recording's channels on a WebSocket as they are recorded (a port that
+    cannot be bound: exit code 2, before the run can start)."""
     mission_text = Path(mission_path).read_text(encoding="utf-8")
     samples: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
     cpu_started = time.process_time()
     run_info = {"mode": "realtime" if realtime else "lockstep", "started_ns": str(time.time_ns())}
+    context = None
+    if live is not None:
+        import foxglove
+
+        context = foxglove.Context()
+        _yield_cpu()  # before the server starts: its threads inherit the lower priority
     with Node("recorder", RECORDER_ID, keys, bus) as node:
-        recording = McapRecording(Path(out_dir) / RECORDING_FILE, mission, mission_text, keys, run_info)
+        recording = McapRecording(
+            Path(out_dir) / RECORDING_FILE,
+            mission,
+            mission_text,
+            keys,
+            run_info,
+            context=context,
+        )
+        server = None
+        if live is not None and context is not None:
+            from swarm.runtime.live import LivePortBusy, start_live_server
+
+            try:  # once the drawn channels exist: a client is told of them all as it connects
+                server = start_live_server(context, live.host, live.port)
+            except LivePortBusy as exc:
+                recording.close({"ended_by": "live port busy"})
+                print(f"recorder: {exc}", file=sys.stderr)
+                return 2
+            print(f"recorder: live on ws://{live.host}:{server.port}", file=sys.stderr)
         handover = keys.recorder_summary
         summary_done = False
         subscriber = node.session.declare_subscriber(
@@ -106,6 +138,11 @@ def run_recorder(
                 recording.record(key, payload, log_ns)
 
         try:
+            if server is not None and live is not None and live.wait_client_s > 0:
+                found = server.wait_for_client(live.wait_client_s)
+                print(
+                    f"recorder: {'a client subscribed' if found else 'no client'}; starting", file=sys.stderr
+                )
             node.announce()
             _yield_cpu()
             stop_at: float | None = None
@@ -147,6 +184,8 @@ def run_recorder(
                 except queue.Empty:
                     break
             recording.close({"cpu_s": f"{time.process_time() - cpu_started:.3f}", "ended_by": reason})
+            if server is not None:
+                server.stop()
         counts = dict(recording.counts)
         print(
             f"recorder: {reason}; {counts.get('messages', 0)} messages, {recording.next_scene_step} steps, "

@@ -86,7 +86,11 @@ def simulate(
     mission_path: Path | None = None,
     progress: ProgressCallback | None = None,
     steps: int | None = None,
+    on_step: Callable[[int, float, dict[str, dict]], None] | None = None,
 ) -> SimulationResult:
+    """Fly the mission (``steps`` control steps, default all) and write its time series to
+    ``out_dir``. ``on_step(k, t, rows)`` is given each step's telemetry rows by agent (what
+    ``swarm simulate --live`` draws)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_run_mission(mission, mission_path, out_dir)
     model = VehicleModel()
@@ -135,16 +139,17 @@ def simulate(
                 inbox[mission.head].append((COORDINATOR_ID, wire.encode(command)))
             world = obstacles_at(mission, t)
             writer.add_obstacle_row(k, t, [(ob.position, ob.radius) for ob in world])
+            rows = {}
             for agent_id in order:
                 agent = agents[agent_id]
                 agent.receive(wire.decode(payload) for _, payload in inbox[agent_id])
                 sensed = sense_obstacles(world, states[agent_id][:3], mission.sensing_range_m)
                 decision = agent.act(k, t, states[agent_id], sensed)
                 plants[agent_id].make_step(decision.tau)
-                writer.add_agent_row(
-                    agent_id,
-                    telemetry_row(k, t, states[agent_id], decision, plants[agent_id]),
-                )
+                rows[agent_id] = telemetry_row(k, t, states[agent_id], decision, plants[agent_id])
+                writer.add_agent_row(agent_id, rows[agent_id])
+            if on_step is not None:
+                on_step(k, t, rows)
             if progress is not None:
                 progress(k + 1, n_steps, time.perf_counter() - started)
     wall_s = time.perf_counter() - started

@@ -205,8 +205,13 @@ def test_compose_runs_what_the_launcher_runs(compose: dict, cli: Any, paper_miss
     mission = paper_mission
     args = (Path("/missions/paper.yaml"), mission, "compose", ENDPOINT, False)
     recorded = "record_to" in inspect.signature(process_commands).parameters
-    if recorded:  # the launcher that starts a recorder as well
-        launcher = process_commands(*args, record_to=Path("/runs/compose"))
+    if recorded:  # the launcher that starts a recorder as well (with --live, as compose's)
+        live = {}
+        if "recorder_flags" in inspect.signature(process_commands).parameters:
+            from swarm.runtime.live import LiveSettings
+
+            live = {"recorder_flags": LiveSettings().flags()}
+        launcher = process_commands(*args, record_to=Path("/runs/compose"), **live)
     else:
         launcher = process_commands(*args)
     local: dict[tuple[str, str | None], set[str]] = {}

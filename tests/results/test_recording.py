@@ -19,18 +19,15 @@ from swarm.results import AGENT_COLUMNS
 from swarm.results.recording import McapRecording
 from swarm.results.replay import read_recording
 from swarm.results.scene import (
-    FRAME_TRANSFORM_SCHEMA,
     SCENE_TOPIC,
-    SCENE_UPDATE_SCHEMA,
     SceneBuilder,
-    dumps,
     quaternion_from_euler,
 )
 from swarm.runtime.launcher import process_commands
 from swarm.sim.world import obstacles_at
 from swarm.wire.keys import RECORDER_ID, Keys
 from tests.support.repo import PAPER, REPO_ROOT, SWARM_CLI
-from tests.support.runs import check_recording, check_replay, check_schema
+from tests.support.runs import check_recording, check_replay, decode_foxglove
 
 
 def telemetry_row(step: int, t: float, position: tuple[float, float, float], yaw: float = 0.0) -> dict:
@@ -41,7 +38,7 @@ def telemetry_row(step: int, t: float, position: tuple[float, float, float], yaw
     return row
 
 
-def test_scene_update_has_every_entity_at_its_size_and_matches_foxglove_schemas(
+def test_scene_update_has_every_entity_at_its_size_in_the_sdks_schemas(
     paper_mission: Mission,
 ) -> None:
     mission = paper_mission
@@ -54,8 +51,8 @@ def test_scene_update_has_every_entity_at_its_size_and_matches_foxglove_schemas(
         builder.advance(t, rows)
     builder.note_delivery("auv1", "auv2", t - 0.1)
     builder.note_delivery("auv3", "auv2", t - 2.0)  # older than the 1 s window: not drawn
-    scene = json.loads(dumps(builder.scene_update(39, t, rows, log_ns=1_700_000_000_123_456_789)))
-    check_schema(scene, SCENE_UPDATE_SCHEMA)
+    update = builder.scene_update(39, t, rows, log_ns=1_700_000_000_123_456_789)
+    scene = decode_foxglove(update.get_schema(), update.encode())
     entities = {e["id"]: e for e in scene["entities"]}
     for agent_id in positions:
         for kind in ("vehicle", "safety", "target", "trail"):
@@ -78,12 +75,11 @@ def test_scene_update_has_every_entity_at_its_size_and_matches_foxglove_schemas(
     assert reference["points"][0] == {"x": -3.0, "y": -3.0, "z": 2.0}  # η_r(0) of the paper
     (links,) = entities["links"]["lines"]
     assert links["type"] == 2 and len(links["points"]) == 2, "one link up: auv1-auv2"
-    assert entities["vehicle/auv1"]["timestamp"] == {"sec": 1_700_000_000, "nsec": 123_456_789}
+    assert entities["vehicle/auv1"]["timestamp"] == {"seconds": 1_700_000_000, "nanos": 123_456_789}
     assert all(e["frame_id"] == "ned" for e in scene["entities"])
 
-    transforms = builder.frame_transforms(rows, log_ns=5)
-    for transform in transforms:
-        check_schema(json.loads(dumps(transform)), FRAME_TRANSFORM_SCHEMA)
+    transforms = [decode_foxglove(f.get_schema(), f.encode()) for f in builder.frame_transforms(rows, 5)]
+    assert transforms[1]["translation"] == {c: round(rows["auv1"][c], 4) for c in "xyz"}
     assert [(f["parent_frame_id"], f["child_frame_id"]) for f in transforms] == [
         ("world", "ned"),
         ("ned", "auv1"),
@@ -92,6 +88,9 @@ def test_scene_update_has_every_entity_at_its_size_and_matches_foxglove_schemas(
     ]
     error = builder.formation_error(39, t, rows)
     assert error["auv2"] == pytest.approx(5.0)
+    distance = builder.leader_distance(39, t, rows)
+    assert distance["d_c"] == mission.communication_range_m and "auv1" not in distance
+    assert distance["auv3"] == pytest.approx(math.dist(positions["auv3"], positions["auv2"]))
 
 
 def _matrix(q: dict[str, float]) -> np.ndarray:
@@ -126,12 +125,18 @@ def test_a_killed_recorder_leaves_every_completed_chunk_readable(
     keys = Keys("unit")
     path = tmp_path / "run.mcap"
     recording = McapRecording(path, mission, PAPER.read_text(), keys, chunk_bytes=16 * 1024)
-    n_steps = 30
-    for k in range(n_steps):
+    n_steps, flushed = 30, 27
+
+    def step(k: int) -> None:
         for agent_id in mission.chain_order():
             message = wire.Telemetry(agent_id, k, 0.1 * k, telemetry_row(k, 0.1 * k, (0.1 * k, 0.0, 0.0)))
             recording.record(keys.telemetry(agent_id), wire.encode(message), 1_000 + k)
-    recording.flush()
+
+    for k in range(flushed):
+        step(k)
+    recording.flush()  # what the recorder does twice a second
+    for k in range(flushed, n_steps):
+        step(k)
     # As a kill leaves it: no summary section, no footer, the last chunk still in memory.
     cut = read_recording(path)
     assert cut.truncated is not None
@@ -142,9 +147,9 @@ def test_a_killed_recorder_leaves_every_completed_chunk_readable(
     assert whole.truncated is None
     assert len(whole.raw) == n_steps * 3
     assert whole.topics[SCENE_TOPIC] == n_steps
-    # Only the chunk being filled (16 kB here, a few steps) was lost.
+    # Everything up to the last flush is there; only what came after it was lost.
     lost = sum(whole.topics.values()) - sum(cut.topics.values())
-    assert 0 < lost and len(cut.raw) >= (n_steps - 5) * 3
+    assert 0 < lost and len(cut.raw) >= flushed * 3 and cut.topics[SCENE_TOPIC] >= flushed
 
 
 def test_the_launcher_starts_the_recorder_first_and_the_coordinator_waits_for_it(
@@ -242,3 +247,50 @@ def test_a_standalone_recorder_ends_on_the_stop_tick_or_sigterm_with_a_finished_
         assert metadata["recorder"]["ended_by"] == (
             "stop tick and stats" if ending == "stop tick" else "stopped by signal"
         )
+
+
+PRE_SDK_RECORDING = Path(__file__).parent / "data" / "pre_sdk_run.mcap"
+"""``swarm run mission_files/paper.yaml --set duration_s=2`` recorded before the recorder wrote
+through the Foxglove SDK: hand-written JSON schemas, JSON scenes, publish_time = mission time."""
+
+
+def test_replay_and_report_read_a_recording_made_before_the_sdk(tmp_path: Path) -> None:
+    with open(PRE_SDK_RECORDING, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+        scene = next(c for c in summary.channels.values() if c.topic == SCENE_TOPIC)
+        assert summary.schemas[scene.schema_id].encoding == "jsonschema", "the old format"
+    out = tmp_path / "replay"
+    argv = [*SWARM_CLI, "replay", str(PRE_SDK_RECORDING), "--out", str(out), "--no-plots"]
+    done = subprocess.run(argv, cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "equals the recorded one" in done.stderr
+    assert load_mission(out / "mission.yaml").n_steps == 20
+    rows = (out / "timeseries" / "auv2.csv").read_text().splitlines()
+    assert len(rows) == 1 + 20
+    report = subprocess.run(
+        [*SWARM_CLI, "report", str(out)], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert report.returncode == 0, report.stderr[-3000:]
+    assert json.loads((out / "summary.json").read_text())["mission"]
+
+
+def test_the_foxglove_layout_in_docs_is_the_one_the_sdk_builds(paper_mission: Mission) -> None:
+    from swarm.results.layout import layout_json
+    from swarm.results.scene import LEADER_DISTANCE_TOPIC
+
+    kept = (REPO_ROOT / "docs" / "foxglove-layout.json").read_text(encoding="utf-8")
+    regenerate = "python -m swarm.results.layout > docs/foxglove-layout.json"
+    assert kept == layout_json(paper_mission), regenerate
+    layout = json.loads(kept)
+    panels = []
+
+    def walk(node: dict) -> None:
+        if node.get("type") == "panel":
+            panels.append(node)
+        for item in node.get("items", []):
+            walk(item["content"])
+
+    walk(layout["content"])
+    assert [p["panelType"] for p in panels] == ["ThreeDee", "Plot", "Plot", "Plot", "Plot"]
+    distances = [s["value"] for s in panels[-1]["config"]["paths"]]
+    assert distances == [f"{LEADER_DISTANCE_TOPIC}.{a}" for a in ("auv2", "auv3", "d_c")]

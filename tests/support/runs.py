@@ -1,5 +1,6 @@
 """What a finished run leaves, checked alike by the tests that make one: its time series' state
-columns, its run.mcap (against the Foxglove schemas) and ``swarm replay`` of it."""
+columns, its run.mcap (the Foxglove SDK's schemas, read back with the ``mcap`` reader) and
+``swarm replay`` of it."""
 
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ from mcap.reader import make_reader
 from swarm import wire
 from swarm.mission import load_mission
 from swarm.results import SUMMARY_FILE, TIMESERIES_DIR
-from swarm.results.scene import SCENE_TOPIC, SCENE_UPDATE_SCHEMA
+from swarm.results.scene import PLOT_TOPICS, SCENE_TOPIC
 from swarm.wire.keys import RECORDER_ID
+from tests.support.protobuf import decode
 from tests.support.repo import REPO_ROOT, SWARM_CLI
 
 STATE_COLUMNS = ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
@@ -59,6 +61,13 @@ def check_schema(instance: Any, schema: dict[str, Any], where: str = "$") -> Non
             check_schema(item, schema["items"], f"{where}[{i}]")
 
 
+def decode_foxglove(schema: Any, data: bytes) -> dict[str, Any]:
+    """A message of one of the SDK's protobuf schemas (an MCAP schema record or a
+    ``foxglove.Schema``) as a dict, every field filled in."""
+    assert schema.encoding == "protobuf", schema.encoding
+    return decode(schema.name, bytes(schema.data), bytes(data))
+
+
 def check_recording(recorded_run: Path) -> None:
     """run.mcap: a SceneUpdate per control step (±1 %), telemetry and truth channels per vehicle,
     the mission as metadata and attachment, the summary attached."""
@@ -72,10 +81,13 @@ def check_recording(recorded_run: Path) -> None:
         by_topic = {channel.topic: channel for channel in summary.channels.values()}
         scene = by_topic[SCENE_TOPIC]
         assert summary.schemas[scene.schema_id].name == "foxglove.SceneUpdate"
-        assert summary.schemas[scene.schema_id].encoding == "jsonschema"
-        assert scene.message_encoding == "json"
+        assert summary.schemas[scene.schema_id].encoding == "protobuf"
+        assert scene.message_encoding == "protobuf"
         assert abs(counts[scene.id] - n_steps) <= max(1, round(0.01 * n_steps))
         assert summary.schemas[by_topic["/tf"].schema_id].name == "foxglove.FrameTransform"
+        for topic in PLOT_TOPICS:
+            assert by_topic[topic].message_encoding == "json"
+            assert counts[by_topic[topic].id] == counts[scene.id], topic
         for agent_id in mission.chain_order():
             for topic in (f"telemetry/{agent_id}", f"truth/{agent_id}"):
                 assert by_topic[topic].message_encoding == "msgpack"
@@ -89,10 +101,15 @@ def check_recording(recorded_run: Path) -> None:
         for _, channel, message in reader.iter_messages(topics=["telemetry/auv2"]):
             decoded = wire.decode(message.data)
             assert isinstance(decoded, wire.Telemetry) and channel.metadata["key"].endswith("/telemetry/auv2")
-            assert message.publish_time == round(decoded.t * 1e9)
             break
-        for _, _, message in reader.iter_messages(topics=[SCENE_TOPIC]):
-            check_schema(json.loads(message.data), SCENE_UPDATE_SCHEMA)
+        steps = []
+        for schema, _, message in reader.iter_messages(topics=[SCENE_TOPIC]):
+            scene = decode_foxglove(schema, message.data)
+            (vehicle,) = [e for e in scene["entities"] if e["id"] == f"vehicle/{mission.head}"]
+            steps.append(int({kv["key"]: kv["value"] for kv in vehicle["metadata"]}["step"]))
+        assert steps == list(range(len(steps))), "a scene per step, in order"
+        for schema, _, message in reader.iter_messages(topics=list(PLOT_TOPICS)):
+            check_schema(json.loads(message.data), json.loads(schema.data))
     live = json.loads((recorded_run / SUMMARY_FILE).read_text())
     assert RECORDER_ID in live["processes"]
 
