@@ -45,7 +45,7 @@ SetOption = typer.Option(
 LiveOption = typer.Option(
     False,
     "--live",
-    help="Serve the run to Foxglove (or Lichtblick) on a WebSocket as it goes: the recording's "
+    help="Serve the run to Foxglove on a WebSocket as it goes: the recording's "
     "channels, through the Foxglove SDK (docs/recording.md).",
 )
 LiveHostOption = typer.Option("127.0.0.1", "--live-host", help="Address the live server listens on.")
@@ -179,7 +179,7 @@ def simulate(
             except LivePortBusy as exc:
                 _error(str(exc))
                 raise typer.Exit(code=2) from None
-            console.print(f"live on ws://{settings.host}:{watched.port} (open it in Foxglove or Lichtblick)")
+            console.print(f"live: ws://{settings.host}:{watched.port} (open a Foxglove WebSocket connection)")
             on_step = watched.step
         with mission_progress(mission.name, total, dt) as progress:
             result = run_simulation(
@@ -662,7 +662,8 @@ def run(
             raise typer.Exit(code=2) from None
     dt = mission.timing.control_dt_s
     if settings is not None:
-        console.print(f"live on ws://{settings.host}:{settings.port} (open it in Foxglove or Lichtblick)")
+        where = f"ws://{settings.host}:{settings.port}" if settings.port else f"{out}/logs/recorder.log"
+        console.print(f"live: {where} (open a Foxglove WebSocket connection)")
     with mission_progress(f"{mission.name} (processes)", mission.n_steps, dt) as progress:
         result = run_session(
             mission,

@@ -170,6 +170,25 @@ class McapRecording:
     def expected_stats(self) -> set[str]:
         return {"coordinator/coordinator", "emulator/emulator"} | {f"agent/{a}" for a in self.order}
 
+    def expected_keys(self) -> list[str]:
+        """The keys a run of this mission publishes on (but ``recorder/summary``): the raw
+        channels that can be made before the first message."""
+        keys, order = self.keys, self.order
+        found = [keys.tick, keys.command(self.mission.head)]
+        for agent_id in order:
+            found += [keys.done(agent_id), keys.tx(agent_id), keys.rx(agent_id), keys.truth(agent_id)]
+            found += [keys.telemetry(agent_id), keys.stats("agent", agent_id)]
+        found += [keys.stats("coordinator", "coordinator"), keys.stats("emulator", "emulator")]
+        return found
+
+    def prepare_channels(self, keys: list[str]) -> None:
+        """Make these keys' raw channels now, not at their first message. The live server is
+        started after this: a client subscribing to a channel the moment the SDK advertises it
+        can be refused ("unknown channel", seen under load), so the server is to know the
+        channels before any client connects."""
+        for key in keys:
+            self._channel(key)
+
     def topic_of(self, key: str) -> str:
         prefix = self.keys.prefix + "/"
         return key[len(prefix) :] if key.startswith(prefix) else key

@@ -110,7 +110,8 @@ def run_recorder(
         if live is not None and context is not None:
             from swarm.runtime.live import LivePortBusy, start_live_server
 
-            try:  # once the drawn channels exist: a client is told of them all as it connects
+            recording.prepare_channels(recording.expected_keys())
+            try:  # once the channels exist: a client is told of them all as it connects
                 server = start_live_server(context, live.host, live.port)
             except LivePortBusy as exc:
                 recording.close({"ended_by": "live port busy"})

@@ -24,10 +24,23 @@ from swarm.results.scene import (
 from tests.support.foxglove_ws import Watched, free_port, watch
 from tests.support.protobuf import decode
 from tests.support.repo import PAPER, REPO_ROOT, SWARM_CLI
+from tests.support.runs import check_recording
 
 DURATION_S = 3.0
 FIXTURE = REPO_ROOT / "tests" / "results" / "data" / "pre_sdk_run.mcap"
 """A 2 s paper mission recorded before the recorder used the Foxglove SDK (JSON scenes)."""
+
+
+def _end(process: subprocess.Popen) -> None:
+    """A process the test gave up on: SIGTERM first, so that ``swarm run`` ends the processes it
+    started (a SIGKILL would leave them behind), then SIGKILL."""
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
 
 
 def _scene_poses(watched: Watched, json_scene: bool = False) -> list[dict[str, tuple[float, ...]]]:
@@ -94,8 +107,7 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Watched]:
         watched = watch(f"ws://127.0.0.1:{port}", [SCENE_TOPIC, TF_TOPIC], connect_s=120, total_s=600)
         stdout, stderr = run.communicate(timeout=600)
     finally:
-        if run.poll() is None:
-            run.kill()
+        _end(run)
     assert run.returncode == 0, stdout[-3000:] + stderr[-3000:]
     return out, watched
 
@@ -117,6 +129,7 @@ def test_swarm_run_live_serves_server_info_channels_and_a_scene_per_step(
         assert f"truth/{agent_id}" in topics
     assert watched.subscribed == {SCENE_TOPIC, TF_TOPIC}
     _check_against_time_series(watched, out)
+    check_recording(out)  # the recording of a live run, read back with the mcap reader
 
 
 def test_swarm_serve_plays_the_recording_the_same_way(live_run: tuple[Path, Watched]) -> None:
@@ -131,8 +144,7 @@ def test_swarm_serve_plays_the_recording_the_same_way(live_run: tuple[Path, Watc
         )
         _, stderr = serve.communicate(timeout=120)
     finally:
-        if serve.poll() is None:
-            serve.kill()
+        _end(serve)
     assert serve.returncode == 0, stderr[-3000:]
     assert {c["topic"] for c in watched.channels.values()} == {c["topic"] for c in live.channels.values()}
     _check_against_time_series(watched, out)
@@ -158,8 +170,7 @@ def test_swarm_serve_plays_a_recording_made_before_the_sdk(tmp_path: Path) -> No
         watched = watch(f"ws://127.0.0.1:{port}", [SCENE_TOPIC], connect_s=60, total_s=120)
         serve.communicate(timeout=120)
     finally:
-        if serve.poll() is None:
-            serve.kill()
+        _end(serve)
     assert serve.returncode == 0
     assert watched.by_topic(SCENE_TOPIC)["schemaEncoding"] == "jsonschema"
     _check_against_time_series(watched, replayed, json_scene=True)
@@ -199,8 +210,7 @@ def test_swarm_simulate_live_serves_a_scene_per_step(tmp_path: Path) -> None:
         watched = watch(f"ws://127.0.0.1:{port}", [SCENE_TOPIC, TF_TOPIC], connect_s=120, total_s=600)
         _, stderr = simulate.communicate(timeout=600)
     finally:
-        if simulate.poll() is None:
-            simulate.kill()
+        _end(simulate)
     assert simulate.returncode == 0, stderr[-3000:]
     assert "telemetry/auv1" in {c["topic"] for c in watched.channels.values()}
     _check_against_time_series(watched, tmp_path / "sim")
