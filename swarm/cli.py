@@ -642,6 +642,10 @@ def run(
     if live and no_record:
         _error("--live serves the recorder's channels: it cannot go with --no-record")
         raise typer.Exit(code=2)
+    if live_wait_client > 100:  # the recorder announces itself only then
+        limit = "at most 100 s (the coordinator's start-up limit is 120 s)"
+        _error(f"--live-wait-client {live_wait_client:g}: {limit}")
+        raise typer.Exit(code=2)
     settings = _live_settings(live, live_host, live_port, live_wait_client)
     if spawn == "fork-server":
         start_fork_server()  # it imports on the other core while this one loads the mission

@@ -101,7 +101,7 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Watched]:
     out = tmp_path_factory.mktemp("live") / "run"
     port = free_port()
     argv = [*SWARM_CLI, "run", str(PAPER), "--set", f"duration_s={DURATION_S:g}", "--out", str(out)]
-    argv += ["--no-plots", "--live", "--live-port", str(port), "--live-wait-client", "120"]
+    argv += ["--no-plots", "--live", "--live-port", str(port), "--live-wait-client", "100"]
     run = subprocess.Popen(argv, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         watched = watch(f"ws://127.0.0.1:{port}", [SCENE_TOPIC, TF_TOPIC], connect_s=120, total_s=600)
@@ -202,7 +202,7 @@ def test_swarm_simulate_live_serves_a_scene_per_step(tmp_path: Path) -> None:
     steps = 8
     port = free_port()
     argv = [*SWARM_CLI, "simulate", str(PAPER), "--steps", str(steps), "--out", str(tmp_path / "sim")]
-    argv += ["--no-plots", "--live", "--live-port", str(port), "--live-wait-client", "120"]
+    argv += ["--no-plots", "--live", "--live-port", str(port), "--live-wait-client", "100"]
     simulate = subprocess.Popen(
         argv, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
