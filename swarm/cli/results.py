@@ -1,0 +1,210 @@
+"""The commands that read or serve what a run left: ``report``, ``replay``, ``serve``, ``bench``
+and ``bench-report``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from swarm.cli._app import (
+    LiveHostOption,
+    LivePortOption,
+    _error,
+    _live_settings,
+    _load,
+    _print_results,
+    _write,
+    app,
+    console,
+)
+
+
+@app.command()
+def bench(
+    mission_file: Path = typer.Option(
+        Path("mission_files/paper.yaml"), "--mission", help="Mission the solver comparison is cut from."
+    ),
+    duration: float = typer.Option(
+        45.0, help="Seconds of the mission (leader + first follower) per solver path."
+    ),
+    solver: list[str] | None = typer.Option(
+        None, "--solver", help="Solver paths to compare (default: baseline rti, and acados where installed)."
+    ),
+    scale: str = typer.Option(
+        "3,5,10,20", help="Chain sizes of the scale run, comma-separated; '' for none."
+    ),
+    scale_duration: float = typer.Option(10.0, help="Mission length of each scale run [s]."),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Keep the runs here (default: a temporary directory)."
+    ),
+    paper_runs: int = typer.Option(
+        1,
+        "--paper-runs",
+        min=0,
+        help="Whole `swarm run` runs of the mission on the fast path, timed (0: none).",
+    ),
+    cold_paper_run: bool = typer.Option(
+        False, "--cold-paper-run", help="One more whole run on an empty solver cache (compilation included)."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),
+    markdown: Path | None = typer.Option(
+        None, "--markdown", help="Also write the figures as the benchmarks page (docs/benchmarks.md)."
+    ),
+) -> None:
+    """Measure the solver paths side by side on one closed loop, whole runs of the mission, and
+    the runtime at scale."""
+    import json
+
+    from swarm.bench import bench as run_bench
+    from swarm.bench import bench_markdown, default_solvers, print_bench
+    from swarm.mission import ControllerSpec
+
+    allowed = ControllerSpec.model_fields["solver"].annotation.__args__
+    solvers = solver or list(default_solvers())
+    unknown = [s for s in solvers if s not in allowed]
+    if unknown:
+        _error(f"unknown solver(s) {unknown}; choose from {list(allowed)}")
+        raise typer.Exit(code=2)
+    try:
+        sizes = [int(n) for n in scale.split(",") if n.strip()]
+    except ValueError:
+        _error(f"--scale {scale!r}: expected comma-separated integers")
+        raise typer.Exit(code=2) from None
+    _load(mission_file, None)  # a clear error for a bad mission file, before any work
+
+    def progress(label: str, step: int, total: int) -> None:
+        if step == 0 or step == total or step % 100 == 0:
+            console.print(f"bench: {label} {step}/{total}", highlight=False)
+
+    result = run_bench(
+        mission_file, duration, solvers, sizes, scale_duration, out, progress, paper_runs, cold_paper_run
+    )
+    print_bench(result, console)
+    if markdown is not None:
+        _write(markdown, bench_markdown(json.loads(json.dumps(result, default=str))))
+    if as_json:
+        print(json.dumps(result, indent=2, default=str))
+
+
+@app.command("bench-report")
+def bench_report(
+    bench_json: Path = typer.Argument(..., help="What `swarm bench --json` printed, as a file."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Page to write (default: stdout)."),
+) -> None:
+    """Write the benchmarks page (docs/benchmarks.md) from a bench's JSON: the host and the tables."""
+    import json
+
+    from swarm.bench import bench_markdown
+
+    try:
+        page = bench_markdown(json.loads(bench_json.read_text(encoding="utf-8")))
+    except OSError as exc:
+        _error(f"{bench_json}: cannot read: {exc.strerror or exc}")
+        raise typer.Exit(code=2) from None
+    except (ValueError, KeyError, TypeError) as exc:
+        _error(f"{bench_json}: not the JSON of swarm bench --json ({type(exc).__name__}: {exc})")
+        raise typer.Exit(code=2) from None
+    _write(out, page)
+
+
+
+
+@app.command()
+def report(run_dir: Path = typer.Argument(..., help="A run directory written by simulate or run.")) -> None:
+    """Redraw a run's plots and print its summary as a table."""
+    if not (run_dir / "timeseries").is_dir():
+        _error(f"{run_dir}: no timeseries/ directory (not a run directory)")
+        raise typer.Exit(code=2)
+    from swarm.runtime.commands import report_run
+
+    finished = report_run(run_dir)
+    _print_results(run_dir, finished.summary, finished.plots)
+
+
+
+
+@app.command()
+def replay(
+    recording: Path = typer.Argument(..., help="A run.mcap written by the recorder."),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Output directory (default: replay/ beside the recording)."
+    ),
+    plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
+) -> None:
+    """Rebuild a run's time series and summary.json from its recording alone."""
+    from swarm.results.replay import replay_recording, summary_differences
+    from swarm.runtime.commands import finish_results
+
+    if not recording.is_file():
+        _error(f"{recording}: no such file")
+        raise typer.Exit(code=2)
+    out = out if out is not None else recording.parent / "replay"
+    try:
+        outcome = replay_recording(recording, out)
+    except ValueError as exc:
+        _error(str(exc))
+        raise typer.Exit(code=2) from None
+    if outcome.truncated:
+        console.print(
+            f"[yellow]recording truncated[/] ({outcome.truncated}): replayed up to its last complete chunk"
+        )
+    console.print(f"replayed {outcome.steps} steps from {recording}")
+    finished = finish_results(out, outcome.extra, plots=plots)
+    _print_results(out, finished.summary, finished.plots)
+    if outcome.recorded_summary is not None:
+        differences = summary_differences(finished.summary, outcome.recorded_summary)
+        if differences:
+            console.print("[bold red]the replayed summary differs from the recorded one:[/]")
+            for line in differences[:20]:
+                console.print(f"  {line}", highlight=False)
+            raise typer.Exit(code=1)
+        console.print("replayed summary equals the recorded one (mission, team, agents)")
+
+
+@app.command()
+def serve(
+    run_dir: Path = typer.Argument(..., help="A run directory holding run.mcap (or the run.mcap itself)."),
+    speed: float = typer.Option(1.0, "--speed", help="Times real time (2: twice as fast)."),
+    live_host: str = LiveHostOption,
+    live_port: int = LivePortOption,
+    wait_client: float = typer.Option(
+        60.0, "--wait-client", help="Start playing once a client subscribes, or after this many seconds."
+    ),
+    hold: float = typer.Option(1.0, "--hold", help="Keep serving this many seconds after the last message."),
+) -> None:
+    """Play a finished recording to Foxglove's WebSocket, as `swarm run --live` serves a run."""
+    from swarm.runtime.live import LivePortBusy, serve_recording
+
+    path = run_dir / "run.mcap" if run_dir.is_dir() else run_dir
+    if not path.is_file():
+        _error(f"{path}: no such file")
+        raise typer.Exit(code=2)
+    if speed <= 0:
+        _error(f"--speed {speed:g}: must be > 0")
+        raise typer.Exit(code=2)
+    settings = _live_settings(True, live_host, live_port, 0.0)
+
+    def ready(port: int) -> None:
+        console.print(
+            f"serving {path} on ws://{settings.host}:{port} (at {speed:g}x, once a client subscribes)"
+        )
+
+    try:
+        played = serve_recording(path, live_host, live_port, speed, wait_client, hold, on_ready=ready)
+    except LivePortBusy as exc:
+        _error(str(exc))
+        raise typer.Exit(code=2) from None
+    except ValueError as exc:
+        _error(str(exc))
+        raise typer.Exit(code=2) from None
+    except KeyboardInterrupt:
+        raise typer.Exit(code=130) from None
+    console.print(
+        f"played {played.messages} messages on {played.channels} channels in {played.duration_s:.1f} s"
+    )
+
+
+
+
