@@ -156,13 +156,17 @@ def replay_recording(path: Path, out_dir: Path) -> ReplayOutcome:
 
 
 def summary_differences(replayed: dict[str, Any], recorded: dict[str, Any]) -> list[str]:
-    """Paths (``agents.auv2.solver.median_ms``) where the judged parts of two summaries differ."""
+    """Paths (``agents.auv2.solver.median_ms``) where the judged parts of two summaries differ.
+    A figure the recorded summary does not have at all is one added to the summary since the
+    recording was made: it is not a difference (a figure the replay lacks is)."""
     differences: list[str] = []
 
     def walk(a: Any, b: Any, where: str) -> None:
         if isinstance(a, dict) and isinstance(b, dict):
             for key in sorted(set(a) | set(b)):
-                walk(a.get(key, "<absent>"), b.get(key, "<absent>"), f"{where}.{key}" if where else key)
+                if key not in b:
+                    continue
+                walk(a.get(key, "<absent>"), b[key], f"{where}.{key}" if where else key)
         elif a != b:
             differences.append(f"{where}: replayed {a!r}, recorded {b!r}")
 

@@ -294,3 +294,18 @@ def test_the_foxglove_layout_in_docs_is_the_one_the_sdk_builds(paper_mission: Mi
     assert [p["panelType"] for p in panels] == ["ThreeDee", "Plot", "Plot", "Plot", "Plot"]
     distances = [s["value"] for s in panels[-1]["config"]["paths"]]
     assert distances == [f"{LEADER_DISTANCE_TOPIC}.{a}" for a in ("auv2", "auv3", "d_c")]
+
+
+def test_summary_differences_leave_out_figures_added_since_the_recording() -> None:
+    """A recording made before a figure was added to the summary still replays to its summary;
+    a figure the replay lost, or a changed one, is a difference."""
+    from swarm.results.replay import summary_differences
+
+    recorded = {"team": {"steps": 20}, "agents": {"auv1": {"solver": {"failures": 0}}}}
+    newer = {"team": {"steps": 20}, "agents": {"auv1": {"solver": {"failures": 0, "fallback_fraction": 0.0}}}}
+    assert summary_differences(newer, recorded) == []
+    assert summary_differences(recorded, newer) == [
+        "agents.auv1.solver.fallback_fraction: replayed '<absent>', recorded 0.0"
+    ]
+    changed = {"team": {"steps": 21}, "agents": {"auv1": {"solver": {"failures": 0}}}}
+    assert summary_differences(changed, recorded) == ["team.steps: replayed 21, recorded 20"]

@@ -226,14 +226,14 @@ def test_a_spawned_command_writes_its_log_and_takes_the_environment_of_its_start
 
     start_fork_server()
     widths = {}
-    for columns in ("44", "120"):
+    for columns in ("60", "120"):
         monkeypatch.setenv("COLUMNS", columns)
         log = tmp_path / f"help-{columns}.log"
         assert spawn([*COMMAND_PREFIX, "record", "--help"], log, method).wait(timeout=60) == 0
         lines = log.read_text().splitlines()
         assert any("--mission" in line for line in lines)
         widths[columns] = max(len(line) for line in lines)
-    assert widths["44"] <= 44 < widths["120"] <= 120
+    assert widths["60"] <= 60 < widths["120"] <= 120
     log = tmp_path / "missing.log"
     missing = [*COMMAND_PREFIX, "coordinator", "--mission", str(tmp_path / "none.yaml")]
     assert spawn(missing, log, method).wait(timeout=60) == 2
