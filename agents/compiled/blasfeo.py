@@ -6,8 +6,8 @@ CasADi's wheel ships BLASFEO's ``GENERIC`` build: plain C, 4×4 kernels, no AVX.
 ``X64_INTEL_HASWELL`` (AVX2 and FMA, 12×4 kernels). Both builds lay a matrix out the same way
 (the same ``blasfeo_dmat``/``blasfeo_dvec`` structs, panels of 4 doubles), so CasADi's
 ``libhpipm.so`` runs unchanged on the optimized one when that is loaded first into the process's
-global symbol scope. Measured in ``swarm bench``'s scenario: the same QP solutions (RMS equal to
-1e-12 m) with the controller step 4.2 → 3.4 ms.
+global symbol scope: the same QP solutions, from faster kernels (``swarm bench`` reports which
+BLASFEO a run had).
 
 That wheel also carries a slimmed CasADi in a ``casadi/`` folder of its own, which would replace
 CasADi's if it were installed into the environment. So it is installed aside, with ``--target``

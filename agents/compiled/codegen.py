@@ -33,8 +33,8 @@ log = logging.getLogger(__name__)
 COMPILER_FLAGS = ("-O2", "-fPIC", "-shared")
 VECTOR_FLAGS = ("-mavx2",)
 """Added where the CPU has AVX2 (``compiler_flags``). Without FMA contraction or fast-math the
-results are the same to the bit; the mapped stage derivatives of the rti path took 0.44 instead
-of 0.56 ms a call here, for the same compile time."""
+results are the same to the bit, and the mapped stage derivatives of the rti path run faster,
+for the same compile time."""
 CACHE_ENV = "SWARM_CACHE_DIR"
 LIBRARY_SUFFIX = ".so"
 """The file name ending of a compiled library in the cache."""
@@ -101,8 +101,8 @@ def compiled(
     ``shared_subexpressions``: an SX function's repeated subexpressions are computed once
     (``casadi.cse``) in the generated code. Each is the same operations on the same operands, so
     the outputs are the same to the bit; for the rti path's stage derivatives, whose exact
-    Hessian repeats much of RK4's graph, 70,547 instructions instead of 114,434 and a call 0.44
-    instead of 0.64 ms (20 stages), for a compile of about 55 s instead of 16 s. Done only when
+    Hessian repeats much of RK4's graph, some 40 % fewer instructions and a faster call, for a
+    compile several times longer (about a minute). Done only when
     the library is built, since it takes about a second.
 
     Raises ``CompilationError`` when no library can be built; callers may then keep ``function``
@@ -124,8 +124,8 @@ def compiled(
 def compiled_if_possible(function: ca.Function) -> ca.Function:
     """``compiled(function)``, or ``function`` itself (with a warning) where no library can be
     built: the same numbers, from CasADi's virtual machine. For the small functions that
-    every control step calls (the plant, the estimator, the safety filter): compiled, 2–8 µs a
-    call instead of 35–105 µs."""
+    every control step calls (the plant, the estimator, the safety filter), where compiled code
+    is an order of magnitude faster a call."""
     try:
         return compiled(function)[0]
     except CompilationError as error:

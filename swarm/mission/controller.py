@@ -53,16 +53,16 @@ class SolverOptions(Strict):
     reuse_first_solve: bool = True
     """``rti`` and ``acados``: keep the converged solve at t = 0 in the solver cache, keyed by
     everything it is computed from (``agents.control.solution_cache``), and take it from there when a run
-    asks for the very same solve again: the same iterate, without the 0.6–0.9 s the paper
-    mission's head spends on it. ``false``: always solve."""
+    asks for the very same solve again: the same iterate, without the time the solve takes.
+    ``false``: always solve."""
     sqp_iterations: Annotated[int, Field(ge=1, le=20)] = 1
     """``rti``: QPs per controller step (1 = a real-time iteration)."""
     sqp_iterations_on_change: Annotated[int, Field(ge=1, le=20)] = 3
     """``rti``: QPs in a step where the problem changed under the plan: the target moved by more
     than ``target_jump_m`` against the last step's (a formation switch), or a CBF sphere came
-    on. The shifted plan is then a poor linearization point, and one QP from it a poor step.
-    Measured in the bench scenario: tracking RMS 1.2053 → 1.1900 m (1 → 3 QPs at such steps;
-    4: 1.1879, 5: 1.1890), p99 step 5.0 → 9.3 ms, the median unchanged."""
+    on. The shifted plan is then a poor linearization point, and one QP from it a poor step;
+    three QPs there track better at the cost of a longer step, and more buy nothing
+    (``swarm bench`` shows both)."""
     target_jump_m: PositiveFloat = 0.5
     """``rti``: how far [m] the target's position may move against the last step's shifted
     target before the step counts as a change (``sqp_iterations_on_change``)."""
@@ -71,23 +71,16 @@ class SolverOptions(Strict):
     qp_mode: Literal["speed_abs", "speed", "balance", "robust"] = "balance"
     """``rti``: HPIPM's preset (its own trade of speed against robustness). ``balance`` factorizes
     by Cholesky and falls back to the slower LQ factorization only where Cholesky fails;
-    ``robust`` always takes LQ. Measured side by side in the bench scenario (optimized BLASFEO):
-    step median 2.9 ms (11 interior-point iterations) against 3.6 ms (9), RMS 1.2053 against
-    1.2044 m, the same single fallback."""
+    ``robust`` always takes LQ, at a longer step for the same closed loop."""
     qp_refinement_steps: Annotated[int, Field(ge=0, le=10)] | None = 0
     """``rti``: HPIPM's iterative refinement steps after each corrector step (``itref_corr_max``);
-    ``null``: the preset's own (``balance``: 2, ``robust``: 4). Measured side by side in the
-    bench scenario: QP median 1.24 → 1.08 ms and step median 2.59 → 2.37 ms with none, and a
-    closed loop the same to the last digit (RMS 1.18975 m, clearance 0.0191 m, one fallback): at
-    the QP tolerances above, the refinement never changed a step."""
+    ``null``: the preset's own (``balance``: 2, ``robust``: 4). At the QP tolerances above the
+    refinement does not change a step, so none (the default) only saves its time."""
     qp_initial_barrier: PositiveFloat | None = 300.0
     """``rti``: HPIPM's initial barrier parameter (``mu0``); ``null``: the preset's own
-    (``balance``: 10, ``robust``: 100). Measured in the bench scenario: 8.85 interior-point
-    iterations a QP against 11.33 with the preset's (30: 10.3; 100: 8.95; 1000: 10.1), RMS
-    1.1905 against 1.1898 m, the same clearance (0.0191 m) and single fallback; side by side,
-    100 against the preset's, twice each: QP median 1.28 / 1.34 against 1.53 / 1.65 ms, step
-    median 2.84 / 2.94 against 3.15 / 3.23 ms. On the paper mission (three vehicles) 300 gave
-    1 and 5 fallbacks to auv2 and auv3, against 1 and 4 with the preset's and 2 and 7 with 100."""
+    (``balance``: 10, ``robust``: 100). A larger start takes fewer interior-point iterations a
+    QP on these problems (their first iterate is far from the central path) for the same closed
+    loop; 300 is the value of the fewest iterations among those compared."""
     qp_drop_empty_slots: bool = True
     """``rti`` (``qp_interface: direct``): leave an empty CBF slot's row and slack, and an unused
     range row, out of the QP HPIPM is given. They are decoupled from the rest (a zero row without

@@ -395,8 +395,8 @@ class SceneBuilder:
 
 
 def dumps(message: Any) -> bytes:
-    """Compact JSON, through orjson: a scene is about 20 kB a step, which the standard library's
-    encoder took 0.5 ms to write and orjson 0.05 ms (the same values; a small number is written
+    """Compact JSON, through orjson: a scene is about 20 kB a step, which orjson writes about ten
+    times faster than the standard library's encoder (the same values; a small number is written
     without an exponent). A number that is not finite is written as ``null``, so the file stays
     valid JSON."""
     return orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)

@@ -2,12 +2,12 @@
 
 ``swarm run`` starts them with the mission clock (``launch``): each imports matplotlib (about
 0.6 s, with ``swarm.results.plots``) while the run goes, at a low CPU priority so as not to take time from
-the vehicles; started with the launcher, they took CPU from the vehicles' converged first solves
-(paper mission: start-up 2.46 → 2.09 s, medians of 6 runs each). The figures
+the vehicles (started any earlier, with the launcher, they would take CPU from the vehicles'
+converged first solves). The figures
 are handed over (``start``) as soon as the time series are complete, and drawn while the
 processes exit, the summary is written and the recording ends; the end of the run then waits for
 the slowest worker's share of the figures (``draw``) instead of the import and every figure in
-turn (paper mission: about 1.0 s against 1.8 s). This module does not import
+turn. This module does not import
 matplotlib itself: the launcher needs it only if the workers fail. Workers are forked from the
 run's fork server when it runs, else fresh interpreters (``swarm.runtime.spawner.helper_context``; never
 forked from the launcher, which holds a Zenoh session). A figure a worker fails to draw, or does
