@@ -128,7 +128,34 @@ class StepCounts:
         return step
 
 
-class NmpcController(StepCounts):
+class HeldPlanSteps(StepCounts):
+    """The counts and the step record of a controller that holds its plan in ``self._w`` (laid
+    out by ``self.layout``) and shifts it in place (``self._shift()``): the baseline and rti."""
+
+    layout: PlanLayout
+    _w: np.ndarray | None
+
+    def _shift(self) -> None:
+        raise NotImplementedError
+
+    def _record(
+        self,
+        started: float,
+        parameters: OcpParameters,
+        outcome: StepOutcome,
+        solver_status: str,
+        iterations: int,
+    ) -> ControlStep:
+        """The step's record from the plan now held (the new solution, or the previous plan,
+        shifted once per step since it was made, as the fallback); then the shift to the next
+        step's."""
+        self.count(outcome)
+        step = control_step(self.layout, self._w, parameters, outcome, solver_status, iterations)
+        self._shift()
+        return self.timed(step, started)
+
+
+class NmpcController(HeldPlanSteps):
     """``make_step(parameters)`` solves OCP_1/OCP_i and returns the first input (Algorithm 1);
     ``fallback_step`` takes the shifted previous plan without solving."""
 
@@ -234,20 +261,6 @@ class NmpcController(StepCounts):
             self._w = self._cold_start(parameters)
         return self._record(started, parameters, outcome, "", 0)
 
-    def _record(
-        self,
-        started: float,
-        parameters: OcpParameters,
-        outcome: StepOutcome,
-        solver_status: str,
-        iterations: int,
-    ) -> ControlStep:
-        """The step's record from the plan now held (the new solution, or the previous plan,
-        shifted once per step since it was made, as the fallback); then the shift."""
-        self.count(outcome)
-        step = control_step(self.layout, self._w, parameters, outcome, solver_status, iterations)
-        self._shift()
-        return self.timed(step, started)
 
     def _shift(self) -> None:
         """Shift the plan one step: Algorithm 1's Shift(ξ*, τ*), the next warm start."""

@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from agents.compiled.inplace import InPlaceCall
-from agents.control.controller import ControlStep, StepCounts, control_step, usable_input
+from agents.control.controller import ControlStep, HeldPlanSteps, StepCounts, usable_input
 from agents.control.first_solve import ConvergedSolve
 from agents.control.hpipm import HpipmUnavailable
 from agents.control.numerics import plan_is_plausible
@@ -52,7 +52,7 @@ def qp_backend(ocp: StageWiseOcp) -> QpBackend:
     return ConicQp(ocp)
 
 
-class RtiController(StepCounts):
+class RtiController(HeldPlanSteps):
     """``make_step(parameters)``: one real-time iteration of OCP_1/OCP_i (Algorithm 1 with the
     fast path). Same interface and statistics as ``agents.control.controller.NmpcController``.
 
@@ -137,20 +137,6 @@ class RtiController(StepCounts):
         started = time.perf_counter()
         self._last_parameters = parameters  # the next step's test of a change is against this one
         return self._record(started, parameters, outcome, "", 0)
-
-    def _record(
-        self,
-        started: float,
-        parameters: OcpParameters,
-        outcome: StepOutcome,
-        solver_status: str,
-        iterations: int,
-    ) -> ControlStep:
-        """The step's record from the plan now held, then the shift to the next step's."""
-        self.count(outcome)
-        step = control_step(self.layout, self._w, parameters, outcome, solver_status, iterations)
-        self._shift()
-        return self.timed(step, started)
 
     def _iterate(self, parameters: OcpParameters, q: np.ndarray, n_qps: int) -> tuple[str, int, bool]:
         """``n_qps`` real-time iterations from the shifted previous solution. If a QP fails, once
