@@ -62,7 +62,9 @@ LAUNCHER_ONLY = ("SWARM_SET",)
 """Not handed on to the children: ``SWARM_SET`` (``swarm.cli.SET_ENVIRONMENT_VARIABLE``, the
 ``--set`` overrides) was applied by the launcher already, and every child loads the run's own
 mission.yaml with them in; read again by a child, it would win over an explicit ``--set`` of
-``swarm run``."""
+``swarm run``.
+Named here rather than imported: this module is imported before the fork server starts, ahead of
+the CLI and the mission schema, and must stay light."""
 
 
 def child_environment() -> dict[str, str]:
