@@ -18,6 +18,7 @@ paper's whenever it is safe. σ keeps the QP solvable; a positive σ is reported
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import sys
 from collections.abc import Iterator
@@ -42,12 +43,15 @@ to shape the approach, so the filter acts only when the NMPC's input would reall
 
 @contextlib.contextmanager
 def _stdout_silenced() -> Iterator[None]:
+    """Both ways the banner can leave: C's stdout (file descriptor 1), and CasADi's own output
+    stream, which its Python bindings send to whatever ``sys.stdout`` is (a test's capture, say)."""
     sys.stdout.flush()
     saved = os.dup(1)
     try:
         with open(os.devnull, "wb") as devnull:
             os.dup2(devnull.fileno(), 1)
-        yield
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
     finally:
         os.dup2(saved, 1)
         os.close(saved)

@@ -470,6 +470,8 @@ def test_swarm_compile_fills_the_cache_once(compile_cache: Path) -> None:
     ):
         assert len(list(compile_cache.glob(f"{name}_*.so"))) == 1, name
     again = runner.invoke(app, ["compile", str(MISSION_FILES / "faults" / "link_outage.yaml")])
-    assert again.exit_code == 0 and "already in" in again.output
+    assert again.exit_code == 0, again.output
+    assert "already in" in " ".join(again.output.split())  # rich wraps long lines
+    assert "qpOASES" not in first.output + again.output  # the QP library's banner stays out
     bad = runner.invoke(app, ["compile", str(MISSION_FILES / "nope.yaml")])
     assert bad.exit_code == 2
