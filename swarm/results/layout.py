@@ -3,7 +3,7 @@
 recording's plot channels: formation error, NMPC solve time, link delay, and the
 leader–follower distances against d_c.
 
-The plots name each vehicle's field (``/plot/formation_error.auv2``), so the layout is made for a
+The plots name each vehicle's field (``/plot.formation_error.auv2``), so the layout is made for a
 team (the paper's by default); ``python -m swarm.results.layout [MISSION] > FILE`` writes one
 for another mission. The file is in the SDK's layout format (``"version": 1``), which the
 Foxglove app imports (Layouts → Import from file).
@@ -19,22 +19,23 @@ import foxglove.layouts as fl
 
 from swarm.mission import Mission, load_mission
 from swarm.results.scene import (
-    FORMATION_ERROR_TOPIC,
-    LEADER_DISTANCE_TOPIC,
-    LINK_DELAY_TOPIC,
+    FORMATION_ERROR,
+    LEADER_DISTANCE,
+    LINK_DELAY,
     SCENE_TOPIC,
-    SOLVE_TIME_TOPIC,
+    SOLVE_TIME,
     WORLD_FRAME,
     link_field,
+    plot_path,
 )
 
 
 def _plot(
-    title: str, topic: str, fields: list[str], y_label: str, dashed: set[str] = frozenset()
+    title: str, group: str, fields: list[str], y_label: str, dashed: set[str] = frozenset()
 ) -> fl.PlotPanel:
     series = [
         fl.PlotSeries(
-            value=f"{topic}.{name}",
+            value=plot_path(group, name),
             label=name,
             enabled=True,
             timestamp_method="receiveTime",
@@ -58,12 +59,10 @@ def layout(mission: Mission) -> fl.Layout:
         ),
     )
     plots = [
-        _plot("formation error [m]", FORMATION_ERROR_TOPIC, order, "m"),
-        _plot("NMPC solve time [ms]", SOLVE_TIME_TOPIC, order, "ms"),
-        _plot("link delay [s]", LINK_DELAY_TOPIC, links, "s"),
-        _plot(
-            "leader–follower distance vs d_c [m]", LEADER_DISTANCE_TOPIC, [*followers, "d_c"], "m", {"d_c"}
-        ),
+        _plot("formation error [m]", FORMATION_ERROR, order, "m"),
+        _plot("NMPC solve time [ms]", SOLVE_TIME, order, "ms"),
+        _plot("link delay [s]", LINK_DELAY, links, "s"),
+        _plot("leader–follower distance vs d_c [m]", LEADER_DISTANCE, [*followers, "d_c"], "m", {"d_c"}),
     ]
     column = fl.SplitContainer(direction="column", items=[fl.SplitItem(content=p) for p in plots])
     return fl.Layout(

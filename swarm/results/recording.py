@@ -19,23 +19,24 @@ from pathlib import Path
 from typing import Any
 
 import foxglove
-from foxglove.channels import FrameTransformChannel, SceneUpdateChannel
+from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from swarm import wire
 from swarm.mission import Mission
 from swarm.results.scene import (
     CHUNK_BYTES,
-    FORMATION_ERROR_TOPIC,
-    LEADER_DISTANCE_TOPIC,
-    LINK_DELAY_TOPIC,
+    FORMATION_ERROR,
+    LEADER_DISTANCE,
+    LINK_DELAY,
     MISSION_ATTACHMENT,
     MISSION_METADATA,
+    PLOT_TOPIC,
     RAW_ENCODING,
     RECORDER_METADATA,
     RUN_METADATA,
     SCENE_TOPIC,
-    SOLVE_TIME_TOPIC,
+    SOLVE_TIME,
     SUMMARY_ATTACHMENT,
     TF_TOPIC,
     SceneBuilder,
@@ -51,34 +52,27 @@ from swarm.wire.keys import Keys
 
 class FoxgloveChannels:
     """The drawn channels on a Foxglove context: ``/scene`` and ``/tf`` (the SDK's protobuf
-    schemas) and the JSON plot channels, one message each per control step (``step``). The
+    schemas) and the JSON ``/plot`` channel, one message each per control step (``step``). The
     recording logs on them, and so does ``swarm simulate --live``, which has no recording."""
 
     def __init__(self, context: foxglove.Context, builder: SceneBuilder) -> None:
         self.builder = builder
         order = builder.order
         self._scene = SceneUpdateChannel(SCENE_TOPIC, context=context)
-        self._tf = FrameTransformChannel(TF_TOPIC, context=context)
-        plots = {
-            FORMATION_ERROR_TOPIC: ("swarm.plot.FormationError", order, "controller target error [m]"),
-            SOLVE_TIME_TOPIC: ("swarm.plot.SolveTime", order, "NMPC solve time [ms]"),
-            LINK_DELAY_TOPIC: (
-                "swarm.plot.LinkDelay",
+        self._tf = FrameTransformsChannel(TF_TOPIC, context=context)
+        groups = {
+            FORMATION_ERROR: (order, "controller target error [m]"),
+            SOLVE_TIME: (order, "NMPC solve time [ms]"),
+            LINK_DELAY: (
                 builder.links,
                 "age of each delivered broadcast when its receiver's step takes it [s], per link",
             ),
-            LEADER_DISTANCE_TOPIC: (
-                "swarm.plot.LeaderDistance",
+            LEADER_DISTANCE: (
                 [*builder.leaders, "d_c"],
                 "each follower's true distance to its leader [m], and d_c, the communication range",
             ),
         }
-        self._plots = {
-            topic: foxglove.Channel(
-                topic, schema=plot_schema(title, fields, description), context=context
-            ).base
-            for topic, (title, fields, description) in plots.items()
-        }
+        self._plot = foxglove.Channel(PLOT_TOPIC, schema=plot_schema(groups), context=context).base
 
     def step(
         self,
@@ -93,13 +87,8 @@ class FoxgloveChannels:
         builder = self.builder
         builder.advance(t, rows)
         self._scene.log(builder.scene_update(step, t, rows, log_ns), log_time=log_ns)
-        for transform in builder.frame_transforms(rows, log_ns):
-            self._tf.log(transform, log_time=log_ns)
-        plots = self._plots
-        plots[FORMATION_ERROR_TOPIC].log(dumps(builder.formation_error(step, t, rows)), log_ns)
-        plots[SOLVE_TIME_TOPIC].log(dumps(builder.solve_time(step, t, rows)), log_ns)
-        plots[LEADER_DISTANCE_TOPIC].log(dumps(builder.leader_distance(step, t, rows)), log_ns)
-        plots[LINK_DELAY_TOPIC].log(dumps({"t": t, "step": step, **delays}), log_ns)
+        self._tf.log(builder.frame_transforms(rows, log_ns), log_time=log_ns)
+        self._plot.log(dumps(builder.plots(step, t, rows, delays)), log_ns)
 
 
 # ---- the file ----------------------------------------------------------------------------------

@@ -1,8 +1,10 @@
 """What Foxglove draws of a run: the scene, transforms and plot channels built from telemetry.
 
 The builder turns one control step's telemetry into the Foxglove SDK's own message types
-(``foxglove.messages.SceneUpdate``, ``FrameTransform``: protobuf, with the SDK's schemas), and
-into flat JSON records for the plot channels (their JSON schemas are ours, ``plot_schema``).
+(``foxglove.messages.SceneUpdate``, ``FrameTransforms``: protobuf, with the SDK's schemas), and
+into one JSON record for the plot channel (its JSON schema is ours, ``plot_schema``). A step is
+three messages (scene, transforms, plots), not one per vehicle and per plot: what a live viewer
+pays for is mostly per message.
 Positions are turned from NED into Foxglove's z-up ENU by the ``world`` → ``ned`` transform.
 """
 
@@ -20,6 +22,7 @@ from foxglove.messages import (
     CubePrimitive,
     Duration,
     FrameTransform,
+    FrameTransforms,
     KeyValuePair,
     LinePrimitive,
     LinePrimitiveLineType,
@@ -46,11 +49,14 @@ SUMMARY_ATTACHMENT = "summary.json"
 
 SCENE_TOPIC = "/scene"
 TF_TOPIC = "/tf"
-FORMATION_ERROR_TOPIC = "/plot/formation_error"
-SOLVE_TIME_TOPIC = "/plot/solve_time"
-LINK_DELAY_TOPIC = "/plot/link_delay"
-LEADER_DISTANCE_TOPIC = "/plot/leader_distance"
-PLOT_TOPICS = (FORMATION_ERROR_TOPIC, SOLVE_TIME_TOPIC, LINK_DELAY_TOPIC, LEADER_DISTANCE_TOPIC)
+PLOT_TOPIC = "/plot"
+"""One JSON record per step, a group of fields per plot: a Foxglove message path reaches a value
+as ``/plot.formation_error.auv2`` (``plot_path``)."""
+FORMATION_ERROR = "formation_error"
+SOLVE_TIME = "solve_time"
+LINK_DELAY = "link_delay"
+LEADER_DISTANCE = "leader_distance"
+PLOT_GROUPS = (FORMATION_ERROR, SOLVE_TIME, LINK_DELAY, LEADER_DISTANCE)
 NED_FRAME = "ned"
 WORLD_FRAME = "world"
 
@@ -84,17 +90,27 @@ NED_TO_ENU = {"x": math.sqrt(0.5), "y": math.sqrt(0.5), "z": 0.0, "w": 0.0}
 y_N = x_E, z_U = −z_D."""
 
 
-def plot_schema(title: str, fields: Iterable[str], description: str) -> dict[str, Any]:
-    """A flat JSON record: mission time, step, then one nullable number per field."""
+def plot_path(group: str, field: str) -> str:
+    """The Foxglove message path of one plotted value: ``/plot.formation_error.auv2``."""
+    return f"{PLOT_TOPIC}.{group}.{field}"
+
+
+def plot_schema(groups: Mapping[str, tuple[Iterable[str], str]]) -> dict[str, Any]:
+    """The plot record: mission time, step, then per group (name → (fields, description)) an
+    object of one nullable number per field."""
     properties: dict[str, Any] = {"t": {"type": "number"}, "step": {"type": "integer", "minimum": 0}}
-    for name in fields:
-        properties[name] = {"type": ["number", "null"]}
+    for group, (fields, description) in groups.items():
+        properties[group] = {
+            "type": "object",
+            "description": description,
+            "properties": {name: {"type": ["number", "null"]} for name in fields},
+        }
     return {
-        "title": title,
-        "description": description,
+        "title": "swarm.plot.Step",
+        "description": "one control step's plotted figures",
         "type": "object",
         "properties": properties,
-        "required": ["t", "step"],
+        "required": ["t", "step", *groups],
     }
 
 
@@ -190,7 +206,7 @@ def _entity(
 
 def link_field(sender: str, receiver: str) -> str:
     """The link-delay plot's field of a link: ``auv1_to_auv2`` (a plain name, which a Foxglove
-    message path reaches as ``/plot/link_delay.auv1_to_auv2``)."""
+    message path reaches as ``/plot.link_delay.auv1_to_auv2``)."""
     return f"{sender}_to_{receiver}"
 
 
@@ -335,8 +351,9 @@ class SceneBuilder:
         )
         return SceneUpdate(deletions=[], entities=entities)
 
-    def frame_transforms(self, rows: Mapping[str, Mapping[str, Any]], log_ns: int) -> list[FrameTransform]:
-        """``world`` → ``ned`` (so that a 3D panel in ``world`` shows up as up), then ``ned`` → ``<id>``."""
+    def frame_transforms(self, rows: Mapping[str, Mapping[str, Any]], log_ns: int) -> FrameTransforms:
+        """``world`` → ``ned`` (so that a 3D panel in ``world`` shows up as up), then ``ned`` → ``<id>``,
+        in one message."""
         ts = stamp(log_ns)
         transforms = [
             FrameTransform(
@@ -362,12 +379,30 @@ class SceneBuilder:
                     ),
                 )
             )
-        return transforms
+        return FrameTransforms(transforms=transforms)
 
-    def leader_distance(self, step: int, t: float, rows: Mapping[str, Mapping[str, Any]]) -> dict:
+    def plots(
+        self,
+        step: int,
+        t: float,
+        rows: Mapping[str, Mapping[str, Any]],
+        delays: Mapping[str, float | None],
+    ) -> dict[str, Any]:
+        """The plot record of one step (``plot_schema``); ``delays``: link field → age [s] of the
+        broadcast its receiver took this step."""
+        return {
+            "t": t,
+            "step": step,
+            FORMATION_ERROR: self.formation_error(rows),
+            SOLVE_TIME: self.solve_time(rows),
+            LINK_DELAY: dict(delays),
+            LEADER_DISTANCE: self.leader_distance(rows),
+        }
+
+    def leader_distance(self, rows: Mapping[str, Mapping[str, Any]]) -> dict[str, float | None]:
         """Each follower's true distance to its leader [m] (field ``<follower>``), with d_c beside
         them (field ``d_c``): the connectivity the controller is to keep."""
-        record: dict[str, Any] = {"t": t, "step": step, "d_c": self.mission.communication_range_m}
+        record: dict[str, Any] = {"d_c": self.mission.communication_range_m}
         for follower, leader in self.leaders.items():
             a, b = rows.get(follower), rows.get(leader)
             if a is not None and b is not None:
@@ -375,9 +410,9 @@ class SceneBuilder:
                 record[follower] = _finite_or_none(math.sqrt(sum(d * d for d in delta)))
         return record
 
-    def formation_error(self, step: int, t: float, rows: Mapping[str, Mapping[str, Any]]) -> dict:
+    def formation_error(self, rows: Mapping[str, Mapping[str, Any]]) -> dict[str, float | None]:
         """‖(target_x, target_y, target_z) − (x, y, z)‖ per agent [m]: the controller's own target."""
-        record: dict[str, Any] = {"t": t, "step": step}
+        record: dict[str, Any] = {}
         for agent_id in self.order:
             row = rows.get(agent_id)
             if row is not None:
@@ -385,8 +420,9 @@ class SceneBuilder:
                 record[agent_id] = _finite_or_none(math.sqrt(sum(d * d for d in delta)))
         return record
 
-    def solve_time(self, step: int, t: float, rows: Mapping[str, Mapping[str, Any]]) -> dict:
-        record: dict[str, Any] = {"t": t, "step": step}
+    def solve_time(self, rows: Mapping[str, Mapping[str, Any]]) -> dict[str, float | None]:
+        """The NMPC step's wall time per agent [ms]."""
+        record: dict[str, Any] = {}
         for agent_id in self.order:
             row = rows.get(agent_id)
             if row is not None:

@@ -3,7 +3,7 @@
 One server per run, in the recorder process (``swarm run --live``, ``swarm record --live``): it is
 a second sink of the ``foxglove.Context`` the recording is logged on
 (``swarm.results.recording``), so it serves the very channels of run.mcap (``/scene``, ``/tf``,
-the ``/plot/...`` channels and the raw per-key channels such as ``telemetry/auv1``), each message
+the ``/plot`` channel and the raw per-key channels such as ``telemetry/auv1``), each message
 as it is recorded: a message is built and encoded once, for both sinks. The server sends a client
 only the channels it has subscribed to (nothing is queued for a channel no client watches), from
 its own threads, and a slow client loses its oldest messages (the SDK's per-client backlog)

@@ -10,10 +10,11 @@ It subscribes to the run's whole key space (``swarm/<run>/**``) and streams ``DI
   message that fails to decode is still recorded, and counted;
 - what Foxglove draws, in the Foxglove SDK's own schemas (protobuf): ``/scene``
   (``foxglove.SceneUpdate``), one message per control step, sent when every agent's telemetry
-  of that step has arrived; ``/tf`` (``foxglove.FrameTransform``): ``ned`` → ``<id>`` per
-  vehicle and ``world`` → ``ned`` (NED turned into Foxglove's z-up ENU), every step; JSON
-  channels for plots: ``/plot/formation_error``, ``/plot/solve_time``, ``/plot/link_delay``,
-  ``/plot/leader_distance`` (with d_c). Their ``log_time`` is the receive time of the telemetry
+  of that step has arrived; ``/tf`` (``foxglove.FrameTransforms``): ``ned`` → ``<id>`` per
+  vehicle and ``world`` → ``ned`` (NED turned into Foxglove's z-up ENU), one message every
+  step; the JSON channel ``/plot``, one record per step with a group per plot
+  (``formation_error``, ``solve_time``, ``link_delay``, ``leader_distance`` with d_c). Their
+  ``log_time`` is the receive time of the telemetry
   that completed the step; header timestamps are the log time, so that they agree with
   Foxglove's playback clock (mission time is a field of every plot message and in each
   entity's metadata);

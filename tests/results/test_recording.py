@@ -78,7 +78,8 @@ def test_scene_update_has_every_entity_at_its_size_in_the_sdks_schemas(
     assert entities["vehicle/auv1"]["timestamp"] == {"seconds": 1_700_000_000, "nanos": 123_456_789}
     assert all(e["frame_id"] == "ned" for e in scene["entities"])
 
-    transforms = [decode_foxglove(f.get_schema(), f.encode()) for f in builder.frame_transforms(rows, 5)]
+    message = builder.frame_transforms(rows, 5)
+    transforms = decode_foxglove(message.get_schema(), message.encode())["transforms"]
     assert transforms[1]["translation"] == {c: round(rows["auv1"][c], 4) for c in "xyz"}
     assert [(f["parent_frame_id"], f["child_frame_id"]) for f in transforms] == [
         ("world", "ned"),
@@ -86,9 +87,11 @@ def test_scene_update_has_every_entity_at_its_size_in_the_sdks_schemas(
         ("ned", "auv2"),
         ("ned", "auv3"),
     ]
-    error = builder.formation_error(39, t, rows)
+    plots = builder.plots(39, t, rows, {"auv1_to_auv2": 0.3})
+    assert (plots["t"], plots["step"], plots["link_delay"]) == (t, 39, {"auv1_to_auv2": 0.3})
+    error = plots["formation_error"]
     assert error["auv2"] == pytest.approx(5.0)
-    distance = builder.leader_distance(39, t, rows)
+    distance = plots["leader_distance"]
     assert distance["d_c"] == mission.communication_range_m and "auv1" not in distance
     assert distance["auv3"] == pytest.approx(math.dist(positions["auv3"], positions["auv2"]))
 
@@ -276,7 +279,6 @@ def test_replay_and_report_read_a_recording_made_before_the_sdk(tmp_path: Path) 
 
 def test_the_foxglove_layout_in_docs_is_the_one_the_sdk_builds(paper_mission: Mission) -> None:
     from swarm.results.layout import layout_json
-    from swarm.results.scene import LEADER_DISTANCE_TOPIC
 
     kept = (REPO_ROOT / "docs" / "foxglove-layout.json").read_text(encoding="utf-8")
     regenerate = "python -m swarm.results.layout > docs/foxglove-layout.json"
@@ -293,7 +295,7 @@ def test_the_foxglove_layout_in_docs_is_the_one_the_sdk_builds(paper_mission: Mi
     walk(layout["content"])
     assert [p["panelType"] for p in panels] == ["ThreeDee", "Plot", "Plot", "Plot", "Plot"]
     distances = [s["value"] for s in panels[-1]["config"]["paths"]]
-    assert distances == [f"{LEADER_DISTANCE_TOPIC}.{a}" for a in ("auv2", "auv3", "d_c")]
+    assert distances == [f"/plot.leader_distance.{a}" for a in ("auv2", "auv3", "d_c")]
 
 
 def test_summary_differences_leave_out_figures_added_since_the_recording() -> None:

@@ -12,15 +12,7 @@ from pathlib import Path
 import pytest
 
 from swarm.results import load_run
-from swarm.results.scene import (
-    FORMATION_ERROR_TOPIC,
-    LEADER_DISTANCE_TOPIC,
-    LINK_DELAY_TOPIC,
-    POSITION_DECIMALS,
-    SCENE_TOPIC,
-    SOLVE_TIME_TOPIC,
-    TF_TOPIC,
-)
+from swarm.results.scene import PLOT_GROUPS, PLOT_TOPIC, POSITION_DECIMALS, SCENE_TOPIC, TF_TOPIC
 from tests.support.foxglove_ws import Watched, free_port, watch
 from tests.support.protobuf import decode
 from tests.support.repo import PAPER, REPO_ROOT, SWARM_CLI
@@ -78,8 +70,10 @@ def _check_against_time_series(watched: Watched, run_dir: Path, json_scene: bool
         return
     tf_name = watched.by_topic(TF_TOPIC)["schemaName"]
     tf_data = watched.schema_data(TF_TOPIC)
-    transforms = [decode(tf_name, tf_data, payload) for _, payload in watched.messages[TF_TOPIC]]
-    assert len(transforms) == n_steps * (1 + len(run.agents))
+    per_step = [decode(tf_name, tf_data, payload)["transforms"] for _, payload in watched.messages[TF_TOPIC]]
+    assert len(per_step) == n_steps, "one FrameTransforms message per step"
+    assert all(len(step) == 1 + len(run.agents) for step in per_step)
+    transforms = [frame for step in per_step for frame in step]
     for agent_id, series in run.agents.items():
         mine = [f for f in transforms if f["child_frame_id"] == agent_id]
         assert len(mine) == n_steps and all(f["parent_frame_id"] == "ned" for f in mine)
@@ -90,7 +84,7 @@ def _check_against_time_series(watched: Watched, run_dir: Path, json_scene: bool
 
 def _wants_every_scene(n_steps: int):
     return lambda w: (
-        len(w.messages.get(SCENE_TOPIC, [])) >= n_steps and len(w.messages.get(TF_TOPIC, [])) >= n_steps * 4
+        len(w.messages.get(SCENE_TOPIC, [])) >= n_steps and len(w.messages.get(TF_TOPIC, [])) >= n_steps
     )
 
 
@@ -118,12 +112,13 @@ def test_swarm_run_live_serves_server_info_channels_and_a_scene_per_step(
     out, watched = live_run
     assert watched.server_info is not None and watched.server_info["name"] == "dnmpc-swarm"
     topics = {c["topic"]: c for c in watched.channels.values()}
-    for topic in (SCENE_TOPIC, TF_TOPIC, FORMATION_ERROR_TOPIC, SOLVE_TIME_TOPIC, LINK_DELAY_TOPIC):
+    for topic in (SCENE_TOPIC, TF_TOPIC, PLOT_TOPIC):
         assert topic in topics, topic
-    assert LEADER_DISTANCE_TOPIC in topics
     assert topics[SCENE_TOPIC]["schemaName"] == "foxglove.SceneUpdate"
     assert topics[SCENE_TOPIC]["encoding"] == "protobuf"
-    assert topics[TF_TOPIC]["schemaName"] == "foxglove.FrameTransform"
+    assert topics[TF_TOPIC]["schemaName"] == "foxglove.FrameTransforms"
+    plot_fields = json.loads(topics[PLOT_TOPIC]["schema"])["properties"]
+    assert set(PLOT_GROUPS) <= set(plot_fields), "a group per plot of the layout"
     for agent_id in ("auv1", "auv2", "auv3"):  # the per-vehicle channels, as recorded
         assert topics[f"telemetry/{agent_id}"]["encoding"] == "msgpack"
         assert f"truth/{agent_id}" in topics

@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 from swarm import wire
 from swarm.mission import load_mission
 from swarm.results import SUMMARY_FILE, TIMESERIES_DIR
-from swarm.results.scene import PLOT_TOPICS, SCENE_TOPIC
+from swarm.results.scene import PLOT_TOPIC, SCENE_TOPIC
 from swarm.wire.keys import RECORDER_ID
 from tests.support.protobuf import decode
 from tests.support.repo import REPO_ROOT, SWARM_CLI
@@ -84,10 +84,10 @@ def check_recording(recorded_run: Path) -> None:
         assert summary.schemas[scene.schema_id].encoding == "protobuf"
         assert scene.message_encoding == "protobuf"
         assert abs(counts[scene.id] - n_steps) <= max(1, round(0.01 * n_steps))
-        assert summary.schemas[by_topic["/tf"].schema_id].name == "foxglove.FrameTransform"
-        for topic in PLOT_TOPICS:
-            assert by_topic[topic].message_encoding == "json"
+        assert summary.schemas[by_topic["/tf"].schema_id].name == "foxglove.FrameTransforms"
+        for topic in ("/tf", PLOT_TOPIC):  # one message per step each
             assert counts[by_topic[topic].id] == counts[scene.id], topic
+        assert by_topic[PLOT_TOPIC].message_encoding == "json"
         for agent_id in mission.chain_order():
             for topic in (f"telemetry/{agent_id}", f"truth/{agent_id}"):
                 assert by_topic[topic].message_encoding == "msgpack"
@@ -108,7 +108,7 @@ def check_recording(recorded_run: Path) -> None:
             (vehicle,) = [e for e in scene["entities"] if e["id"] == f"vehicle/{mission.head}"]
             steps.append(int({kv["key"]: kv["value"] for kv in vehicle["metadata"]}["step"]))
         assert steps == list(range(len(steps))), "a scene per step, in order"
-        for schema, _, message in reader.iter_messages(topics=list(PLOT_TOPICS)):
+        for schema, _, message in reader.iter_messages(topics=[PLOT_TOPIC]):
             check_schema(json.loads(message.data), json.loads(schema.data))
     live = json.loads((recorded_run / SUMMARY_FILE).read_text())
     assert RECORDER_ID in live["processes"]
