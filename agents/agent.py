@@ -40,7 +40,7 @@ from agents.control.ocp import OcpParameters
 from agents.control.safety_filter import SafetyFilter
 from agents.knowledge import Knowledge, composed_entry, in_reach, nearest_live_above
 from agents.spheres import SensedObstacle, Spheres, cbf_slots, cbf_spheres, sense_obstacles
-from agents.targets import hold_pose_of, hold_target, leader_target, reference_target
+from agents.targets import governed_target, hold_pose_of, hold_target, leader_target, reference_target
 from agents.vehicle.model import VehicleModel
 from agents.vehicle.thrusters import ThrusterAllocation
 from swarm.mission import Mission
@@ -305,12 +305,14 @@ class AuvAgent:
         (``track``, or ``hold`` with no command, no usable leader message or detached); the age
         of the leader message used [s] (NaN for the head or when none was heard)."""
         times = t + self.dt * np.arange(self.horizon + 1)
+        reach = self.spec.target_reach_m
         if self.is_head:
             command = self.knowledge.command
             if command is None:
                 return self._hold_target(xi_fb), None, "hold", float("nan")
             self.knowledge.hold_pose = None
-            return reference_target(command, times, xi_fb[5], self.spec), None, "track", float("nan")
+            target = governed_target(reference_target(command, times, xi_fb[5], self.spec), xi_fb[:3], reach)
+            return target, None, "track", float("nan")
 
         leader_msg = self.knowledge.leader
         age = float("nan") if leader_msg is None else t - leader_msg.t
@@ -319,7 +321,7 @@ class AuvAgent:
             return self._hold_target(xi_fb), None, "hold", age
         self.knowledge.hold_pose = None
         target, leader_positions = leader_target(leader_msg, entry, times, xi_fb[5], self.spec)
-        return target, leader_positions, "track", age
+        return governed_target(target, xi_fb[:3], reach), leader_positions, "track", age
 
     def _hold_target(self, xi_fb: np.ndarray) -> np.ndarray:
         """The hold failsafe: the level pose the vehicle had when tracking stopped, (N+1, 12)."""

@@ -56,6 +56,22 @@ def hold_target(hold_pose: np.ndarray, vehicle_yaw: float, horizon: int) -> np.n
     return np.tile(row, (horizon + 1, 1))
 
 
+def governed_target(target: np.ndarray, position: np.ndarray, reach_m: float | None) -> np.ndarray:
+    """A reference governor: ``target`` (N+1, 12) moved, every stage by one vector, so that its
+    first stage's position lies at most ``reach_m`` [m] from the vehicle's ``position``
+    [m; NED] (3,); unchanged when it already does, or when ``reach_m`` is None. The velocities
+    and attitudes stay: the governed target moves as the real one does, ``reach_m`` ahead."""
+    if reach_m is None:
+        return target
+    gap = target[0, :3] - position
+    distance = float(np.linalg.norm(gap))
+    if distance <= reach_m:
+        return target
+    moved = target.copy()
+    moved[:, :3] -= gap * (1.0 - reach_m / distance)
+    return moved
+
+
 def reference_target(
     command: Command, times: np.ndarray, vehicle_yaw: float, spec: ControllerSpec
 ) -> np.ndarray:

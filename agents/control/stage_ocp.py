@@ -42,6 +42,9 @@ class StageWiseOcp:
         stage_functions = build_stage_functions(model, spec, dt)
         self.dynamics = stage_functions.dynamics
         """F(ξ, τ, v_c): one control step of the model (RK4)."""
+        self.equilibrium_input = model.equilibrium_input
+        """τ_eq(ξ, v_c): the input that holds the state's velocity against drag, current and
+        net buoyancy."""
         self.problem = build_stage_problem(stage_functions, n_slots)
         derivatives = stage_derivatives(self.problem)
         self.derivatives_key = library_key(derivatives, shared_subexpressions=True)
@@ -115,20 +118,32 @@ class StageWiseOcp:
         x = np.asarray(parameters.state, dtype=float)
         if not np.isfinite(inputs).all():
             inputs = np.zeros_like(inputs)
-        for attempt in ("plan", "coast"):
+        for attempt in ("plan", "station"):
             x = np.asarray(parameters.state, dtype=float)
             for k in range(layout.horizon):
                 stages[k, :N_STATE] = x
                 stages[k, N_STATE : N_STATE + N_INPUT] = inputs[k]
                 x = np.asarray(self.dynamics(x, inputs[k], parameters.current_ned)).ravel()
             w[layout.terminal] = x
-            if attempt == "coast" or plan_is_plausible(layout.states(w), self.spec):
+            if attempt == "station" or plan_is_plausible(layout.states(w), self.spec):
                 break
             # The plan's inputs drive the model where RK4 at the control step is no longer
-            # faithful (fast rotation); with no thrust the drag brings the vehicle to rest.
-            inputs = np.zeros_like(inputs)
+            # faithful (fast rotation). Station keeping instead: drag brings the vehicle to rest
+            # while the thrust holds it there against its net buoyancy and the current (with
+            # no thrust at all it would rise and drift while the plan is refused).
+            inputs = np.tile(self.station_keeping_input(parameters), (layout.horizon, 1))
         stages[:, layout.cbf_slack_columns] = 1.0
         return w
+
+    def station_keeping_input(self, parameters: OcpParameters) -> np.ndarray:
+        """τ [N, N·m; body] (6,) that holds the vehicle level and at rest where it is, against
+        its net buoyancy and the estimated current, within the input bounds."""
+        at_rest = np.zeros(N_STATE)
+        at_rest[:3] = parameters.state[:3]
+        at_rest[5] = parameters.state[5]
+        tau = np.asarray(self.equilibrium_input(at_rest, parameters.current_ned)).ravel()
+        bound = input_bound(self.spec)
+        return np.clip(np.nan_to_num(tau, nan=0.0, posinf=0.0, neginf=0.0), -bound, bound)
 
     def shift_stages(self, v: np.ndarray, terminal_state: bool) -> np.ndarray:
         """A vector in w's layout (a plan, or its bounds' multipliers) one stage on:

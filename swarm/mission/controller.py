@@ -165,6 +165,14 @@ class ControllerSpec(Strict):
     range_margin_m: NonNegativeFloat = 0.5
     """The OCP keeps followers within d_c − this of their predicted leader: the leader's motion
     that a prediction misses within a step must not break the link."""
+    target_reach_m: PositiveFloat | None = 4.0
+    """A reference governor: a target farther than this [m] from the vehicle (at the horizon's
+    first stage) is moved toward it, every stage by the same vector. The default is what the
+    vehicle covers in one horizon at its speed bound (2 m/s × 2 s): a target beyond it asks for
+    a CLF decrease no input can give, and for a plan far from the last linearization (a
+    follower entering range 20 m from its target had most of its plans refused and drifted).
+    The vehicle closes the rest at its own pace, and the range constraint still acts on the
+    true leader. ``null``: off (the paper's target as it is)."""
     leader_timeout_s: PositiveFloat = 10.0
     """A follower predicts its leader from the last message for this long, then holds position."""
     vehicle_prediction_limit_s: PositiveFloat = 5.0

@@ -475,3 +475,25 @@ def test_swarm_compile_fills_the_cache_once(compile_cache: Path) -> None:
     assert "qpOASES" not in first.output + again.output  # the QP library's banner stays out
     bad = runner.invoke(app, ["compile", str(MISSION_FILES / "nope.yaml")])
     assert bad.exit_code == 2
+
+
+def test_a_fresh_iterate_keeps_station_where_a_refused_plan_cannot_be_rolled_out(model: VehicleModel) -> None:
+    """A refused plan whose inputs spin the vehicle (implausible when rolled out) is replaced by
+    station keeping, not by zero thrust: a positively buoyant vehicle would otherwise rise."""
+    from agents.control.stage_ocp import StageWiseOcp
+
+    spec = ControllerSpec(solver="rti")
+    ocp = StageWiseOcp(model, spec, DT, N_SLOTS)
+    parameters = instance(0.0, np.r_[0, 0, 2, np.zeros(9)])
+    parameters.current_ned = np.zeros(3)
+    spinning = ocp.rest_iterate(parameters)
+    inputs = ocp.layout.inputs(spinning)
+    inputs[:, 3:] = 10.0  # full moments about every axis for the whole horizon
+    ocp.layout.stages(spinning)[:, N_STATE : N_STATE + 6] = inputs
+    fresh = ocp.fresh_iterate(parameters, spinning)
+    held = ocp.station_keeping_input(parameters)
+    np.testing.assert_allclose(ocp.layout.inputs(fresh), np.tile(held, (HORIZON, 1)))
+    assert held[2] > 0, "it pushes down against the net buoyancy (NED: +z is down)"
+    states = ocp.layout.states(fresh)
+    assert np.max(np.abs(states[:, 2] - 2.0)) < 1e-3, "and so stays at its depth"
+    assert numerics.plan_is_plausible(states, spec)

@@ -1,0 +1,83 @@
+"""Targets far from the vehicle: the reference governor (``agents.targets.governed_target``) and
+two closed loops it exists for, flown by ``swarm simulate``'s driver with the default solver: a
+follower that enters its leader's range with its target about 20 m away, and one whose formation
+asks for a separation beyond d_c."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.targets import governed_target
+from swarm.mission import mission_from_dict
+from swarm.results import load_run
+from swarm.results.summary import compute_summary, longest_run
+from swarm.sim.simulate import simulate
+
+MAX_STREAK_S = 1.0
+
+
+def test_the_governor_moves_every_stage_by_one_vector_and_only_beyond_its_reach() -> None:
+    target = np.zeros((5, 12))
+    target[:, 0] = 10.0 + np.arange(5)  # 10 m ahead along x, moving on at 1 m a stage
+    target[:, 6] = 1.0
+    position = np.zeros(3)
+    moved = governed_target(target, position, 4.0)
+    assert np.linalg.norm(moved[0, :3] - position) == pytest.approx(4.0)
+    np.testing.assert_allclose(np.diff(moved[:, 0]), 1.0)  # its motion is kept
+    np.testing.assert_array_equal(moved[:, 3:], target[:, 3:])
+    assert governed_target(target, np.array([8.0, 0, 0]), 4.0) is target  # 2 m away: within reach
+    assert governed_target(target, position, None) is target
+
+
+def _entering_range(offset_x: float) -> dict:
+    """The leader heads at 0.5 m/s towards a follower 30 m away, out of range (d_c = 20 m) for
+    the first 20 s; its formation vector puts the follower ``offset_x`` ahead of it along x."""
+    return {
+        "version": 1,
+        "name": "entering_range",
+        "duration_s": 45.0,
+        "team": [
+            {"id": "auv1", "initial_pose": [0, 0, 2, 0, 0, 0]},
+            {"id": "auv2", "leader": "auv1", "initial_pose": [-30, 0, 2, 0, 0, 0]},
+        ],
+        "reference": [
+            {"start_s": 0, "end_s": 45, "pose": {"a": [0, 0, 2, 0, 0, 0], "b": [-0.5, 0, 0, 0, 0, 0]}}
+        ],
+        "formation": [{"start_s": 0, "end_s": 45, "vectors": {"auv2": {"a": [offset_x, 0, 0, 0, 0, 0]}}}],
+        "communication_range_m": 20,
+        "link": {"preset": "propagation"},
+    }
+
+
+def _fly(tmp_path: Path, offset_x: float) -> tuple[dict, dict, dict]:
+    mission = mission_from_dict(_entering_range(offset_x))
+    simulate(mission, tmp_path)
+    run = load_run(tmp_path)
+    return run.agents["auv1"], run.agents["auv2"], compute_summary(run)["agents"]["auv2"]
+
+
+def _longest_streak_s(fallback: np.ndarray, dt: float = 0.1) -> float:
+    return longest_run(fallback.astype(bool)) * dt
+
+
+def test_a_follower_entering_range_20_m_from_its_target_reaches_it(tmp_path: Path) -> None:
+    leader, follower, summary = _fly(tmp_path, offset_x=2.0)
+    error = np.hypot(follower["x"] - (leader["x"] + 2.0), follower["z"] - leader["z"])
+    entered = int(np.argmax(follower["mode"] == "track"))
+    assert error[entered] > 15.0, "the test must start far from the target"
+    assert _longest_streak_s(follower["fallback"]) <= MAX_STREAK_S
+    assert summary["solver"]["longest_fallback_streak_s"] <= MAX_STREAK_S
+    assert np.max(error[-50:]) < 0.5, "it reaches its target and stays there"
+    assert np.ptp(follower["z"][entered:]) < 1.5, "no drift with its buoyancy on the way"
+
+
+def test_a_formation_beyond_d_c_keeps_the_pair_within_d_c(tmp_path: Path) -> None:
+    leader, follower, _ = _fly(tmp_path, offset_x=25.0)  # 25 m ahead of its leader: beyond d_c
+    distance = np.sqrt(sum((follower[c] - leader[c]) ** 2 for c in "xyz"))
+    entered = int(np.argmax(follower["mode"] == "track"))
+    assert _longest_streak_s(follower["fallback"]) <= MAX_STREAK_S
+    assert np.all(distance[entered + 10 :] <= 20.0), "within d_c from a second after entry on"
+    assert 18.5 < distance[-1] <= 19.6, "as far out as the range allows (d_c − its 0.5 m margin)"
