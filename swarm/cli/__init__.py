@@ -1,7 +1,7 @@
 """The ``swarm`` command line (typer): one subcommand per thing a user runs; arguments, checks and
 printing only, the work behind them in the layers below (``swarm.runtime.commands`` and others).
 
-The commands are in ``missions``, ``processes`` and ``results``; ``_app`` holds what they share.
+The commands are in ``missions``, ``processes``, ``results`` and ``campaign``; ``_app`` holds what they share.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import sys
 
-from swarm.cli import missions, processes, results  # noqa: F401  (they register their commands)
+from swarm.cli import campaign, missions, processes, results  # noqa: F401  (they register their commands)
 from swarm.cli._app import SET_ENVIRONMENT_VARIABLE, SetOption, app
 
 __all__ = ["PROCESS_COMMANDS", "SET_ENVIRONMENT_VARIABLE", "SetOption", "app", "main"]
