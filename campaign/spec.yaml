@@ -27,6 +27,7 @@ formation:
   separation_m: [3, 8]      # |A_i|, within d_c
   lateral_jitter: 0.3
   vertical_fraction: 0.2
+  max_rotation_deg: 90      # a switch turns the formation's line by at most this
   beyond_d_c_probability: 0.2   # a switch asks one follower for more than d_c ...
   beyond_d_c_factor: [1.05, 1.5] # ... this multiple of d_c
   min_target_separation_m: 2.5

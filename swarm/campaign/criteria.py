@@ -7,7 +7,9 @@ per-agent figure, its worst over the agents (``worst.<figure>``: the least of th
 figures and of ``steady_fraction``, the largest of the others), and the followers' worst steady
 RMS. To those it adds what the summary does not hold and the criteria need, from the run's time
 series: steps without a command (an input that is not finite, or a step an agent did not
-record), and, per follower, its distance to its leader at t = 0 and at most over the run.
+record); the followers that started within d_c of their leader, and how many of those were
+ever farther than d_c from it; the worst steady RMS of the followers whose chain from the
+head started connected.
 Distances [m], times [s].
 """
 
@@ -55,9 +57,11 @@ class Criteria(Strict):
     d_c from it (a follower that starts out of range is not judged: it has heard nothing)."""
     max_steady_rms_m: NonNegativeFloat = 0.5
     """``followers_converge``: every follower whose target is reachable has a steady RMS
-    tracking error of at most this. Reachable: it started within d_c of its leader (else it
-    has no leader to follow) and it has steady windows at all (``metrics``: the summary leaves
-    out transients, obstacle neighbourhoods and requests beyond d_c)."""
+    tracking error of at most this. Reachable: every link of the chain from the head down to
+    it started within d_c (else it, or a vehicle above it, has heard no leader: it holds, and
+    no formation vector is relayed past the gap), and it has steady windows at all
+    (``metrics``: the summary leaves out transients, obstacle neighbourhoods and requests
+    beyond d_c)."""
 
     def judge(self, row: dict[str, Any]) -> dict[str, str]:
         """``pass.<criterion>`` → ``pass``, ``fail`` or ``n/a`` for one row, and ``pass`` overall."""
@@ -150,17 +154,13 @@ def _worst(agents: dict[str, dict[str, Any]]) -> dict[str, Any]:
     keys = sorted({key for flat in flats for key in flat})
     out: dict[str, Any] = {}
     for key in keys:
-        values = [
-            flat[key]
-            for flat in flats
-            if isinstance(flat.get(key), (int, float)) and not isinstance(flat[key], bool)
-        ]
-        if not values:
-            continue
+        present = [flat[key] for flat in flats if key in flat]
+        if any(isinstance(v, (str, bool)) for v in present):
+            continue  # role, leader: not figures
+        values = [v for v in present if v is not None]
         name = key.rsplit(".", 1)[-1]
-        out[f"worst.{key}"] = (
-            min(values) if name.startswith("min_") or name in WORST_IS_LEAST else max(values)
-        )
+        least = name.startswith("min_") or name in WORST_IS_LEAST
+        out[f"worst.{key}"] = (min(values) if least else max(values)) if values else None
     return out
 
 
@@ -196,19 +196,21 @@ def mission_figures(run_dir: Path) -> dict[str, Any]:
     d_c = run.mission.communication_range_m
     distances = leader_distances(run, team_geometry(run))
     started_in, broken, out_of_range, steady = 0, 0, 0, []
-    for follower, distance in distances.items():
+    chain_connected = True  # every link from the head down to this follower started within d_c
+    for follower in run.mission.chain_order()[1:]:
         vehicle = run.mission.vehicle(follower)
         leader = run.mission.vehicle(vehicle.leader)
         start = float(np.linalg.norm(np.subtract(vehicle.initial_pose[:3], leader.initial_pose[:3])))
+        chain_connected = chain_connected and start <= d_c
         if start <= d_c:
             started_in += 1
-            if np.nanmax(distance, initial=0.0) > d_c:
+            if np.nanmax(distances[follower], initial=0.0) > d_c:
                 broken += 1
-            rms = agents.get(follower, {}).get("steady_rms_tracking_error_m")
-            if rms is not None:
-                steady.append(rms)
         else:
             out_of_range += 1
+        rms = agents.get(follower, {}).get("steady_rms_tracking_error_m")
+        if chain_connected and rms is not None:
+            steady.append(rms)
     row["followers_started_in_range"] = started_in
     row["followers_started_out_of_range"] = out_of_range
     row["followers_in_range_broken"] = broken if started_in else None

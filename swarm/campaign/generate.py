@@ -159,14 +159,22 @@ def _switch_times(spec: GeneratorSpec, rng: np.random.Generator, duration: float
 
 
 def _formation_vectors(
-    spec: GeneratorSpec, rng: np.random.Generator, followers: list[str], beyond: bool
-) -> dict[str, np.ndarray]:
-    """One formation: each follower's A_i [m; NED], along a drawn line with some jitter; with
-    ``beyond`` one follower is asked for more than d_c."""
+    spec: GeneratorSpec,
+    rng: np.random.Generator,
+    followers: list[str],
+    beyond: bool,
+    previous: np.ndarray | None,
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """One formation: each follower's A_i [m; NED], along a drawn line with some jitter, and that
+    line's direction (within ``max_rotation_deg`` of the ``previous`` one); with ``beyond`` one
+    follower is asked for more than d_c."""
     ranges = spec.formation
     d_c = spec.team.communication_range_m
+    least_cosine = math.cos(math.radians(ranges.max_rotation_deg)) - 1e-9
     for _ in range(INNER_TRIES):
         direction = _unit(rng, ranges.vertical_fraction)
+        if previous is not None and direction.dot(previous) < least_cosine:
+            continue
         vectors = {}
         for follower in followers:
             length = _uniform(rng, ranges.separation_m)
@@ -180,7 +188,7 @@ def _formation_vectors(
         targets = np.cumsum([np.zeros(3), *vectors.values()], axis=0)
         gaps = np.linalg.norm(targets[:, None] - targets[None, :], axis=2) + np.eye(len(targets)) * 1e9
         if gaps.min() >= ranges.min_target_separation_m:
-            return vectors
+            return vectors, direction
     raise _Redraw(
         f"no formation with targets {ranges.min_target_separation_m} m apart in {INNER_TRIES} draws"
     )
@@ -194,9 +202,10 @@ def _formation(
     starts = [0.0, *_switch_times(spec, rng, duration)]
     ends = [*starts[1:], duration]
     segments = []
+    direction = None
     for index, (start, end) in enumerate(zip(starts, ends, strict=True)):
         beyond = index > 0 and rng.random() < spec.formation.beyond_d_c_probability
-        vectors = _formation_vectors(spec, rng, followers, beyond)
+        vectors, direction = _formation_vectors(spec, rng, followers, beyond, direction)
         segments.append(
             {
                 "start_s": start,

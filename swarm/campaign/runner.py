@@ -109,6 +109,8 @@ def run_campaign(
     CPUs, ``auto`` or ``HOST:PORT`` joins one; a Ray already initialized in this process is used as
     it is)."""
     criteria = criteria or Criteria()
+    if ray_address is not None:
+        _import_ray()  # before anything is written: without Ray, say so and leave out_dir alone
     started = time.perf_counter()
     sink = _Sink(out_dir, len(missions), progress)
     settings = _overrides(solver, overrides)

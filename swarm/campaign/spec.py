@@ -101,8 +101,12 @@ class FormationRanges(Ranged):
     """|A_i| of a follower, the distance asked from its leader."""
     lateral_jitter: Annotated[float, Field(ge=0, le=1)] = 0.3
     """Each follower's vector leaves the formation's line by up to this fraction of its length."""
-    vertical_fraction: Annotated[float, Field(ge=0, le=1)] = 0.3
+    vertical_fraction: Annotated[float, Field(ge=0, le=1)] = 0.2
     """The formation's direction has a vertical part of at most this fraction."""
+    max_rotation_deg: Annotated[float, Field(gt=0, le=180)] = 90.0
+    """A switch turns the formation's direction by at most this: the paper's Table 1 turns it
+    by about 90° (from below and aside to behind); 180 lets a follower swap sides through its
+    leader."""
     beyond_d_c_probability: Probability = 0.2
     """Chance that a switch asks one follower for a separation beyond d_c."""
     beyond_d_c_factor: FloatRange = (1.05, 1.5)
