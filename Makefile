@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # The optimized BLASFEO under the fast path's QP (agents/compiled/blasfeo.py): optional, installed aside.
 BLASFEO := $(VENV)/.blasfeo
 
-.PHONY: run run-current test acceptance bench lint clean
+.PHONY: run run-current test acceptance bench campaign lint clean
 
 # compileall: an editable install leaves the project's bytecode to its first import, which never
 # writes it where PYTHONDONTWRITEBYTECODE is set (as on this machine), so every process of a run
@@ -39,6 +39,18 @@ acceptance: $(STAMP) $(BLASFEO)
 
 bench: $(STAMP) $(BLASFEO)
 	$(BIN)/swarm bench --out runs/bench
+
+# The documented campaign (docs/campaign.md): 200 missions generated from campaign/spec.yaml on the
+# default solver path, then the first 20 on the baseline beside them. Their tables, reports and
+# plots go to docs/campaign/ (and docs/campaign/baseline/), the runs to runs/.
+CAMPAIGN_SEEDS ?= 0:200
+CAMPAIGN_BASELINE_SEEDS ?= 0:20
+CAMPAIGN_JOBS ?= 2
+campaign: $(STAMP) $(BLASFEO)
+	$(BIN)/swarm campaign campaign/spec.yaml --seeds $(CAMPAIGN_SEEDS) --jobs $(CAMPAIGN_JOBS) \
+		--out runs/campaign --report docs/campaign
+	$(BIN)/swarm campaign campaign/spec.yaml --seeds $(CAMPAIGN_BASELINE_SEEDS) --jobs $(CAMPAIGN_JOBS) \
+		--solver baseline --out runs/campaign-baseline --report docs/campaign/baseline --compare runs/campaign
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

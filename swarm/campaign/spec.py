@@ -180,13 +180,13 @@ class OffsetRanges(Ranged):
 
 
 class GeneratorSpec(Strict):
-    """What ``swarm generate`` draws missions from. Every mission of seed s, index i is the same
-    on every machine (numpy's PCG64 seeded with (s, i))."""
+    """What ``swarm generate`` draws missions from. The mission of seed s is the same on every
+    machine (numpy's PCG64 seeded with s alone, ``swarm.campaign.generate``)."""
 
     version: Literal[1]
     """Version of this spec format."""
     name: str = "gen"
-    """Missions are named ``<name>-s<seed>-<index>``."""
+    """Missions are named ``<name>-<seed>``, the seed in four digits or more (``gen-0042``)."""
     duration_s: FloatRange = (40.0, 60.0)
     """Mission length."""
     settle_s: NonNegativeFloat = 15.0
@@ -255,3 +255,28 @@ def load_spec(path: str | Path) -> GeneratorSpec:
             location = ".".join(str(part) for part in item["loc"]) or "(top level)"
             lines.append(f"  {location}: {item['msg'].removeprefix('Value error, ')}")
         raise SpecError("\n".join(lines)) from None
+
+
+def spec_table(spec: GeneratorSpec) -> str:
+    """The spec's every field, its value in ``spec`` and its description, as a markdown table
+    (the ranges in docs/campaign.md: ``swarm generate SPEC --table``)."""
+    lines = ["| field | value | what it is |", "|---|---|---|"]
+
+    def cell(value: object) -> str:
+        if isinstance(value, tuple):
+            return "[" + ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value) + "]"
+        if isinstance(value, dict):
+            return ", ".join(f"{k}: {v:g}" for k, v in value.items())
+        return f"{value:g}" if isinstance(value, float) else str(value)
+
+    def visit(model: Strict, prefix: str) -> None:
+        for name, info in type(model).model_fields.items():
+            value = getattr(model, name)
+            if isinstance(value, Strict):
+                visit(value, f"{prefix}{name}.")
+                continue
+            text = " ".join((info.description or "").split()).replace("|", "\\|")
+            lines.append(f"| `{prefix}{name}` | {cell(value)} | {text} |")
+
+    visit(spec, "")
+    return "\n".join(lines) + "\n"

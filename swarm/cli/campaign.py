@@ -5,7 +5,6 @@ more campaigns side by side)."""
 from __future__ import annotations
 
 import shlex
-import shutil
 import sys
 from pathlib import Path
 
@@ -62,9 +61,15 @@ def generate(
     seed: int = typer.Option(0, "--seed", min=0, help="First mission seed."),
     count: int = typer.Option(1, "--count", min=1, help="Missions: seeds SEED … SEED+COUNT−1."),
     out: Path = typer.Option(Path("runs/generated"), "--out", "-o", help="Folder for the mission files."),
+    table: bool = typer.Option(False, "--table", help="Print the spec's ranges as a markdown table instead."),
 ) -> None:
     """Write mission files drawn from a spec's ranges (docs/campaign.md), one per seed; each is
     an ordinary mission, checked by the mission loader."""
+    if table:
+        from swarm.campaign.spec import spec_table
+
+        sys.stdout.write(spec_table(_spec(spec_file)))
+        return
     paths = _generate(spec_file, list(range(seed, seed + count)), out)
     console.print(f"wrote {len(paths)} mission(s) to {out}/ ({paths[0].name} … {paths[-1].name})")
 
@@ -99,7 +104,10 @@ def campaign(
         None, "--report", help="Folder for the report, its figures and a copy of the table (default: --out)."
     ),
     compare: list[Path] | None = typer.Option(
-        None, "--compare", help="Another campaign's folder, drawn side by side in the report (repeatable)."
+        None,
+        "--compare",
+        help="Another campaign's folder, drawn side by side in the report on this campaign's "
+        "missions (repeatable).",
     ),
     spawn: str = typer.Option(DEFAULT_SPAWN, "--spawn", help="How local workers start: fork-server or exec."),
 ) -> None:
@@ -197,25 +205,32 @@ def campaign(
 
 
 def _write_report(out: Path, report_dir: Path, compare: list[Path], criteria, command: str | None) -> None:
+    """The report of the campaign in ``out`` into ``report_dir``, with each of ``compare`` side by
+    side on the same missions (those of ``out``), all judged by ``criteria``."""
     from swarm.campaign.report import write_report
-    from swarm.campaign.table import TABLE_FILE, read_rows
+    from swarm.campaign.table import TABLE_FILE, read_rows, write_table
 
     series: dict[str, list[dict]] = {}
+    names: set[str] | None = None
     for folder in [out, *compare]:
         try:
             rows = read_rows(folder)
         except OSError as exc:
             _error(f"{folder}: not a campaign folder (no rows.jsonl): {exc.strerror or exc}")
             raise typer.Exit(code=2) from None
+        if names is None:
+            names = {str(row.get("mission")) for row in rows}
+        rows = [row for row in rows if str(row.get("mission")) in names]
         for row in rows:  # judged again: the criteria given now are the ones the report states
             row.update(criteria.judge(row))
         label = _label(rows, folder.name)
-        series[label if label not in series else f"{label} ({folder.name})"] = rows
+        label = label if label not in series else f"{label} ({folder.name})"
+        series[label] = rows
     report_dir.mkdir(parents=True, exist_ok=True)
-    for folder in [out, *compare]:
-        if folder.resolve() != report_dir.resolve():
-            name = TABLE_FILE if folder == out else f"table-{folder.name}.csv"
-            shutil.copyfile(folder / TABLE_FILE, report_dir / name)
+    for index, (label, rows) in enumerate(series.items()):
+        name = TABLE_FILE if index == 0 else f"table-{label.replace(' ', '_')}.csv"
+        if index or (out / TABLE_FILE).resolve() != (report_dir / name).resolve():
+            write_table(rows, report_dir / name)
     path = write_report(series, report_dir, criteria, title="Campaign", command=command)
     console.print(f"report: {path}")
 
@@ -230,7 +245,8 @@ def campaign_report(
         None, "--criteria", help="Criteria (YAML) for the bounds drawn."
     ),
 ) -> None:
-    """Write the report of one or more finished campaigns again (report.md and its figures)."""
+    """Write the report of one or more finished campaigns again (report.md and its figures); the
+    others side by side with the first, on the first one's missions."""
     from swarm.campaign.criteria import CriteriaError, load_criteria
 
     try:

@@ -173,3 +173,13 @@ def test_a_spec_that_allows_no_valid_mission_stops_with_the_reason(tmp_path: Pat
     )
     with pytest.raises(GenerationError, match=r"seed 0: no valid mission in 5 draws: .*start .* apart"):
         generate_mission(spec, 0)
+
+
+def test_the_documented_ranges_are_the_spec() -> None:
+    from swarm.campaign.spec import spec_table
+
+    page = (REPO_ROOT / "docs" / "campaign.md").read_text(encoding="utf-8")
+    documented = page.split("<!-- spec-table: begin -->\n", 1)[1].split("<!-- spec-table: end -->", 1)[0]
+    assert documented == spec_table(load_spec(SPEC_FILE)), (
+        "docs/campaign.md's range table is out of date: swarm generate campaign/spec.yaml --table"
+    )
