@@ -192,6 +192,7 @@ def campaign(
         )
     except KeyboardInterrupt:
         console.print(f"interrupted: the missions finished are in {out / 'table.csv'}")
+        _write_report(out, report or out, compare or [], criteria, None)
         raise typer.Exit(code=130) from None
     rows = result.rows
     passed = sum(1 for row in rows if row.get("pass") == "pass")
