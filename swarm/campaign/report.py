@@ -49,6 +49,7 @@ def _figure(
 ) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
 
     figure = Figure(figsize=(9.0, 3.4), dpi=DPI)
     FigureCanvasAgg(figure)
@@ -67,6 +68,7 @@ def _figure(
         axes.set_xlabel(label)
         axes.grid(True, alpha=0.3)
     histogram.set_ylabel("missions")
+    histogram.yaxis.set_major_locator(MaxNLocator(integer=True))
     ecdf.set_ylabel("fraction of missions ≤ x")
     ecdf.set_ylim(0, 1.02)
     ecdf.legend(fontsize=8, loc="lower right")

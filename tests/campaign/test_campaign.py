@@ -13,7 +13,8 @@ import yaml
 from typer.testing import CliRunner
 
 from swarm.campaign.criteria import CRITERIA_NAMES, Criteria, CriteriaError, load_criteria
-from swarm.campaign.generate import generate_mission
+from swarm.campaign.generate import generate_mission, write_missions
+from swarm.campaign.runner import run_campaign
 from swarm.campaign.spec import load_spec
 from swarm.campaign.table import LEADING_COLUMNS, read_rows
 from swarm.cli import app
@@ -88,6 +89,33 @@ def test_a_small_campaign_on_local_workers(tmp_path: Path) -> None:
     for figure in ("clearance", "inter_vehicle", "connectivity", "steady_rms", "fallback_streak"):
         assert (out / f"{figure}.png").stat().st_size > 5_000
     assert (out / "runs" / "plain" / "summary.json").exists()
+
+
+def _processes_naming(text: str) -> list[int]:
+    """Pids of the processes whose command line holds ``text``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and text in (entry / "cmdline").read_bytes().decode(errors="replace"):
+                found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
+
+
+def test_an_interrupted_campaign_keeps_the_missions_done_and_stops_the_others(tmp_path: Path) -> None:
+    paths = write_missions(load_spec(SPEC_FILE), [0, 2, 3], tmp_path / "missions", str(SPEC_FILE))
+    out = tmp_path / "campaign"
+
+    def interrupt(row: dict, done: int, total: int) -> None:
+        raise KeyboardInterrupt  # as a Ctrl-C after the first mission
+
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign([p for _, p in paths], out, jobs=2, overrides=["duration_s=3"], progress=interrupt)
+    rows = read_rows(out)
+    assert len(rows) == 1 and rows[0]["error"] == ""
+    assert (out / "table.csv").read_text().count("\n") == 2
+    assert _processes_naming(str(out)) == [], "a mission under way was left running"
 
 
 def test_campaign_report_draws_two_campaigns_side_by_side(tmp_path: Path) -> None:
