@@ -40,16 +40,16 @@ acceptance: $(STAMP) $(BLASFEO)
 bench: $(STAMP) $(BLASFEO)
 	$(BIN)/swarm bench --out runs/bench
 
-# The documented campaign (docs/campaign.md): 200 missions generated from campaign/spec.yaml on the
+# The documented campaign (docs/campaign.md): 200 missions generated from mission_files/campaign/spec.yaml on the
 # default solver path, then the first 20 on the baseline beside them. Their tables, reports and
 # plots go to docs/campaign/ (and docs/campaign/baseline/), the runs to runs/.
 CAMPAIGN_SEEDS ?= 0:200
 CAMPAIGN_BASELINE_SEEDS ?= 0:20
 CAMPAIGN_JOBS ?= 2
 campaign: $(STAMP) $(BLASFEO)
-	$(BIN)/swarm campaign campaign/spec.yaml --seeds $(CAMPAIGN_SEEDS) --jobs $(CAMPAIGN_JOBS) \
+	$(BIN)/swarm campaign mission_files/campaign/spec.yaml --seeds $(CAMPAIGN_SEEDS) --jobs $(CAMPAIGN_JOBS) \
 		--out runs/campaign --report docs/campaign
-	$(BIN)/swarm campaign campaign/spec.yaml --seeds $(CAMPAIGN_BASELINE_SEEDS) --jobs $(CAMPAIGN_JOBS) \
+	$(BIN)/swarm campaign mission_files/campaign/spec.yaml --seeds $(CAMPAIGN_BASELINE_SEEDS) --jobs $(CAMPAIGN_JOBS) \
 		--solver baseline --out runs/campaign-baseline --report docs/campaign/baseline --compare runs/campaign
 
 lint: $(STAMP)

@@ -1,4 +1,5 @@
-"""The generator's spec: the ranges every generated mission is drawn from (``campaign/spec.yaml``).
+"""The generator's spec: the ranges every generated mission is drawn from
+(``mission_files/campaign/spec.yaml``).
 
 One pydantic model per part of a mission (team, reference, formation, obstacles, current,
 initial offsets), unknown keys rejected, every range a ``[low, high]`` pair checked in order.

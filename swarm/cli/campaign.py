@@ -57,7 +57,9 @@ def _generate(spec_path: Path, seeds: list[int], out: Path) -> list[Path]:
 
 @app.command()
 def generate(
-    spec_file: Path = typer.Argument(..., help="Generator spec (YAML), e.g. campaign/spec.yaml."),
+    spec_file: Path = typer.Argument(
+        ..., help="Generator spec (YAML), e.g. mission_files/campaign/spec.yaml."
+    ),
     seed: int = typer.Option(0, "--seed", min=0, help="First mission seed."),
     count: int = typer.Option(1, "--count", min=1, help="Missions: seeds SEED … SEED+COUNT−1."),
     out: Path = typer.Option(Path("runs/generated"), "--out", "-o", help="Folder for the mission files."),

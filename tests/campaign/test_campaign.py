@@ -20,7 +20,7 @@ from swarm.campaign.table import LEADING_COLUMNS, read_rows
 from swarm.cli import app
 from tests.support.repo import REPO_ROOT
 
-SPEC_FILE = REPO_ROOT / "campaign" / "spec.yaml"
+SPEC_FILE = REPO_ROOT / "mission_files" / "campaign" / "spec.yaml"
 TINY = "duration_s=3"
 """Every mission of these tests flies 3 s (30 control steps)."""
 

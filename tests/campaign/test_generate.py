@@ -17,7 +17,7 @@ from swarm.cli import app
 from swarm.mission import Mission, load_mission
 from tests.support.repo import REPO_ROOT
 
-SPEC_FILE = REPO_ROOT / "campaign" / "spec.yaml"
+SPEC_FILE = REPO_ROOT / "mission_files" / "campaign" / "spec.yaml"
 SEEDS = range(120)
 
 
@@ -181,5 +181,6 @@ def test_the_documented_ranges_are_the_spec() -> None:
     page = (REPO_ROOT / "docs" / "campaign.md").read_text(encoding="utf-8")
     documented = page.split("<!-- spec-table: begin -->\n", 1)[1].split("<!-- spec-table: end -->", 1)[0]
     assert documented == spec_table(load_spec(SPEC_FILE)), (
-        "docs/campaign.md's range table is out of date: swarm generate campaign/spec.yaml --table"
+        "docs/campaign.md's range table is out of date: "
+        "swarm generate mission_files/campaign/spec.yaml --table"
     )

@@ -16,7 +16,7 @@ from swarm.campaign.spec import load_spec
 from swarm.cli import app
 from tests.support.repo import REPO_ROOT
 
-SPEC_FILE = REPO_ROOT / "campaign" / "spec.yaml"
+SPEC_FILE = REPO_ROOT / "mission_files" / "campaign" / "spec.yaml"
 
 
 @pytest.fixture

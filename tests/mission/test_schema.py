@@ -23,7 +23,11 @@ from swarm.mission.reference import (
 from tests.support.repo import REPO_ROOT
 
 REGENERATE = f"swarm schema --out {SCHEMA_FILE} --markdown {REFERENCE_FILE}"
-SHIPPED = sorted((REPO_ROOT / "mission_files").rglob("*.yaml"))
+SHIPPED = sorted(
+    path
+    for path in (REPO_ROOT / "mission_files").rglob("*.yaml")
+    if "campaign" not in path.relative_to(REPO_ROOT / "mission_files").parts  # generator specs
+)
 
 
 def test_the_committed_schema_is_what_the_models_generate() -> None:

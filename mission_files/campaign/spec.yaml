@@ -1,6 +1,6 @@
 # The generator spec of the documented campaign (`make campaign`; docs/campaign.md). Every range
 # is [low, high], inclusive; each field is described in swarm/campaign/spec.py. Missions are
-# ordinary mission files: `swarm generate campaign/spec.yaml --seed 0 --count 200 --out DIR`.
+# ordinary mission files: `swarm generate mission_files/campaign/spec.yaml --seed 0 --count 200 --out DIR`.
 version: 1
 name: gen
 duration_s: [40, 60]        # mission length [s]
