@@ -129,7 +129,12 @@ class AuvAgent:
         )
         self._controller = InjectedSolverFailures(controller, self.solver_failure_windows)
         self._safety_filter = SafetyFilter(
-            model, self.dt, n_slots, self.spec.force_limit_n, self.spec.torque_limit_nm
+            model,
+            self.dt,
+            n_slots,
+            self.spec.force_limit_n,
+            self.spec.torque_limit_nm,
+            speed_limit_m_s=self.spec.linear_speed_limit_m_s,
         )
         self._estimator = CurrentEstimator(model, self.dt, enabled=self.mission.current.estimate)
 

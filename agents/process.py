@@ -60,7 +60,12 @@ def compile_step_functions(mission: Mission, model: VehicleModel) -> list[str]:
         )._period,
         "current estimator": CurrentEstimator(model, dt)._predict,
         "safety filter": SafetyFilter(
-            model, dt, sum(cbf_slots(spec)), spec.force_limit_n, spec.torque_limit_nm
+            model,
+            dt,
+            sum(cbf_slots(spec)),
+            spec.force_limit_n,
+            spec.torque_limit_nm,
+            speed_limit_m_s=spec.linear_speed_limit_m_s,
         )._barriers,
     }
     names = []

@@ -13,6 +13,11 @@ the closing speed, which the input moves within one step. With h ≥ 0 the gap m
 than gap / T_b. The constraint is linearized in τ around the NMPC input; a filter whose
 constraints the NMPC input already meets returns it untouched, so the NMPC's behaviour is the
 paper's whenever it is safe. σ keeps the QP solvable; a positive σ is reported.
+
+The filter sees the vehicle at the control samples only, while the plant moves in between; each
+sphere's radius is therefore widened by the most a straight chord between two samples that both
+clear it can dip into it, L²/(8·r) with L = (speed bound + the sphere's speed)·dt (20 mm for two
+vehicles at 2 m/s each, 1.4 mm for a 3 m obstacle passed at 2 m/s).
 """
 
 from __future__ import annotations
@@ -77,6 +82,7 @@ class SafetyFilter:
         torque_limit_nm: float,
         braking_time_s: float = BRAKING_TIME_S,
         decay: float = FILTER_DECAY,
+        speed_limit_m_s: float = 2.0,
     ) -> None:
         self.n_slots = n_slots
         self.decay = decay
@@ -89,11 +95,17 @@ class SafetyFilter:
         centre_velocity = ca.SX.sym("centre_velocity", 3)
         radius = ca.SX.sym("radius")
 
+        # Sampled data: the barrier is kept at the samples, and between two of them the vehicle
+        # moves along a chord of length L ≤ (its speed bound + the sphere's speed)·dt, which
+        # dips at most L²/(8·r) into a sphere of radius r that both ends clear.
+        chord = (speed_limit_m_s + ca.norm_2(centre_velocity)) * dt
+        kept_radius = radius + FILTER_MARGIN_M + chord**2 / (8 * radius)
+
         def barrier(state: ca.SX, obstacle_at: ca.SX) -> ca.SX:
             rel = state[:3] - obstacle_at
             velocity_ned = ca.mtimes(rotation_body_to_ned(state[3:6]), state[LINEAR_VELOCITY])
             closing = 2 * ca.dot(rel, velocity_ned - centre_velocity)
-            return ca.sumsqr(rel) - (radius + FILTER_MARGIN_M) ** 2 + braking_time_s * closing
+            return ca.sumsqr(rel) - kept_radius**2 + braking_time_s * closing
 
         xi_next = step(xi, tau, current)
         h_now = barrier(xi, centre)
