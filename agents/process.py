@@ -15,6 +15,12 @@ step k (``swarm.runtime.coordinator.LOCKSTEP_LEAD``): ticks wait in the queue, i
 step runs on every tick with whatever has arrived; a tick that comes while the vehicle is still computing
 is a deadline miss, and the plant keeps the last input meanwhile (a busy computer does not stop
 the thrusters), so the plant stays on the mission clock.
+
+The stop tick carries the step the clock reached: the mission's end, or where an interrupted
+coordinator stopped. In lockstep the vehicle then stops at once, a step whose delivery it is
+still waiting for unflown; in real time it records as missed only the steps before the stop
+tick's, and none once it is itself asked to stop (SIGTERM, SIGINT). So no row is published for a
+step that was not flown.
 """
 
 from __future__ import annotations
@@ -153,7 +159,9 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 tick = ticks.pop(0)
                 if tick.step < next_step and not tick.stop:
                     continue  # a repeated or stale tick
-                while next_step < tick.step:  # real time: steps missed while computing
+                if tick.stop and not realtime:
+                    break  # lockstep: every step this vehicle flew is recorded; none is missed
+                while next_step < tick.step and not node.stopping:  # real time: steps missed
                     missed_t = next_step * dt
                     missed_state = plant.state.copy()
                     plant.make_step(last_tau)
@@ -182,6 +190,10 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     agent.update_team(team, t, state)
                 if not realtime:
                     while k not in deliveries or commands_received < (tick.commands if agent.is_head else 0):
+                        if any(later.stop for later in ticks):
+                            # The clock stopped early (the run was interrupted): this step is not
+                            # flown, and its delivery may never come.
+                            raise Stopped(f"agent {agent_id}: the clock stopped during step {k}")
                         if not pump(STEP_TIMEOUT_S):
                             raise Stopped(f"agent {agent_id}: no delivery for step {k}")
                 else:

@@ -42,8 +42,11 @@ def simulate(
     live_port: int = LivePortOption,
     live_wait_client: float = LiveWaitOption,
 ) -> None:
-    """Run a mission in one process (every agent, its plant, the channel model) and write results."""
-    from swarm.runtime.commands import finish_results
+    """Run a mission in one process (every agent, its plant, the channel model) and write results.
+    Ctrl-C stops it after the step under way and writes the results of the steps flown
+    (summary.json: ``complete`` false), then exits 130."""
+    from swarm.runtime.commands import finish_results, flight_extent
+    from swarm.runtime.interrupt import Interrupt
     from swarm.sim.simulate import simulate as run_simulation
 
     mission = _load(mission_file, overrides, runs=True)
@@ -55,6 +58,7 @@ def simulate(
     total = mission.n_steps if steps is None else min(steps, mission.n_steps)
     dt = mission.timing.control_dt_s
     with contextlib.ExitStack() as stack:
+        interrupt = stack.enter_context(Interrupt())
         on_step = None
         if settings is not None:
             from swarm.runtime.live import LivePortBusy, LiveSimulation
@@ -68,11 +72,27 @@ def simulate(
             on_step = watched.step
         with mission_progress(mission.name, total, dt) as progress:
             result = run_simulation(
-                mission, out, mission_path=mission_file, progress=progress, steps=steps, on_step=on_step
+                mission,
+                out,
+                mission_path=mission_file,
+                progress=progress,
+                steps=steps,
+                on_step=on_step,
+                stop=lambda: interrupt.requested,
             )
-    console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
-    finished = finish_results(out, {"wall_s": result.wall_s, "links": result.links}, plots=plots)
-    _print_results(out, finished.summary, finished.plots)
+        console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
+        extra = {"wall_s": result.wall_s, "links": result.links}
+        extra.update(
+            flight_extent(mission, result.steps, result.steps >= mission.n_steps, interrupt.name)
+        )
+        finished = finish_results(out, extra, plots=plots)
+        _print_results(out, finished.summary, finished.plots)
+    if interrupt.requested:
+        console.print(
+            f"[bold red]simulation interrupted[/] ({interrupt.name}) at t = {result.steps * dt:.1f} s: "
+            "the results are of the steps flown (summary.json: complete false)"
+        )
+        raise typer.Exit(code=interrupt.exit_code)
 
 
 @app.command("compile")
@@ -263,6 +283,13 @@ def run(
     _print_results(out, result.summary, result.plots)
     if not no_record:
         console.print(f"recording: {out / 'run.mcap'} (swarm replay, or open it in Foxglove)")
+    if result.interrupted is not None:
+        reached = result.summary.get("mission_time_reached_s") or 0.0
+        console.print(
+            f"[bold red]run interrupted[/] ({result.interrupted}) at t = {reached:.1f} s: "
+            f"the results are of the steps flown (summary.json: complete false)"
+        )
+        raise typer.Exit(code=result.exit_code)
     if not result.complete:
         console.print(
             f"[bold red]run incomplete:[/] steps recorded {outcome.steps_recorded}, failed {result.failed}"

@@ -106,6 +106,22 @@ class SessionResult:
     """Processes that exited with an error, but for the agents a ``kill`` fault ended on purpose."""
     complete: bool
     """No process failed and every agent not killed on purpose recorded every step."""
+    interrupted: str | None = None
+    """The signal (``SIGINT``, ``SIGTERM``) that stopped the run before its end, or None."""
+    exit_code: int = 0
+    """What ``swarm run`` is to exit with for the interrupt (130 for SIGINT), else 0."""
+
+
+def flight_extent(mission: Mission, steps_flown: int, complete: bool, interrupted: str | None) -> dict:
+    """The summary's account of how much of the mission was flown: ``complete`` (every step, by
+    every vehicle, and no process failed), ``interrupted`` (the signal that stopped it, or None)
+    and ``mission_time_reached_s``, the mission time [s] up to which every vehicle still in the
+    run had flown (its plant integrated): ``steps_flown`` control periods."""
+    return {
+        "complete": complete,
+        "interrupted": interrupted,
+        "mission_time_reached_s": steps_flown * mission.timing.control_dt_s,
+    }
 
 
 @contextlib.contextmanager
@@ -145,10 +161,13 @@ def run_session(
     draw while the processes exit and the summary is written; the figures are collected while
     the recorder finishes run.mcap, or, without the recorder, at the end."""
     from swarm.runtime.faults import fault_report
+    from swarm.runtime.interrupt import Interrupt
     from swarm.runtime.launcher import run_swarm
 
     router = router or mission.network.router
-    with _plot_workers(plots, launch=False) as plot_workers:
+    # Ctrl-C and SIGTERM stop the run and keep what was flown (swarm.runtime.interrupt), from
+    # the start of the processes to the last figure.
+    with Interrupt() as interrupt, _plot_workers(plots, launch=False) as plot_workers:
 
         def progress_and_plots(done: int, total: int, wall_s: float) -> None:
             if plot_workers is not None:
@@ -189,6 +208,8 @@ def run_session(
                 "process_stats": outcome.stats,
             }
             extra["lost_agents"] = outcome.stats.get("coordinator/coordinator", {}).get("lost", [])
+            complete = _complete(outcome, mission.n_steps)
+            extra.update(flight_extent(mission, outcome.live_steps, complete, outcome.interrupted))
 
             def faults_seen(run: Run) -> dict:
                 return {"faults": fault_report(mission, outcome.stats, outcome.fault_log, run.agents)}
@@ -209,6 +230,7 @@ def run_session(
             while_recording_ends=while_recording_ends,
             spawn_method=spawn_method,
             recorder_flags=recorder_flags,
+            interrupt=interrupt,
         )
         run, summary = written[0] if written else write_run_summary(out)
         figures: list[Path] | Exception | None = None
@@ -220,13 +242,24 @@ def run_session(
                     figures = plot_workers.draw(run, out)
                 except Exception as exc:  # raised by the caller where it reports the figures
                     figures = exc
-    failed = {
+    failed = _failed(outcome)
+    exit_code = interrupt.exit_code if interrupt.requested else 0
+    complete = _complete(outcome, mission.n_steps)
+    return SessionResult(outcome, summary, figures, failed, complete, outcome.interrupted, exit_code)
+
+
+def _failed(outcome: RunOutcome) -> dict[str, int | None]:
+    """Processes that exited with an error, but for the agents a ``kill`` fault ended on purpose."""
+    return {
         name: code
         for name, code in outcome.exit_codes.items()
         if code not in (0, None) and name not in outcome.killed
     }
-    complete = not failed and outcome.live_steps >= mission.n_steps
-    return SessionResult(outcome, summary, figures, failed, complete)
+
+
+def _complete(outcome: RunOutcome, n_steps: int) -> bool:
+    """No process failed and every agent not killed on purpose recorded all ``n_steps`` steps."""
+    return not _failed(outcome) and outcome.live_steps >= n_steps
 
 
 @dataclass(frozen=True)

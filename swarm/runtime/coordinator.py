@@ -108,6 +108,9 @@ def run_coordinator(
             active = tuple(a for a in agents if a in alive)
             node.put(keys.tick, wire.Tick(COORDINATOR_ID, k, t, commander.sent, active=active))
 
+        latest = (0, 0.0)
+        """The step and time [s] of the last tick sent."""
+        stopped_early: str | None = None
         try:
             expected = {keys.alive("agent", a) for a in agents} | {keys.alive("emulator", EMULATOR_ID)}
             expected |= set(wait_for)
@@ -115,8 +118,6 @@ def run_coordinator(
             node.watch_liveliness(keys.alive("agent"))
             started = time.monotonic()
             last_heard.update({agent_id: started for agent_id in agents})
-            latest = (0, 0.0)
-            """The step and time [s] of the last tick sent."""
 
             def wait_done(j: int) -> None:
                 """Lockstep: until every live agent has reported step j done."""
@@ -171,11 +172,18 @@ def run_coordinator(
             if not realtime:
                 for j in range(max(0, mission.n_steps - LOCKSTEP_LEAD), mission.n_steps):
                     wait_done(j)
+            reached = mission.n_steps
         except Stopped as reason:
             print(f"coordinator: stopping: {reason}", file=sys.stderr)
-        node.put(keys.tick, wire.Tick(COORDINATOR_ID, mission.n_steps, mission.n_steps * dt, stop=True))
+            # Stopped early (SIGTERM, SIGINT, a step never done): the clock stops at the last
+            # step it ticked, which is not complete. In real time a vehicle late by then
+            # records as missed only the steps before it; in lockstep none (agents.process).
+            reached = latest[0]
+            stopped_early = str(reason)
+        node.put(keys.tick, wire.Tick(COORDINATOR_ID, reached, reached * dt, stop=True))
         stats = {
-            "steps": mission.n_steps,
+            "steps": reached,
+            "stopped_early": stopped_early,
             "commands_sent": commander.sent,
             "lost": lost,
             "events": [commander.stopped] if commander.stopped else [],

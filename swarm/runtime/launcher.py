@@ -34,6 +34,7 @@ from swarm.mission import Mission
 from swarm.results import SUMMARY_FILE, Run, TimeSeriesWriter
 from swarm.runtime.bus import BusConfig, free_loopback_port, open_session
 from swarm.runtime.faults import ProcessFaults
+from swarm.runtime.interrupt import Interrupt
 from swarm.runtime.node import DELIVERY
 from swarm.runtime.security import secured_client_config, secured_router_config
 from swarm.runtime.spawner import COMMAND_PREFIX, DEFAULT_SPAWN, Child, SpawnMethod, spawn, start_fork_server
@@ -53,6 +54,9 @@ RECORDER_FINISH_S = 30.0
 AWAIT_SUMMARY_S = 300.0
 """How long the recorder waits for the summary after the stop tick (the launcher first drains
 the telemetry and computes the summary)."""
+INTERRUPT_GRACE_S = 5.0
+"""Asked to stop (Ctrl-C): how long the processes get, once the coordinator has stopped the clock,
+to finish their step, report and exit on their own before they are sent SIGTERM."""
 
 Progress = Callable[[int, int, float], None]
 
@@ -69,6 +73,8 @@ class RunOutcome:
     killed: set[str] = field(default_factory=set)
     """Agents a ``kill`` fault ended (their exit codes are −9 on purpose)."""
     fault_log: list[dict] = field(default_factory=list)
+    interrupted: str | None = None
+    """The signal that asked the launcher to stop before the run's end (``SIGINT``), or None."""
 
     @property
     def live_steps(self) -> int:
@@ -126,6 +132,7 @@ def run_swarm(
     while_recording_ends: Callable[[], None] | None = None,
     spawn_method: SpawnMethod = DEFAULT_SPAWN,
     recorder_flags: Sequence[str] = (),
+    interrupt: Interrupt | None = None,
 ) -> RunOutcome:
     """Run the mission's processes to the end. ``series_written`` is called as soon as the time
     series are complete and closed, before the processes are waited for, with what
@@ -135,7 +142,14 @@ def run_swarm(
     summary.json, which is then handed to the recorder for run.mcap. ``while_recording_ends`` is
     called once the recorder has the summary, before it is waited for (``swarm run`` collects
     the plots there, as the recorder finishes run.mcap); an exception in it is reported, not
-    raised."""
+    raised.
+
+    ``interrupt`` (Ctrl-C, SIGTERM: ``swarm.runtime.interrupt``): once it is requested, the
+    coordinator is told to stop (SIGTERM); it ends the clock with a stop tick at the step reached,
+    on which every other process finishes the step it is in, reports and exits, fabricating no
+    step. Every row that reaches the launcher is written, the summary (``finalize``) and the
+    figures as for a whole run, and the recorder finishes run.mcap with that summary. A second
+    request sends SIGTERM to every process of the run at once."""
     if spawn_method == "fork-server":
         start_fork_server()  # it imports on the other core while this one sets the run up
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -236,7 +250,25 @@ def run_swarm(
                 return live_steps(recorded, faults.killed) >= mission.n_steps and len(stats) >= expected
 
             next_check = 0.0
+            stopping = False
+            """The coordinator has been told to stop (an interrupt)."""
+
+            def heed_interrupt() -> None:
+                nonlocal stopping
+                if interrupt is None or not interrupt.requested:
+                    return
+                if not stopping:
+                    stopping = True
+                    print(f"run: {interrupt.name}: stopping the clock", file=sys.stderr)
+                    faults.release()  # a frozen vehicle must be able to hear the stop tick
+                    coordinator.send_signal(signal.SIGTERM)
+                if interrupt.urgent:
+                    for proc in run_processes.values():
+                        if proc.poll() is None:
+                            proc.send_signal(signal.SIGTERM)
+
             while coordinator.poll() is None and not all_in():
+                heed_interrupt()
                 drain(writer, 0.1)
                 faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
                 if time.monotonic() < next_check:
@@ -251,12 +283,17 @@ def run_swarm(
                         file=sys.stderr,
                     )
                     break
-            deadline = time.monotonic() + DRAIN_TIMEOUT_S
+            deadline = time.monotonic() + (INTERRUPT_GRACE_S if stopping else DRAIN_TIMEOUT_S)
             faults.release()
             while time.monotonic() < deadline and not all_in():
+                heed_interrupt()
                 if all(p.poll() is not None for p in run_processes.values()) and inbox.empty():
                     break
                 drain(writer, 0.1)
+            if stopping:
+                # What is still running gets its SIGTERM now; what it sends before it exits (its
+                # last row, its counters) is still taken below.
+                _stop_all(run_processes)
             while not inbox.empty():
                 drain(writer, 0.0)
         if series_written is not None:
@@ -275,6 +312,7 @@ def run_swarm(
             wall_s=time.perf_counter() - started,
             killed=set(faults.killed),
             fault_log=faults.log,
+            interrupted=interrupt.name if interrupt is not None and interrupt.requested else None,
         )
         if finalize is not None:
             finalize(outcome)

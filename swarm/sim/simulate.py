@@ -78,6 +78,8 @@ class SimulationResult:
     internal_solve_ms: dict[str, list[float]] = field(default_factory=dict)
     """Agent id → the solver's own time of each step [ms], where a solver path reports one apart
     from its whole step (``acados``: acados' ``time_tot``)."""
+    stopped: bool = False
+    """``stop`` ended the flight before the steps asked for: ``steps`` were flown."""
 
 
 def simulate(
@@ -87,10 +89,14 @@ def simulate(
     progress: ProgressCallback | None = None,
     steps: int | None = None,
     on_step: Callable[[int, float, dict[str, dict]], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> SimulationResult:
     """Fly the mission (``steps`` control steps, default all) and write its time series to
     ``out_dir``. ``on_step(k, t, rows)`` is given each step's telemetry rows by agent (what
-    ``swarm simulate --live`` draws)."""
+    ``swarm simulate --live`` draws). ``stop()`` is asked before each step (and each vehicle's
+    first solve): once it is true no further step is flown, the one under way being finished by
+    every vehicle, so the time series hold whole steps of the whole team (Ctrl-C:
+    ``swarm.runtime.interrupt``)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_run_mission(mission, mission_path, out_dir)
     model = VehicleModel()
@@ -118,13 +124,18 @@ def simulate(
     commander = Commander(mission)
     n_steps = mission.n_steps if steps is None else min(steps, mission.n_steps)
     for agent_id in order:
+        if stop is not None and stop():
+            break
         initial = plants[agent_id].state.copy()
         agents[agent_id].brief(
             initial, sense_obstacles(obstacles_at(mission, 0.0), initial[:3], mission.sensing_range_m)
         )
     started = time.perf_counter()
+    flown = 0
     with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
         for k in range(n_steps):
+            if stop is not None and stop():
+                break
             t = k * dt
             states = {agent_id: plants[agent_id].state.copy() for agent_id in order}
             transmissions = {
@@ -148,6 +159,7 @@ def simulate(
                 plants[agent_id].make_step(decision.tau)
                 rows[agent_id] = telemetry_row(k, t, states[agent_id], decision, plants[agent_id])
                 writer.add_agent_row(agent_id, rows[agent_id])
+            flown = k + 1
             if on_step is not None:
                 on_step(k, t, rows)
             if progress is not None:
@@ -159,7 +171,9 @@ def simulate(
         for agent_id in order
         if hasattr(agents[agent_id].controller, "internal_solve_ms")
     }
-    return SimulationResult(out_dir, n_steps, wall_s, channel.link_summary(), briefing, internal)
+    return SimulationResult(
+        out_dir, flown, wall_s, channel.link_summary(), briefing, internal, stopped=flown < n_steps
+    )
 
 
 def write_run_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
