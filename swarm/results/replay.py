@@ -8,8 +8,8 @@ chunk and reported as truncated), takes the mission from the recording's metadat
 ``swarm.results.TimeSeriesWriter``: the CSVs come out byte for byte as the live run wrote them.
 The summary is then computed from them as for a live run; the emulator's links and every
 process's counters come from the recorded ``stats/<role>/<id>`` messages; what only the
-launcher knew (pids, exit codes, wall time) is carried from the recorded summary.json when the
-recording holds one.
+launcher knew (pids, exit codes, wall time, how much was flown) is carried from the recorded
+summary.json when the recording holds one.
 """
 
 from __future__ import annotations
@@ -35,8 +35,9 @@ from swarm.results.scene import (
 
 JUDGED_KEYS = ("mission", "team", "agents")
 """The parts of summary.json computed from the time series (the rest describes the processes)."""
-CARRIED_KEYS = ("wall_s", "processes", "exit_codes")
-"""Launcher-only facts, carried from the recorded summary.json."""
+CARRIED_KEYS = ("wall_s", "processes", "exit_codes", "complete", "interrupted", "mission_time_reached_s")
+"""Launcher-only facts, carried from the recorded summary.json (how much of the mission was flown
+and whether a signal stopped it are the launcher's account too)."""
 
 
 @dataclass
