@@ -40,7 +40,7 @@ from swarm.runtime.bus import BusConfig
 from swarm.runtime.node import Node, Stopped
 from swarm.sim.plant import Plant
 from swarm.sim.simulate import telemetry_row
-from swarm.sim.world import obstacles_at, ocean_current_for
+from swarm.sim.world import PlantPeriodGauge, obstacles_at, ocean_current_for
 from swarm.wire.keys import Keys
 
 STEP_TIMEOUT_S = 120.0
@@ -101,6 +101,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         plant.state.copy(),
         sense_obstacles(obstacles_at(mission, 0.0), plant.state[:3], mission.sensing_range_m),
     )
+    gauge = PlantPeriodGauge(mission)
     deadline_misses = 0
     with Node("agent", agent_id, keys, bus) as node:
         node.subscribe(keys.tick)
@@ -175,7 +176,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                         held = dataclasses.replace(
                             last_decision, step=missed, leader_message_age_s=float("nan")
                         )
-                    row = telemetry_row(next_step, missed_t, missed_state, held, plant)
+                    row = telemetry_row(next_step, missed_t, missed_state, held, plant, gauge)
                     node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, next_step, missed_t, row))
                     deadline_misses += 1
                     next_step += 1
@@ -227,7 +228,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     send_step(next_step, next_step * dt, finished_previous=True)
                 else:
                     node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
-                row = telemetry_row(k, t, state, decision, plant)
+                row = telemetry_row(k, t, state, decision, plant, gauge)
                 node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
         except Stopped as reason:
             print(f"agent {agent_id}: stopping: {reason}", file=sys.stderr)

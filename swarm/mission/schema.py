@@ -122,6 +122,15 @@ class MetricsSpec(Strict):
     """RMS tracking error is taken over t ≥ settle_s."""
     transient_s: NonNegativeFloat = 10.0
     """Steady windows exclude this long after a switch of reference or formation segment."""
+    switch_jump_m: NonNegativeFloat = 0.01
+    """A change of segment is a switch only where the scheduled pose jumps by more than this
+    [m; rad for the angles] or its rate by more than ``switch_rate_jump_m_s``: a path written as
+    many continuous affine pieces has no switch at their joints."""
+    switch_rate_jump_m_s: NonNegativeFloat = 0.1
+    """The rate jump [m/s; rad/s for the angles] that makes a change of segment a switch. A
+    curve written as straight pieces turns its velocity at each joint by about v²·T/R (speed v,
+    pieces of T seconds, radius R: 0.05 m/s at 1 m/s, 1 s, 20 m), below this; a change of speed
+    or heading is above it. The end of the last segment, where the pose is held, counts too."""
     obstacle_margin_m: NonNegativeFloat = 2.0
     """Steady windows exclude times when the reference lies within r_ob + r_rb + this of an obstacle."""
 

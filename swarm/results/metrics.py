@@ -5,11 +5,14 @@ leader distances, reconfigurations and tracking errors, all [m; NED world] unles
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
 
+from swarm.mission import MetricsSpec, Segment
 from swarm.results.timeseries import POSITION_COLUMNS, Run
 
 # ---- ground-truth geometry ---------------------------------------------------------------------
@@ -84,6 +87,45 @@ def obstacle_clearances(geometry: TeamGeometry, r_rb: float) -> dict[str, np.nda
     }
 
 
+def inter_agent_distance_bounds(run: Run, geometry: TeamGeometry) -> np.ndarray:
+    """A lower bound [m] on the distance between each pair of agents over every plant step of
+    every control period both flew, from the time series alone, (n_pairs · periods,).
+
+    Over the period from step k to k+1 each vehicle stays within its ``chord_deviation_m`` (δ) of
+    the straight chord between its two sampled positions, and both vehicles' plant steps fall at
+    the same times, the same fraction s of the way along their chords. So at every plant step
+    ‖p_a − p_b‖ ≥ min over s ∈ [0, 1] of ‖r_k + s·(r_{k+1} − r_k)‖ − δ_a − δ_b, with r = p_a − p_b
+    (the minimum of a straight segment's distance to the origin, in closed form). The bound is
+    below the truth by at most δ_a + δ_b (a few millimetres at the paper's speeds); a period
+    without both ends recorded (a vehicle's last step, a lost vehicle) gives none, and files
+    written before ``chord_deviation_m`` existed give NaN."""
+    steps = geometry.steps
+    consecutive = np.nonzero(steps[1:] == steps[:-1] + 1)[0]
+    deviations = {
+        agent_id: _aligned(columns, "chord_deviation_m", steps, np.nan) if "chord_deviation_m" in columns
+        else np.full(len(steps), np.nan)
+        for agent_id, columns in run.agents.items()
+    }
+    order = run.mission.chain_order()
+    bounds = []
+    for i, a in enumerate(order):
+        for b in order[i + 1 :]:
+            relative = geometry.positions[a] - geometry.positions[b]
+            start, end = relative[consecutive], relative[consecutive + 1]
+            direction = end - start
+            length2 = np.einsum("ij,ij->i", direction, direction)
+            along = np.divide(
+                -np.einsum("ij,ij->i", start, direction),
+                length2,
+                out=np.zeros(len(length2)),
+                where=length2 > 0,
+            )
+            nearest = start + np.clip(along, 0.0, 1.0)[:, None] * direction
+            slack = deviations[a][consecutive] + deviations[b][consecutive]
+            bounds.append(np.linalg.norm(nearest, axis=1) - slack)
+    return np.concatenate(bounds) if bounds else np.zeros(0)
+
+
 def leader_distances(run: Run, geometry: TeamGeometry) -> dict[str, np.ndarray]:
     """Follower id → centre distance to the leader it followed at each step [m] (n,), chain
     order: the mission's leader, or after a reconfiguration the one its ``leader`` column names;
@@ -143,14 +185,46 @@ class TrackingSeries:
     """Settled and outside transients, obstacle neighbourhoods and out-of-range requests (n,) bool."""
 
 
-def _switch_mask(t: np.ndarray, index: np.ndarray, transient_s: float) -> np.ndarray:
-    """True within transient_s of each step whose segment index differs from the previous step's."""
+def _switch_mask(
+    t: np.ndarray,
+    along: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    breakpoints: Iterable[float],
+    metrics: MetricsSpec,
+) -> np.ndarray:
+    """True within ``transient_s`` of each switch of the schedule ``along`` (values, rates and
+    segment indices at given times, ``Mission.reference_along``) sampled at ``t`` (n,).
+
+    A switch is a breakpoint (a segment's start or end) where the schedule jumps: its value
+    (pose [m, rad]) by more than ``switch_jump_m`` or its rate [m/s, rad/s] by more than
+    ``switch_rate_jump_m_s``, left against right of it. Joints of continuous pieces are none. The
+    transient starts at the first step where the new piece is in force: from the breakpoint on
+    where a piece covers its own start (the first one), else just after it (a segment covers
+    (start, end])."""
     inside = np.zeros(len(t), dtype=bool)
-    for k in np.nonzero(index[1:] != index[:-1])[0] + 1:
+    if not len(t):
+        return inside
+    for tau in sorted(set(breakpoints)):
+        if tau <= t[0]:
+            continue  # nothing was flown before: the schedule's start is no switch
+        eps = 1e-6 * max(1.0, abs(tau))
+        values, rates, index = along(np.array([tau - eps, tau, tau + eps]))
+        jump = np.max(np.abs(values[2] - values[0])) > metrics.switch_jump_m
+        jump |= np.max(np.abs(rates[2] - rates[0])) > metrics.switch_rate_jump_m_s
+        if not jump:
+            continue
+        in_force = t >= tau if index[1] != index[0] else t > tau
+        if not in_force.any():
+            continue
+        start = t[np.argmax(in_force)]
         # The tolerance keeps a step at exactly t_switch + transient_s out of the transient
         # despite rounding in t.
-        inside |= (t >= t[k]) & (t < t[k] + transient_s - 1e-9)
+        inside |= (t >= start) & (t < start + metrics.transient_s - 1e-9)
     return inside
+
+
+def _breakpoints(segments: Iterable[Segment]) -> list[float]:
+    """Every start and end of ``segments`` [s]: where a schedule may change piece."""
+    return [time for segment in segments for time in (segment.start_s, segment.end_s)]
 
 
 def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str, TrackingSeries]:
@@ -160,9 +234,9 @@ def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str,
     mission = run.mission
     metrics = mission.metrics
     t = geometry.t
-    poses, _, reference_index = mission.reference_along(t)
+    poses, _, _ = mission.reference_along(t)
     reference = poses[:, :3]
-    reference_switch = _switch_mask(t, reference_index, metrics.transient_s)
+    reference_switch = _switch_mask(t, mission.reference_along, _breakpoints(mission.reference), metrics)
     settled = t >= metrics.settle_s
     reach = geometry.obstacle_radii + mission.controller.safety_radius_m + metrics.obstacle_margin_m
 
@@ -173,11 +247,15 @@ def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str,
             target = reference
             excluded = reference_switch.copy()
         else:
-            vectors, _, formation_index = mission.formation_along(agent_id, t)
+            vectors, _, _ = mission.formation_along(agent_id, t)
             offset = vectors[:, :3]
             target = geometry.positions[leader] + offset
             # The head's path switching moves every follower's target too.
-            excluded = reference_switch | _switch_mask(t, formation_index, metrics.transient_s)
+            segments = [segment for segment in mission.formation if agent_id in segment.vectors]
+            formation_switch = _switch_mask(
+                t, partial(mission.formation_along, agent_id), _breakpoints(segments), metrics
+            )
+            excluded = reference_switch | formation_switch
             excluded |= np.linalg.norm(offset, axis=1) > mission.communication_range_m
         if reach.shape[1]:
             near = np.linalg.norm(target[:, None, :] - geometry.obstacle_centres, axis=2) <= reach

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from swarm.results.metrics import (
     _max,
     _min,
     _rms,
+    inter_agent_distance_bounds,
     leader_distances,
     obstacle_clearances,
     reconfigurations,
@@ -34,6 +36,16 @@ def longest_run(mask: np.ndarray) -> int:
         return 0
     edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
     return int((np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max())
+
+
+def _plant_min(sampled: np.ndarray, plant: Iterable[np.ndarray], periods: int) -> float | None:
+    """The least of a figure at the plant's resolution: ``plant``'s values and the control
+    steps' ``sampled`` ones; None when the plant's are missing (files written before those
+    columns) though there were periods to measure, rather than the control steps' figure alone."""
+    values = np.concatenate([np.asarray(v, dtype=float).reshape(-1) for v in plant])
+    if periods and not np.isfinite(values).any() and np.asarray(sampled).size:
+        return None
+    return _min(np.concatenate([np.asarray(sampled, dtype=float).reshape(-1), values]))
 
 
 def _solver_stats(columns: dict[str, np.ndarray], dt: float) -> dict[str, Any]:
@@ -69,12 +81,16 @@ def compute_summary(run: Run) -> dict[str, Any]:
 
     clearances = obstacle_clearances(geometry, r_rb)
     all_clearances = np.concatenate([c.reshape(-1) for c in clearances.values()])
+    # At the plant's resolution: each row's period as the vehicle's own plant measured it, with
+    # the control steps themselves (``_plant_min``; the first step is no period's end).
+    plant_clearances = {agent_id: run.agents[agent_id]["obstacle_clearance_plant_m"] for agent_id in order}
 
     pair_distances = []
     for i, a in enumerate(order):
         for b in order[i + 1 :]:
             pair_distances.append(np.linalg.norm(geometry.positions[a] - geometry.positions[b], axis=1))
     all_pairs = np.concatenate(pair_distances) if pair_distances else np.zeros(0)
+    pair_bounds = inter_agent_distance_bounds(run, geometry)
 
     to_leader = leader_distances(run, geometry)
     if to_leader:
@@ -89,6 +105,8 @@ def compute_summary(run: Run) -> dict[str, Any]:
     team = {
         "min_obstacle_clearance_m": _min(all_clearances),
         "min_inter_agent_distance_m": _min(all_pairs),
+        "min_obstacle_clearance_plant_m": _plant_min(all_clearances, plant_clearances.values(), n),
+        "min_inter_agent_distance_plant_m": _plant_min(all_pairs, [pair_bounds], n if len(order) > 1 else 0),
         "connectivity_fraction": _fraction(connected),
         "max_leader_distance_m": max_leader_distance,
         "d_c_m": d_c,
@@ -111,6 +129,9 @@ def compute_summary(run: Run) -> dict[str, Any]:
             "max_tracking_error_m": _max(series.error[series.settled]),
             "steady_fraction": _fraction(series.steady),
             "min_obstacle_clearance_m": _min(clearances[agent_id].reshape(-1)),
+            "min_obstacle_clearance_plant_m": _plant_min(
+                clearances[agent_id].reshape(-1), [plant_clearances[agent_id]], len(columns["step"])
+            ),
             "solver": _solver_stats(columns, mission.timing.control_dt_s),
             "input_saturation_fraction": _fraction(columns["saturated"] == 1),
             "filter_active_fraction": _fraction(columns["filter_active"] == 1),

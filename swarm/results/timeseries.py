@@ -39,7 +39,14 @@ AGENT_COLUMNS: tuple[str, ...] = (
     "mode",
     "current_est_n", "current_est_e", "current_est_d", "current_n", "current_e", "current_d",
     "leader_msg_age_s", "leader",
+    "obstacle_clearance_plant_m", "chord_deviation_m",
 )  # fmt: skip
+LATER_COLUMNS: tuple[str, ...] = ("obstacle_clearance_plant_m", "chord_deviation_m")
+"""Columns added since the first files were written: a row or a file without them (an older run
+or recording) has them as NaN, which the summary's figures of them leave out.
+``obstacle_clearance_plant_m``: the least obstacle clearance [m] over the plant steps of the
+period after the row's step, (t_k, t_{k+1}]; ``chord_deviation_m``: how far [m] the plant steps of
+that period stray from the straight chord between p_k and p_{k+1} (``swarm.sim.world.PlantPeriodGauge``)."""
 STRING_COLUMNS: tuple[str, ...] = ("status", "mode", "leader")
 # Counts and flags are written without a trailing ".0" so the files read naturally; they are
 # still parsed as floats (a count may be NaN when no solve happened).
@@ -164,10 +171,13 @@ class TimeSeriesWriter:
             raise
 
     def add_agent_row(self, agent_id: str, row: dict[str, Any]) -> None:
-        """One control step of one agent; ``row`` has exactly the keys ``AGENT_COLUMNS``."""
+        """One control step of one agent; ``row`` has exactly the keys ``AGENT_COLUMNS`` (or lacks
+        ``LATER_COLUMNS``, an older recording's: NaN)."""
         stream = self._agents.get(agent_id)
         if stream is None:
             raise KeyError(f"no time series for agent {agent_id!r}; agents: {list(self._agents)}")
+        if any(c not in row for c in LATER_COLUMNS):
+            row = {**dict.fromkeys(LATER_COLUMNS, math.nan), **row}
         if len(row) != len(AGENT_COLUMNS) or not all(c in row for c in AGENT_COLUMNS):
             missing = [c for c in AGENT_COLUMNS if c not in row]
             extra = sorted(set(row) - set(AGENT_COLUMNS))
@@ -317,9 +327,11 @@ def load_run(run_dir: Path) -> Run:
         if not path.exists():
             raise FileNotFoundError(f"{path}: no time series for agent {agent_id} of {mission.name!r}")
         columns = read_csv_columns(path, STRING_COLUMNS)
-        missing = [c for c in AGENT_COLUMNS if c not in columns]
+        missing = [c for c in AGENT_COLUMNS if c not in columns and c not in LATER_COLUMNS]
         if missing:
             raise ValueError(f"{path}: missing columns {missing}")
+        for column in LATER_COLUMNS:
+            columns.setdefault(column, np.full(len(columns["step"]), np.nan))
         agents[agent_id] = columns
     obstacles_path = directory / OBSTACLES_FILE
     obstacles = read_csv_columns(obstacles_path) if obstacles_path.exists() else {}

@@ -85,6 +85,18 @@ class Plant:
         self.applied_tau = np.zeros(6)
         self.saturated = False
 
+    @property
+    def plant_dt(self) -> float:
+        """The integration step [s]."""
+        return self._plant_dt
+
+    @property
+    def substep_states(self) -> np.ndarray:
+        """The truth state ξ after each plant step of the last ``make_step``, (substeps, 12): row i
+        at t_k + (i + 1)·plant_dt, the last row ``state`` (what the integration left, read, not
+        computed again)."""
+        return self._period_out.reshape(self._substeps, N_STATE).copy()
+
     def make_step(self, tau_command: np.ndarray) -> np.ndarray:
         """Apply τ [N, N·m; body] for one control period; return the new truth state ξ."""
         tau, self.saturated = self.allocation.saturate(tau_command)

@@ -25,7 +25,7 @@ from swarm.mission import Mission, dump_mission, load_mission
 from swarm.results import TimeSeriesWriter
 from swarm.sim.commander import Commander
 from swarm.sim.plant import Plant
-from swarm.sim.world import obstacles_at, ocean_current_for
+from swarm.sim.world import PlantPeriodGauge, obstacles_at, ocean_current_for
 from swarm.wire.keys import COORDINATOR_ID
 
 ProgressCallback = Callable[[int, int, float], None]
@@ -33,9 +33,12 @@ ProgressCallback = Callable[[int, int, float], None]
 
 
 def telemetry_row(
-    step: int, t: float, state: np.ndarray, decision: Decision, plant: Plant
+    step: int, t: float, state: np.ndarray, decision: Decision, plant: Plant, gauge: PlantPeriodGauge
 ) -> dict[str, float | str]:
-    """One time-series row (columns: ``swarm.results.AGENT_COLUMNS``)."""
+    """One time-series row (columns: ``swarm.results.AGENT_COLUMNS``): step k at mission time t [s]
+    with the true state ξ_k (12,), once ``plant.make_step`` has flown the period to t_{k+1}, which
+    ``gauge`` measures at the plant's resolution."""
+    clearance, deviation = gauge.measure(t, state[:3], plant)
     row: dict[str, float | str] = {"step": step, "t": t}
     row.update({name: float(v) for name, v in zip(STATE_NAMES, state, strict=True)})
     row.update({f"target_{name}": float(v) for name, v in zip(STATE_NAMES, decision.target, strict=True)})
@@ -61,6 +64,8 @@ def telemetry_row(
             "current_e": float(current[1]),
             "current_d": float(current[2]),
             "leader_msg_age_s": decision.leader_message_age_s,
+            "obstacle_clearance_plant_m": clearance,
+            "chord_deviation_m": deviation,
         }
     )
     return row
@@ -122,6 +127,7 @@ def simulate(
         mission.link, mission.communication_range_m, mission.seed, mission.link_outages()
     )
     commander = Commander(mission)
+    gauge = PlantPeriodGauge(mission)
     n_steps = mission.n_steps if steps is None else min(steps, mission.n_steps)
     for agent_id in order:
         if stop is not None and stop():
@@ -157,7 +163,7 @@ def simulate(
                 sensed = sense_obstacles(world, states[agent_id][:3], mission.sensing_range_m)
                 decision = agent.act(k, t, states[agent_id], sensed)
                 plants[agent_id].make_step(decision.tau)
-                rows[agent_id] = telemetry_row(k, t, states[agent_id], decision, plants[agent_id])
+                rows[agent_id] = telemetry_row(k, t, states[agent_id], decision, plants[agent_id], gauge)
                 writer.add_agent_row(agent_id, rows[agent_id])
             flown = k + 1
             if on_step is not None:

@@ -30,6 +30,7 @@ import yaml
 from swarm.mission import load_mission, mission_from_dict
 from swarm.results import (
     AGENT_COLUMNS,
+    LATER_COLUMNS,
     STRING_COLUMNS,
     TimeSeriesWriter,
     compute_summary,
@@ -102,6 +103,10 @@ def agent_row(step: int, t: float, position: np.ndarray) -> dict:
         mode="hold" if step >= N_STEPS - 3 else "track",
         leader_msg_age_s=math.nan,
         leader="-",
+        # Not measured here (as in a file written before these columns): the plant-resolution
+        # figures have their own tests.
+        obstacle_clearance_plant_m=math.nan,
+        chord_deviation_m=math.nan,
     )
     return row
 
@@ -364,6 +369,115 @@ def test_transient_after_formation_switch_alone(tmp_path: Path) -> None:
     assert excluded == [20.5 + 0.5 * k for k in range(8)] + [30.5 + 0.5 * k for k in range(8)]
     assert follower["steady_rms_tracking_error_m"] == pytest.approx(0.4, abs=1e-12)
     assert compute_summary(run)["team"]["connectivity_fraction"] == 1.0
+
+
+def _steady_exclusions(tmp_path: Path, reference: list[dict]) -> list[float]:
+    """The head's settled steps left out of its steady window, with ``reference`` as its path."""
+    mission = mission_dict()
+    mission["reference"] = reference
+    run_dir = tmp_path / f"run{len(list(tmp_path.iterdir()))}"
+    write_tiny_run(run_dir, mission)
+    series = tracking_series(load_run(run_dir))["auv1"]
+    return series.t[series.settled & ~series.steady].tolist()
+
+
+def _pieces(joints: list[tuple[float, list[float], list[float]]], end: float) -> list[dict]:
+    """Reference segments from (start, position there, velocity) joints, each piece running to
+    the next joint: a + b·t with a = position − velocity·start."""
+    segments = []
+    for i, (start, position, velocity) in enumerate(joints):
+        stop = joints[i + 1][0] if i + 1 < len(joints) else end
+        a = [p - v * start for p, v in zip(position, velocity, strict=True)] + [0, 0, 0]
+        segments.append({"start_s": start, "end_s": stop, "pose": {"a": a, "b": [*velocity, 0, 0, 0]}})
+    return segments
+
+
+def test_a_path_of_many_continuous_pieces_has_no_switch(tmp_path: Path) -> None:
+    """The tiny run's η_r = [t, 0, 0] as one piece, as 40 pieces of 1 s, and with a gentle
+    corner (0.05 m/s sideways from t = 25 s, below ``switch_rate_jump_m_s``): the same steady
+    window, the obstacle's neighbourhood alone left out. A change of speed (0.5 m/s) or a jump
+    of 2 cm in position at 25 s is a switch: its 4 s transient is left out too."""
+    obstacle = [6.5 + 0.5 * k for k in range(7)]
+    transient = [25.5 + 0.5 * k for k in range(8)]
+    one_piece = _pieces([(0.0, [0, 0, 0], [1, 0, 0])], 40.0)
+    many = _pieces([(float(k), [float(k), 0, 0], [1, 0, 0]) for k in range(40)], 40.0)
+    corner = _pieces([(0.0, [0, 0, 0], [1, 0, 0]), (25.0, [25, 0, 0], [1, 0.05, 0])], 40.0)
+    faster = _pieces([(0.0, [0, 0, 0], [1, 0, 0]), (25.0, [25, 0, 0], [1.5, 0, 0])], 40.0)
+    shifted = _pieces([(0.0, [0, 0, 0], [1, 0, 0]), (25.0, [25, 0.02, 0], [1, 0, 0])], 40.0)
+    assert _steady_exclusions(tmp_path, one_piece) == obstacle
+    assert _steady_exclusions(tmp_path, many) == obstacle
+    assert _steady_exclusions(tmp_path, corner) == obstacle
+    assert _steady_exclusions(tmp_path, faster) == obstacle + transient
+    assert _steady_exclusions(tmp_path, shifted) == obstacle + transient
+
+
+def test_the_end_of_the_path_is_a_switch_when_the_pose_is_then_held(tmp_path: Path) -> None:
+    """η_r stops at 25 s and is held after: the velocity jumps from 1 m/s to zero."""
+    held = _pieces([(0.0, [0, 0, 0], [1, 0, 0])], 25.0)
+    assert _steady_exclusions(tmp_path, held) == [6.5 + 0.5 * k for k in range(7)] + [
+        25.5 + 0.5 * k for k in range(8)
+    ]
+
+
+def _pair_run(run_dir: Path, auv2_path: list[list[float]], deviation: tuple[float, float]) -> Path:
+    """auv1 still at the origin, auv2 at ``auv2_path`` (one position a step); each row's
+    ``chord_deviation_m`` (auv1's, auv2's) and a plant clearance of 5 m for auv1."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "mission.yaml").write_text(yaml.safe_dump(mission_dict(), sort_keys=False))
+    with TimeSeriesWriter(run_dir, ["auv1", "auv2"], n_obstacles=1) as writer:
+        for step, p2 in enumerate(auv2_path):
+            t = step * DT
+            placed = zip(("auv1", "auv2"), ([0.0, 0.0, 0.0], p2), deviation, strict=True)
+            for agent_id, position, delta in placed:
+                row = agent_row(step, t, np.array(position))
+                row.update(chord_deviation_m=delta, obstacle_clearance_plant_m=5.0)
+                writer.add_agent_row(agent_id, row)
+            writer.add_obstacle_row(step, t, [(OBSTACLE.copy(), OBSTACLE_RADIUS)])
+    return run_dir
+
+
+def test_inter_agent_distance_at_plant_resolution_sees_a_pass_between_control_steps(tmp_path: Path) -> None:
+    """auv2 passes auv1 1.2 m abeam halfway between two control steps: 2.33 m apart at both, and
+    at least 1.2 m − δ₁ − δ₂ at every plant step between (the chord's nearest point, less how
+    far each vehicle may stray from its chord)."""
+    path = [[-2.0, 1.2, 0.0], [2.0, 1.2, 0.0], [6.0, 1.2, 0.0]]
+    straight = compute_summary(load_run(_pair_run(tmp_path / "straight", path, (0.0, 0.0))))["team"]
+    assert straight["min_inter_agent_distance_m"] == pytest.approx(math.sqrt(4 + 1.44), abs=1e-12)
+    assert straight["min_inter_agent_distance_plant_m"] == pytest.approx(1.2, abs=1e-12)
+    strayed = compute_summary(load_run(_pair_run(tmp_path / "strayed", path, (0.01, 0.02))))["team"]
+    assert strayed["min_inter_agent_distance_plant_m"] == pytest.approx(1.2 - 0.03, abs=1e-12)
+
+
+def test_obstacle_clearance_at_plant_resolution_is_the_least_of_periods_and_samples(tiny_run: Path) -> None:
+    path = tiny_run / "timeseries" / "auv2.csv"
+    columns = read_csv_columns(path, STRING_COLUMNS)
+    assert np.isnan(columns["obstacle_clearance_plant_m"]).all()
+    lines = path.read_text().splitlines(keepends=True)
+    # Every period clear by 0.2 m but the one after t = 12 s (step 24): −0.15 m.
+    rows = [
+        line.rsplit(",", 2)[0] + (",-0.15,0.001\n" if i == 25 else ",0.2,0.001\n")
+        for i, line in enumerate(lines)
+    ]
+    path.write_text(lines[0] + "".join(rows[1:]))
+    summary = compute_summary(load_run(tiny_run))
+    assert summary["team"]["min_obstacle_clearance_m"] == pytest.approx(-0.1, abs=1e-12)  # samples
+    assert summary["team"]["min_obstacle_clearance_plant_m"] == pytest.approx(-0.15, abs=1e-12)
+    assert summary["agents"]["auv2"]["min_obstacle_clearance_plant_m"] == pytest.approx(-0.15, abs=1e-12)
+    assert summary["agents"]["auv1"]["min_obstacle_clearance_plant_m"] is None  # not measured
+
+
+def test_files_without_the_plant_columns_read_back_with_them_unknown(tiny_run: Path) -> None:
+    before = compute_summary(load_run(tiny_run))
+    for name in ("auv1", "auv2"):
+        path = tiny_run / "timeseries" / f"{name}.csv"
+        lines = path.read_text().splitlines()
+        path.write_text("".join(line.rsplit(",", len(LATER_COLUMNS))[0] + "\n" for line in lines))
+    run = load_run(tiny_run)
+    assert np.isnan(run.agents["auv2"]["chord_deviation_m"]).all()
+    after = compute_summary(run)
+    assert after == before
+    assert after["team"]["min_obstacle_clearance_plant_m"] is None
+    assert after["team"]["min_inter_agent_distance_plant_m"] is None
 
 
 def test_solver_and_mode_statistics(tiny_run: Path) -> None:

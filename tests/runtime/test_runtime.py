@@ -24,7 +24,7 @@ from agents.agent import AuvAgent
 from link_emulator.process import run_link_emulator
 from swarm import wire
 from swarm.mission import Mission, load_mission, mission_from_dict
-from swarm.results import load_run
+from swarm.results import LATER_COLUMNS, load_run
 from swarm.runtime.bus import client_config, open_session
 from swarm.runtime.coordinator import run_coordinator
 from swarm.runtime.launcher import run_swarm
@@ -290,7 +290,7 @@ def test_ideal_lockstep_run_reproduces_simulate_and_is_deterministic(
     reference = load_run(tmp_path / "simulate").agents
     runs = [load_run(tmp_path / "run1").agents, load_run(tmp_path / "run2").agents]
     for agent_id in mission.chain_order():
-        for column in STATE_COLUMNS:
+        for column in (*STATE_COLUMNS, *LATER_COLUMNS):  # the plant's resolution as well
             np.testing.assert_allclose(
                 runs[0][agent_id][column], reference[agent_id][column], rtol=0, atol=1e-6
             )
@@ -320,7 +320,7 @@ def test_delayed_link_lockstep_run_delivers_a_step_ahead_and_reproduces_simulate
     assert outcome.steps_recorded == {a: mission.n_steps for a in mission.chain_order()}
     reference, run = load_run(tmp_path / "simulate").agents, load_run(tmp_path / "run").agents
     for agent_id in mission.chain_order():
-        for column in STATE_COLUMNS:
+        for column in (*STATE_COLUMNS, *LATER_COLUMNS):
             np.testing.assert_allclose(run[agent_id][column], reference[agent_id][column], rtol=0, atol=1e-6)
     links = outcome.stats["emulator/emulator"]["links"]
     assert links.keys() == simulated.links.keys()
