@@ -81,13 +81,13 @@ def simulate(
                 stop=lambda: interrupt.requested,
             )
         console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
+        # An interrupt after the last step (while the results are written) cut nothing short.
+        interrupted = interrupt.name if result.stopped else None
         extra = {"wall_s": result.wall_s, "links": result.links}
-        extra.update(
-            flight_extent(mission, result.steps, result.steps >= mission.n_steps, interrupt.name)
-        )
+        extra.update(flight_extent(mission, result.steps, result.steps >= mission.n_steps, interrupted))
         finished = finish_results(out, extra, plots=plots)
         _print_results(out, finished.summary, finished.plots)
-    if interrupt.requested:
+    if interrupted is not None:
         console.print(
             f"[bold red]simulation interrupted[/] ({interrupt.name}) at t = {result.steps * dt:.1f} s: "
             "the results are of the steps flown (summary.json: complete false)"

@@ -190,6 +190,7 @@ def _agent_cells(agent: dict[str, Any]) -> list[tuple[str, str]]:
         ("max tracking error [m]", _cell(agent.get("max_tracking_error_m"))),
         ("steady fraction", _cell(agent.get("steady_fraction"), 2)),
         ("min obstacle clearance [m]", _cell(agent.get("min_obstacle_clearance_m"))),
+        ("… at the plant's steps [m]", _cell(agent.get("min_obstacle_clearance_plant_m"))),
         ("solves / failures", f"{_cell(solver.get('solves'))} / {_cell(solver.get('failures'))}"),
         ("longest fallback streak [s]", _cell(solver.get("longest_fallback_streak_s"), 1)),
         ("solve median / p99 / max [ms]", timings),

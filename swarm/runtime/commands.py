@@ -109,7 +109,7 @@ class SessionResult:
     interrupted: str | None = None
     """The signal (``SIGINT``, ``SIGTERM``) that stopped the run before its end, or None."""
     exit_code: int = 0
-    """What ``swarm run`` is to exit with for the interrupt (130 for SIGINT), else 0."""
+    """What ``swarm run`` is to exit with for ``interrupted`` (130 for SIGINT), else 0."""
 
 
 def flight_extent(mission: Mission, steps_flown: int, complete: bool, interrupted: str | None) -> dict:
@@ -243,7 +243,8 @@ def run_session(
                 except Exception as exc:  # raised by the caller where it reports the figures
                     figures = exc
     failed = _failed(outcome)
-    exit_code = interrupt.exit_code if interrupt.requested else 0
+    # An interrupt once every step was in (while the figures were drawn) changed nothing.
+    exit_code = interrupt.exit_code if outcome.interrupted else 0
     complete = _complete(outcome, mission.n_steps)
     return SessionResult(outcome, summary, figures, failed, complete, outcome.interrupted, exit_code)
 

@@ -252,9 +252,11 @@ def run_swarm(
             next_check = 0.0
             stopping = False
             """The coordinator has been told to stop (an interrupt)."""
+            urged = False
+            """Every process of the run has been told to stop (a second interrupt)."""
 
             def heed_interrupt() -> None:
-                nonlocal stopping
+                nonlocal stopping, urged
                 if interrupt is None or not interrupt.requested:
                     return
                 if not stopping:
@@ -262,7 +264,9 @@ def run_swarm(
                     print(f"run: {interrupt.name}: stopping the clock", file=sys.stderr)
                     faults.release()  # a frozen vehicle must be able to hear the stop tick
                     coordinator.send_signal(signal.SIGTERM)
-                if interrupt.urgent:
+                if interrupt.urgent and not urged:
+                    urged = True
+                    print("run: asked again: stopping every process now", file=sys.stderr)
                     for proc in run_processes.values():
                         if proc.poll() is None:
                             proc.send_signal(signal.SIGTERM)

@@ -68,18 +68,20 @@ def _interrupt_when_flying(process: subprocess.Popen, series: Path, group: bool)
         os.kill(process.pid, signal.SIGINT)
 
 
-def _processes_naming(text: str) -> list[str]:
-    """Command lines of the live processes that name ``text`` (a run's output folder)."""
+def _leftovers(text: str, session: int) -> list[str]:
+    """Command lines of the live processes that name ``text`` (a run's output folder: the
+    processes of the run) or belong to the session ``session`` (the launcher's: its fork
+    server, multiprocessing's helpers)."""
     found = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
             command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
+            state, _ppid, _group, sid = (entry / "stat").read_text().rsplit(")", 1)[1].split()[:4]
+        except (OSError, ValueError):
             continue
-        if text in command and state != "Z":
+        if state != "Z" and (text in command or int(sid) == session):
             found.append(f"{entry.name}: {command}")
     return found
 
@@ -160,9 +162,9 @@ def test_ctrl_c_stops_swarm_run_and_keeps_every_step_flown(
         assert {p.name for p in out.glob("*.png")} == set(FIGURES)
 
     deadline = time.monotonic() + 5.0
-    while _processes_naming(str(out)) and time.monotonic() < deadline:
+    while _leftovers(str(out), process.pid) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not _processes_naming(str(out))
+    assert not _leftovers(str(out), process.pid)
     for role, pid in summary["processes"].items():
         state = Path(f"/proc/{pid}/stat")
         assert not state.exists() or state.read_text().rsplit(")", 1)[1].split()[0] == "Z", role
