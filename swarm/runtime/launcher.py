@@ -274,7 +274,8 @@ def run_swarm(
             while coordinator.poll() is None and not all_in():
                 heed_interrupt()
                 drain(writer, 0.1)
-                faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
+                if not stopping:  # no fault is injected into a run that is being stopped
+                    faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
                 if time.monotonic() < next_check:
                     continue
                 next_check = time.monotonic() + CHILD_CHECK_S
