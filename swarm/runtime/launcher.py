@@ -289,6 +289,8 @@ def run_swarm(
                     )
                     break
             deadline = time.monotonic() + (INTERRUPT_GRACE_S if stopping else DRAIN_TIMEOUT_S)
+            if stopping and coordinator.poll() not in (None, 0):
+                deadline = time.monotonic()  # it died before its stop tick: nobody will hear one
             faults.release()
             while time.monotonic() < deadline and not all_in():
                 heed_interrupt()
