@@ -15,6 +15,12 @@ step k (``swarm.runtime.coordinator.LOCKSTEP_LEAD``): ticks wait in the queue, i
 step runs on every tick with whatever has arrived; a tick that comes while the vehicle is still computing
 is a deadline miss, and the plant keeps the last input meanwhile (a busy computer does not stop
 the thrusters), so the plant stays on the mission clock.
+
+The stop tick carries the step the clock reached: the mission's end, or where an interrupted
+coordinator stopped. In lockstep the vehicle then stops at once, a step whose delivery it is
+still waiting for unflown; in real time it records as missed only the steps before the stop
+tick's, and none once it is itself asked to stop (SIGTERM, SIGINT). So no row is published for a
+step that was not flown.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from swarm.runtime.bus import BusConfig
 from swarm.runtime.node import Node, Stopped
 from swarm.sim.plant import Plant
 from swarm.sim.simulate import telemetry_row
-from swarm.sim.world import obstacles_at, ocean_current_for
+from swarm.sim.world import PlantPeriodGauge, obstacles_at, ocean_current_for
 from swarm.wire.keys import Keys
 
 STEP_TIMEOUT_S = 120.0
@@ -100,6 +106,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         plant.state.copy(),
         sense_obstacles(obstacles_at(mission, 0.0), plant.state[:3], mission.sensing_range_m),
     )
+    gauge = PlantPeriodGauge(mission)
     deadline_misses = 0
     with Node("agent", agent_id, keys, bus) as node:
         node.subscribe(keys.tick)
@@ -158,7 +165,9 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 tick = ticks.pop(0)
                 if tick.step < next_step and not tick.stop:
                     continue  # a repeated or stale tick
-                while next_step < tick.step:  # real time: steps missed while computing
+                if tick.stop and not realtime:
+                    break  # lockstep: every step this vehicle flew is recorded; none is missed
+                while next_step < tick.step and not node.stopping:  # real time: steps missed
                     missed_t = next_step * dt
                     missed_state = plant.state.copy()
                     plant.make_step(last_tau)
@@ -172,7 +181,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                         held = dataclasses.replace(
                             last_decision, step=missed, leader_message_age_s=float("nan")
                         )
-                    row = telemetry_row(next_step, missed_t, missed_state, held, plant)
+                    row = telemetry_row(next_step, missed_t, missed_state, held, plant, gauge)
                     node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, next_step, missed_t, row))
                     deadline_misses += 1
                     next_step += 1
@@ -187,6 +196,10 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     agent.update_team(team, t, state)
                 if not realtime:
                     while k not in deliveries or commands_received < (tick.commands if agent.is_head else 0):
+                        if any(later.stop for later in ticks):
+                            # The clock stopped early (the run was interrupted): this step is not
+                            # flown, and its delivery may never come.
+                            raise Stopped(f"agent {agent_id}: the clock stopped during step {k}")
                         if not pump(STEP_TIMEOUT_S):
                             raise Stopped(f"agent {agent_id}: no delivery for step {k}")
                 else:
@@ -220,7 +233,7 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     send_step(next_step, next_step * dt, finished_previous=True)
                 else:
                     node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
-                row = telemetry_row(k, t, state, decision, plant)
+                row = telemetry_row(k, t, state, decision, plant, gauge)
                 node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
         except Stopped as reason:
             print(f"agent {agent_id}: stopping: {reason}", file=sys.stderr)

@@ -25,7 +25,7 @@ from swarm.mission import Mission, dump_mission, load_mission
 from swarm.results import TimeSeriesWriter
 from swarm.sim.commander import Commander
 from swarm.sim.plant import Plant
-from swarm.sim.world import obstacles_at, ocean_current_for
+from swarm.sim.world import PlantPeriodGauge, obstacles_at, ocean_current_for
 from swarm.wire.keys import COORDINATOR_ID
 
 ProgressCallback = Callable[[int, int, float], None]
@@ -33,9 +33,12 @@ ProgressCallback = Callable[[int, int, float], None]
 
 
 def telemetry_row(
-    step: int, t: float, state: np.ndarray, decision: Decision, plant: Plant
+    step: int, t: float, state: np.ndarray, decision: Decision, plant: Plant, gauge: PlantPeriodGauge
 ) -> dict[str, float | str]:
-    """One time-series row (columns: ``swarm.results.AGENT_COLUMNS``)."""
+    """One time-series row (columns: ``swarm.results.AGENT_COLUMNS``): step k at mission time t [s]
+    with the true state ξ_k (12,), once ``plant.make_step`` has flown the period to t_{k+1}, which
+    ``gauge`` measures at the plant's resolution."""
+    clearance, deviation = gauge.measure(t, state[:3], plant)
     row: dict[str, float | str] = {"step": step, "t": t}
     row.update({name: float(v) for name, v in zip(STATE_NAMES, state, strict=True)})
     row.update({f"target_{name}": float(v) for name, v in zip(STATE_NAMES, decision.target, strict=True)})
@@ -61,6 +64,8 @@ def telemetry_row(
             "current_e": float(current[1]),
             "current_d": float(current[2]),
             "leader_msg_age_s": decision.leader_message_age_s,
+            "obstacle_clearance_plant_m": clearance,
+            "chord_deviation_m": deviation,
         }
     )
     return row
@@ -78,6 +83,8 @@ class SimulationResult:
     internal_solve_ms: dict[str, list[float]] = field(default_factory=dict)
     """Agent id → the solver's own time of each step [ms], where a solver path reports one apart
     from its whole step (``acados``: acados' ``time_tot``)."""
+    stopped: bool = False
+    """``stop`` ended the flight before the steps asked for: ``steps`` were flown."""
 
 
 def simulate(
@@ -87,10 +94,14 @@ def simulate(
     progress: ProgressCallback | None = None,
     steps: int | None = None,
     on_step: Callable[[int, float, dict[str, dict]], None] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> SimulationResult:
     """Fly the mission (``steps`` control steps, default all) and write its time series to
     ``out_dir``. ``on_step(k, t, rows)`` is given each step's telemetry rows by agent (what
-    ``swarm simulate --live`` draws)."""
+    ``swarm simulate --live`` draws). ``stop()`` is asked before each step (and each vehicle's
+    first solve): once it is true no further step is flown, the one under way being finished by
+    every vehicle, so the time series hold whole steps of the whole team (Ctrl-C:
+    ``swarm.runtime.interrupt``)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_run_mission(mission, mission_path, out_dir)
     model = VehicleModel()
@@ -116,15 +127,21 @@ def simulate(
         mission.link, mission.communication_range_m, mission.seed, mission.link_outages()
     )
     commander = Commander(mission)
+    gauge = PlantPeriodGauge(mission)
     n_steps = mission.n_steps if steps is None else min(steps, mission.n_steps)
     for agent_id in order:
+        if stop is not None and stop():
+            break
         initial = plants[agent_id].state.copy()
         agents[agent_id].brief(
             initial, sense_obstacles(obstacles_at(mission, 0.0), initial[:3], mission.sensing_range_m)
         )
     started = time.perf_counter()
+    flown = 0
     with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
         for k in range(n_steps):
+            if stop is not None and stop():
+                break
             t = k * dt
             states = {agent_id: plants[agent_id].state.copy() for agent_id in order}
             transmissions = {
@@ -146,8 +163,9 @@ def simulate(
                 sensed = sense_obstacles(world, states[agent_id][:3], mission.sensing_range_m)
                 decision = agent.act(k, t, states[agent_id], sensed)
                 plants[agent_id].make_step(decision.tau)
-                rows[agent_id] = telemetry_row(k, t, states[agent_id], decision, plants[agent_id])
+                rows[agent_id] = telemetry_row(k, t, states[agent_id], decision, plants[agent_id], gauge)
                 writer.add_agent_row(agent_id, rows[agent_id])
+            flown = k + 1
             if on_step is not None:
                 on_step(k, t, rows)
             if progress is not None:
@@ -159,7 +177,9 @@ def simulate(
         for agent_id in order
         if hasattr(agents[agent_id].controller, "internal_solve_ms")
     }
-    return SimulationResult(out_dir, n_steps, wall_s, channel.link_summary(), briefing, internal)
+    return SimulationResult(
+        out_dir, flown, wall_s, channel.link_summary(), briefing, internal, stopped=flown < n_steps
+    )
 
 
 def write_run_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:
