@@ -42,11 +42,12 @@ class Criteria(Strict):
 
     min_obstacle_clearance_m: float = 0.0
     """``collision_free_obstacles``: every vehicle's least clearance to every obstacle
-    (centre distance − r_rb − r_ob), ``team.min_obstacle_clearance_m``, is at least this."""
+    (centre distance − r_rb − r_ob) at the plant's resolution,
+    ``team.min_obstacle_clearance_plant_m``, is at least this."""
     min_inter_vehicle_factor: NonNegativeFloat = 2.0
     """``collision_free_vehicles``: the least distance between two vehicles,
-    ``team.min_inter_agent_distance_m``, is at least this times r_rb (2·r_rb: safety spheres
-    that do not overlap)."""
+    ``team.min_inter_agent_distance_plant_m`` (a lower bound at the plant's resolution), is at
+    least this times r_rb (2·r_rb: safety spheres that do not overlap)."""
     max_steps_without_command: Annotated[int, Field(ge=0)] = 0
     """``every_step_commanded``: steps at which some vehicle had no finite input, at most."""
     max_fallback_streak_s: NonNegativeFloat = 1.0
@@ -67,10 +68,10 @@ class Criteria(Strict):
         """``pass.<criterion>`` → ``pass``, ``fail`` or ``n/a`` for one row, and ``pass`` overall."""
         verdicts = {
             "collision_free_obstacles": _at_least(
-                row.get("team.min_obstacle_clearance_m"), self.min_obstacle_clearance_m, empty_ok=True
+                row.get("team.min_obstacle_clearance_plant_m"), self.min_obstacle_clearance_m, empty_ok=True
             ),
             "collision_free_vehicles": _at_least(
-                row.get("team.min_inter_agent_distance_m"),
+                row.get("team.min_inter_agent_distance_plant_m"),
                 self.min_inter_vehicle_factor * float(row.get("team.r_rb_m") or 0.0),
                 empty_ok=True,
             ),

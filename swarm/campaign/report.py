@@ -21,9 +21,10 @@ DPI = 110
 def _distributions(criteria: Criteria) -> tuple[tuple[str, str, str, Any], ...]:
     """(column, axis label, file, bound) of each distribution drawn."""
     return (
-        ("team.min_obstacle_clearance_m", "min obstacle clearance [m]", "clearance.png",
+        ("team.min_obstacle_clearance_plant_m", "min obstacle clearance, plant steps [m]", "clearance.png",
          criteria.min_obstacle_clearance_m),
-        ("team.min_inter_agent_distance_m", "min inter-vehicle distance [m]", "inter_vehicle.png",
+        ("team.min_inter_agent_distance_plant_m", "min inter-vehicle distance, plant steps [m]",
+         "inter_vehicle.png",
          None),
         ("team.connectivity_fraction", "connectivity (fraction of steps, all pairs within d_c)",
          "connectivity.png", None),
@@ -145,7 +146,7 @@ def write_report(
     figures = []
     every_row = [row for rows in series.values() for row in rows]
     for column, label, file, bound in _distributions(criteria):
-        if column == "team.min_inter_agent_distance_m":
+        if column == "team.min_inter_agent_distance_plant_m":
             bound = _inter_vehicle_bound(criteria, every_row)
         for name in labels:
             lines.append(

@@ -126,11 +126,13 @@ class MetricsSpec(Strict):
     """A change of segment is a switch only where the scheduled pose jumps by more than this
     [m; rad for the angles] or its rate by more than ``switch_rate_jump_m_s``: a path written as
     many continuous affine pieces has no switch at their joints."""
-    switch_rate_jump_m_s: NonNegativeFloat = 0.1
+    switch_rate_jump_m_s: NonNegativeFloat = 0.3
     """The rate jump [m/s; rad/s for the angles] that makes a change of segment a switch. A
     curve written as straight pieces turns its velocity at each joint by about v²·T/R (speed v,
-    pieces of T seconds, radius R: 0.05 m/s at 1 m/s, 1 s, 20 m), below this; a change of speed
-    or heading is above it. The end of the last segment, where the pose is held, counts too."""
+    pieces of T seconds, radius R: 0.25 m/s at 1 m/s, 2 s, 8 m, the tightest curve of the
+    campaign spec), below this; a change of speed by half a metre a second, or of heading by
+    more than about 17° at 1 m/s, is above it. The end of the last segment, where the pose is
+    held, counts too."""
     obstacle_margin_m: NonNegativeFloat = 2.0
     """Steady windows exclude times when the reference lies within r_ob + r_rb + this of an obstacle."""
 

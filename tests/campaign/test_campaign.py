@@ -64,6 +64,8 @@ def test_a_small_campaign_on_local_workers(tmp_path: Path) -> None:
     for figure in (
         "team.min_obstacle_clearance_m",
         "team.min_inter_agent_distance_m",
+        "team.min_obstacle_clearance_plant_m",
+        "team.min_inter_agent_distance_plant_m",
         "team.connectivity_fraction",
         "worst.solver.longest_fallback_streak_s",
         "worst.steady_rms_tracking_error_m",
@@ -127,8 +129,8 @@ def test_campaign_report_draws_two_campaigns_side_by_side(tmp_path: Path) -> Non
             "error": "",
             "wall_s": 1.0,
             "controller.solver": folder.name,
-            "team.min_obstacle_clearance_m": 0.5,
-            "team.min_inter_agent_distance_m": 2.0,
+            "team.min_obstacle_clearance_plant_m": 0.5,
+            "team.min_inter_agent_distance_plant_m": 2.0,
             "team.r_rb_m": 0.5,
             "steps_without_command": 0,
             "worst.solver.longest_fallback_streak_s": streak,
@@ -150,8 +152,8 @@ def test_campaign_report_draws_two_campaigns_side_by_side(tmp_path: Path) -> Non
 
 def test_the_criteria_judge_each_figure() -> None:
     good = {
-        "team.min_obstacle_clearance_m": 0.01,
-        "team.min_inter_agent_distance_m": 1.0,
+        "team.min_obstacle_clearance_plant_m": 0.01,
+        "team.min_inter_agent_distance_plant_m": 1.0,
         "team.r_rb_m": 0.5,
         "steps_without_command": 0,
         "worst.solver.longest_fallback_streak_s": 1.0,
@@ -161,8 +163,8 @@ def test_the_criteria_judge_each_figure() -> None:
     criteria = Criteria()
     assert criteria.judge(good)["pass"] == "pass"
     for figure, bad, criterion in (
-        ("team.min_obstacle_clearance_m", -0.001, "collision_free_obstacles"),
-        ("team.min_inter_agent_distance_m", 0.99, "collision_free_vehicles"),
+        ("team.min_obstacle_clearance_plant_m", -0.001, "collision_free_obstacles"),
+        ("team.min_inter_agent_distance_plant_m", 0.99, "collision_free_vehicles"),
         ("steps_without_command", 1, "every_step_commanded"),
         ("worst.solver.longest_fallback_streak_s", 1.1, "fallback_streak"),
         ("followers_in_range_broken", 1, "in_range"),
@@ -173,7 +175,7 @@ def test_the_criteria_judge_each_figure() -> None:
         assert [c for c in CRITERIA_NAMES if verdicts[f"pass.{c}"] == "fail"] == [criterion]
     # Nothing to judge (no obstacles, no follower with steady windows) is neither pass nor fail.
     unjudged = criteria.judge(
-        {**good, "team.min_obstacle_clearance_m": None, "reachable_followers.max_steady_rms_m": None}
+        {**good, "team.min_obstacle_clearance_plant_m": None, "reachable_followers.max_steady_rms_m": None}
     )
     assert unjudged["pass"] == "pass"
     assert unjudged["pass.collision_free_obstacles"] == unjudged["pass.followers_converge"] == "n/a"
