@@ -41,7 +41,7 @@ from agents.control.safety_filter import SafetyFilter
 from agents.knowledge import Knowledge, composed_entry, in_reach, nearest_live_above
 from agents.spheres import SensedObstacle, Spheres, cbf_slots, cbf_spheres, sense_obstacles
 from agents.targets import governed_target, hold_pose_of, hold_target, leader_target, reference_target
-from agents.vehicle.model import VehicleModel
+from agents.vehicle.model import VehicleModel, wrap_angle
 from agents.vehicle.thrusters import ThrusterAllocation
 from swarm.mission import Mission
 from swarm.wire import Broadcast, Command, Message, pack_plan
@@ -298,7 +298,13 @@ class AuvAgent:
     def _measure(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """ξ_fb (12,) as floats, and the water velocity estimate [m/s; NED] (3,) after the
         estimator has compared ξ_fb with its prediction from the last step's ξ_fb and input."""
-        xi_fb = np.asarray(state, dtype=float)
+        xi_fb = np.array(state, dtype=float)
+        # The plant integrates the Euler angles as they come: a vehicle that rolled over and
+        # back reads φ ≈ −2π. Upright is upright; unwrapped, every plan would look implausible
+        # (|φ| > 1.4 rad) and the vehicle would fall back for good. Yaw stays continuous: its
+        # targets are unwrapped to it.
+        attitude = xi_fb[3:5]
+        xi_fb[3:5] = np.where(np.abs(attitude) > np.pi, wrap_angle(attitude), attitude)
         if self._previous is not None:
             previous_state, applied_tau = self._previous
             self.estimator.update(previous_state, applied_tau, xi_fb)

@@ -81,3 +81,25 @@ def test_a_formation_beyond_d_c_keeps_the_pair_within_d_c(tmp_path: Path) -> Non
     assert _longest_streak_s(follower["fallback"]) <= MAX_STREAK_S
     assert np.all(distance[entered + 10 :] <= 20.0), "within d_c from a second after entry on"
     assert 18.5 < distance[-1] <= 19.6, "as far out as the range allows (d_c − its 0.5 m margin)"
+
+
+def test_a_vehicle_that_rolled_over_and_back_is_upright_to_its_controller(tmp_path: Path) -> None:
+    """The plant integrates the Euler angles as they come, so a vehicle that rolled over once
+    and is level again reads φ ≈ −2π; its controller must take that as level, or every plan
+    would be refused as implausible (|φ| > 1.4 rad)."""
+    from agents.agent import AuvAgent
+    from agents.vehicle.model import VehicleModel
+    from swarm.sim.commander import command_for
+
+    mission = mission_from_dict(
+        {**_entering_range(2.0), "team": _entering_range(2.0)["team"][:1], "formation": []}
+    )
+    agent = AuvAgent(mission, "auv1", VehicleModel())
+    agent.receive([command_for(mission, 0, 0.0)])
+    state = np.zeros(12)
+    state[2] = 2.0
+    for k in range(5):
+        state[3] = -2 * np.pi + 0.01  # level, one turn round
+        decision = agent.act(k, 0.1 * k, state.copy(), [])
+        assert not agent.controller.failures, f"step {k}: refused"
+        assert np.isfinite(decision.tau).all()
