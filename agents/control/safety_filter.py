@@ -41,6 +41,10 @@ BRAKING_TIME_S = 0.5
 FILTER_MARGIN_M = 0.02
 """Added to every sphere's radius: covers the filter's linearization in τ and the difference
 between its one RK4 step and the plant's finer integration (≈ 1e-4 m seen)."""
+RELAXATION_WEIGHT = 1e9
+"""ρ, the cost of σ² [per m⁴]. σ must be the last resort, not a trade: against an input change
+weighted about 1 per N², a weight of 1e6 made σ = 5e-3 m² cheaper than the 10 N that would have
+braked, and a vehicle closing on a moving sphere drifted 10 mm into its margin."""
 FILTER_DECAY = 0.5
 """γ_f: any value in (0, 1] keeps h ≥ 0 invariant; a loose one leaves the NMPC's own CBF (γ = 0.1)
 to shape the approach, so the filter acts only when the NMPC's input would really break safety."""
@@ -152,7 +156,7 @@ class SafetyFilter:
             )
         weights = np.ones(N_INPUT)
         weights[3:] = (force_limit_n / torque_limit_nm) ** 2  # same relative effort on moments
-        self._hessian = np.diag(np.concatenate([2 * weights, [2 * 1e6]]))
+        self._hessian = np.diag(np.concatenate([2 * weights, [2 * RELAXATION_WEIGHT]]))
         self._weights = weights
 
     def filter(

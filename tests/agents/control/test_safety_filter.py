@@ -76,3 +76,19 @@ def test_filter_replaces_non_finite_input() -> None:
         np.zeros(1),
     )
     assert np.all(np.isfinite(result.tau))
+
+
+def test_filter_brakes_rather_than_relaxes_where_braking_is_within_the_bounds() -> None:
+    """A full push (50 N) at a sphere the vehicle is closing on at 1 m/s, 0.6 m away: braking
+    within the force bound meets the constraint, so σ must stay at zero (a weak σ weight once
+    made a few mm² of σ cheaper than the braking force, and the vehicle drifted into the margin)."""
+    model = VehicleModel(NEUTRAL)
+    guard = SafetyFilter(model, DT, 1, force_limit_n=50.0, torque_limit_nm=10.0)
+    state = np.array([0, 0, 0, 0, 0, 0, 1.0, 0, 0, 0, 0, 0])
+    obstacle = np.array([[0.6 + R_SUM, 0.0, 0.0]])
+    args = (np.zeros(3), obstacle, np.zeros((1, 3)), np.array([R_SUM]), np.ones(1))
+    result = guard.filter(state, np.array([50.0, 0, 0, 0, 0, 0]), *args)
+    assert result.active and result.tau[0] < 0, "it brakes"
+    assert result.relaxation < 1e-4
+    again = guard.filter(state, result.tau, *args)  # the filtered input meets the filter itself
+    assert again.relaxation < 1e-4 and np.allclose(again.tau, result.tau, atol=1e-3)
