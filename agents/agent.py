@@ -43,6 +43,7 @@ from agents.spheres import SensedObstacle, Spheres, cbf_slots, cbf_spheres, sens
 from agents.targets import hold_pose_of, hold_target, leader_target, reference_target
 from agents.vehicle.model import VehicleModel
 from agents.vehicle.thrusters import ThrusterAllocation
+from link_emulator.mac import mac_schedule
 from swarm.mission import Mission
 from swarm.wire import Broadcast, Command, Message, pack_plan
 
@@ -102,6 +103,10 @@ class AuvAgent:
         """(start, end) [s] of injected solver failures (``solver-fail`` faults)."""
         self.below = mission.followers_below(agent_id)
         self.dt = mission.timing.control_dt_s
+        self.mac = mac_schedule(
+            mission.link.resolve(), mission.chain_order(), mission.communication_range_m, mission.seed
+        )
+        """The medium-access schedule (``link_emulator.mac``) the channel also follows; None: no MAC."""
         self.horizon = self.spec.horizon
         model = model or VehicleModel()
         self._build = (model, sum(cbf_slots(self.spec)), cbf_slack_nonnegative, realtime)
@@ -189,6 +194,10 @@ class AuvAgent:
 
     # ---- communication ---------------------------------------------------------------------
     def transmits_at(self, step: int) -> bool:
+        """Whether the agent transmits at control step ``step``: under a MAC, when one of its slots
+        starts within the step; otherwise every ``broadcast_period_s`` (or every step)."""
+        if self.mac is not None:
+            return self.mac.starts_within(self.id, step * self.dt, self.dt)
         period = self.spec.broadcast_period_s
         if period is None:
             return True

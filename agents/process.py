@@ -35,6 +35,7 @@ from swarm.runtime.node import Node, Stopped
 from swarm.sim.plant import Plant
 from swarm.sim.simulate import telemetry_row
 from swarm.sim.world import obstacles_at, ocean_current_for
+from swarm.wire.acoustic import PayloadCodec
 from swarm.wire.keys import Keys
 
 STEP_TIMEOUT_S = 120.0
@@ -96,6 +97,9 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         sense_obstacles(obstacles_at(mission, 0.0), plant.state[:3], mission.sensing_range_m),
     )
     deadline_misses = 0
+    codec = PayloadCodec(mission)
+    """What the acoustic payloads are (msgpack or the acoustic codec); it holds, per sender, the
+    formation entries heard, which the acoustic codec sends only when they change."""
     with Node("agent", agent_id, keys, bus) as node:
         node.subscribe(keys.tick)
         node.subscribe(keys.rx(agent_id))
@@ -191,14 +195,12 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 for step in sorted(s for s in deliveries if s <= k):
                     for _sender, payload in deliveries.pop(step).items:
                         try:
-                            decoded = wire.decode(payload)
+                            decoded = codec.decode(agent_id, _sender, payload, k)
                         except wire.WireError:
                             node.count_dropped("invalid acoustic payload")
                             continue
-                        if isinstance(decoded, wire.Broadcast):
+                        if decoded is not None:
                             messages.append(decoded)
-                        else:
-                            node.count_dropped("not a broadcast")
                 messages.extend(commands)
                 commands.clear()
                 agent.receive(messages)

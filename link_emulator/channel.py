@@ -17,8 +17,21 @@ channel decides per receiver. Per (sender, receiver) pair, in this order:
    distance law, the SNR-derived packet error rate (``acoustic`` preset) and the Gilbert-Elliott
    state of the link, as independent causes, each 0 when not enabled;
 5. otherwise it arrives at t_start + air time + d/c + fixed latency + jitter, where t_start =
-   max(t, the end of the sender's previous transmission) and air time = (8·bytes + header)/R.
-   The air time is per transmission (one broadcast, heard by all), not per receiver.
+   max(t, the end of the sender's previous transmission) — under a MAC (``link_emulator.mac``)
+   the sender's first slot start at or after that — and air time = (8·bytes + header)/R, or with
+   fixed frames, frames·(8·frame_bytes + header)/R. The air time is per transmission (one
+   broadcast, heard by all), not per receiver;
+6. on a shared medium (``shared_medium``), when it is due: lost if the receiver was itself
+   transmitting while it came in (``dropped_half_duplex``: a half-duplex modem is deaf while it
+   sends), else if another reception overlapped it at that receiver (``dropped_collision``: both
+   are lost). Every transmission within d_c interferes, whether or not its own loss draw lost it;
+   beyond d_c none does (d_c is where a signal falls below detection). There is no capture: within
+   a team's d_c the received levels differ by a few dB (spreading over 1-20 m), short of the
+   ~10 dB SINR a single-carrier modem needs to decode the stronger of two overlapping frames,
+   so overlap means loss, the conservative choice. A reception interval at a receiver is
+   [t_start + d/c, t_start + d/c + air time]. A reception is decided once due, when every
+   transmission that could overlap it has been offered (in lockstep; in real time, one offered
+   after the reception it would hit was delivered cannot reach back).
 
 Time: ``transmit(t, ...)`` offers what is sent at mission time t [s]; ``due(t)`` returns what has
 arrived by t. The caller's times should not go back; a transmission offered late (its t before
@@ -46,6 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from link_emulator.acoustics import per_from_snr, snr_db
+from link_emulator.mac import MacSchedule, mac_schedule
 from link_emulator.settings import LinkSettings, ResolvedLink
 
 TIME_TOLERANCE_S = 1e-9
@@ -74,6 +88,15 @@ class LinkCounters:
     dropped_queue: int = 0
     dropped_outage: int = 0
     """Offered while the link was cut (a ``link-down`` fault)."""
+    dropped_collision: int = 0
+    """Lost at the receiver to another reception overlapping it (shared medium)."""
+    dropped_half_duplex: int = 0
+    """Lost because the receiver was transmitting while it came in (shared medium)."""
+    frames_sent: int = 0
+    """Modem frames of the transmissions offered on this link."""
+    frames_delivered: int = 0
+    bits_on_air: int = 0
+    """Bits the sender put on the air for the transmissions offered on this link [bit]."""
     delay_sum_s: float = 0.0
     """Sum over delivered packets of arrival − send time [s]."""
     delay_max_s: float = 0.0
@@ -91,6 +114,11 @@ class LinkCounters:
             "dropped_loss": self.dropped_loss,
             "dropped_queue": self.dropped_queue,
             "dropped_outage": self.dropped_outage,
+            "dropped_collision": self.dropped_collision,
+            "dropped_half_duplex": self.dropped_half_duplex,
+            "frames_sent": self.frames_sent,
+            "frames_delivered": self.frames_delivered,
+            "bits_on_air": self.bits_on_air,
             "mean_delay_s": mean,
             "max_delay_s": self.delay_max_s,
             "mean_distance_m": self.distance_sum_m / self.delivered if self.delivered else 0.0,
@@ -107,10 +135,12 @@ class AcousticChannel:
         range_m: float = 20.0,
         seed: int = 0,
         outages: Sequence[tuple[str, str, float, float]] = (),
+        order: Sequence[str] | None = None,
     ) -> None:
         """``settings``: the link (None: the ideal preset); ``range_m``: d_c [m]; ``seed``: of the
         channel's random generator (the mission seed, or one derived from it); ``outages``: (a, b,
-        start [s], end [s]): the link between a and b carries nothing, either way, from start to end."""
+        start [s], end [s]): the link between a and b carries nothing, either way, from start to
+        end; ``order``: the team in chain order, which a MAC's schedule needs (else no MAC)."""
         self.outages = [(frozenset((a, b)), float(start), float(end)) for a, b, start, end in outages]
         if not range_m > 0.0:
             raise ValueError(f"range_m must be positive, got {range_m}")
@@ -132,6 +162,27 @@ class AcousticChannel:
         """Per sender, start times [s] of accepted transmissions not yet on the air, ascending."""
         self._bad_state: dict[str, bool] = {}
         """Per directed link, whether its Gilbert-Elliott chain is in the bad state."""
+        self.schedule: MacSchedule | None = (
+            None if order is None else mac_schedule(self.link, order, self.range_m, seed)
+        )
+        self._on_air: dict[str, list[tuple[float, float, int]]] = {}
+        """Shared medium: per receiver, (start, end [s], reception number) of every reception
+        within d_c that can still overlap a new one."""
+        self._sending: dict[str, list[tuple[float, float]]] = {}
+        """Shared medium: per vehicle, (start, end [s]) of its own transmissions still relevant."""
+        self._collided: set[int] = set()
+        self._deafened: set[int] = set()
+
+    @classmethod
+    def for_mission(cls, mission) -> AcousticChannel:  # noqa: ANN001 - swarm.mission.Mission
+        """The channel of ``mission``: its link, d_c, seed, link outages and MAC schedule."""
+        return cls(
+            mission.link,
+            mission.communication_range_m,
+            mission.seed,
+            mission.link_outages(),
+            mission.chain_order(),
+        )
 
     # ---- the interface ------------------------------------------------------------------------
     def transmit(
@@ -159,12 +210,17 @@ class AcousticChannel:
         draws = self._rng.random((n_pairs, 3))
         row = 0
         outages = bool(self.outages)
+        shared = self.link.shared_medium
         for sender, payloads in plan:
             # Every receiver's distance from this sender at once [m]: in a large team the pairs
             # are hundreds a step, and this is the emulator's share of the lockstep step.
             distances = np.sqrt(np.square(points - points[index[sender]]).sum(axis=1)).tolist()
             for payload in payloads:
                 start, air, accepted = self._enqueue(sender, t, len(payload))
+                frames = self.link.frames(len(payload))
+                bits = self.link.packet_bits(len(payload))
+                if accepted and shared:
+                    self._start_sending(sender, start, start + air)
                 for receiver, distance in zip(receivers, distances, strict=True):
                     if receiver == sender:
                         continue
@@ -175,6 +231,8 @@ class AcousticChannel:
                     if link is None:
                         link = self.counters[key] = LinkCounters()
                     link.sent += 1
+                    link.frames_sent += frames
+                    link.bits_on_air += bits
                     if not accepted:
                         link.dropped_queue += 1
                         continue
@@ -184,6 +242,11 @@ class AcousticChannel:
                     if distance > self.range_m:
                         link.dropped_range += 1
                         continue
+                    reception = self._sequence
+                    self._sequence += 1
+                    if shared:
+                        heard_from = start + self.link.propagation_s(distance)
+                        self._receive_on_air(receiver, heard_from, heard_from + air, reception)
                     if u_loss < self._loss_probability(key, distance, len(payload), float(u_state)):
                         link.dropped_loss += 1
                         continue
@@ -197,8 +260,7 @@ class AcousticChannel:
                     if self.link.has_delay:
                         arrival = max(arrival, t + MIN_DELAY_S)
                     heap = self._scheduled.setdefault(receiver, [])
-                    heapq.heappush(heap, (arrival, sender, self._sequence, t, distance, payload))
-                    self._sequence += 1
+                    heapq.heappush(heap, (arrival, sender, reception, t, distance, payload))
 
     def link_down(self, a: str, b: str, t: float) -> bool:
         """Whether the link between a and b is cut at mission time t [s]."""
@@ -213,8 +275,18 @@ class AcousticChannel:
         inbox: dict[str, list[tuple[str, bytes]]] = {receiver: [] for receiver in sorted(self._receivers)}
         for receiver, heap in self._scheduled.items():
             while heap and heap[0][0] <= t + TIME_TOLERANCE_S:
-                arrival, sender, _, sent_at, distance, payload = heapq.heappop(heap)
+                arrival, sender, reception, sent_at, distance, payload = heapq.heappop(heap)
                 link = self.counters[f"{sender}->{receiver}"]
+                if reception in self._deafened:
+                    self._deafened.discard(reception)
+                    self._collided.discard(reception)
+                    link.dropped_half_duplex += 1
+                    continue
+                if reception in self._collided:
+                    self._collided.discard(reception)
+                    link.dropped_collision += 1
+                    continue
+                link.frames_delivered += self.link.frames(len(payload))
                 delay = arrival - sent_at
                 link.delivered += 1
                 link.delay_sum_s += delay
@@ -262,8 +334,15 @@ class AcousticChannel:
         return 1.0 - keep
 
     def link_summary(self) -> dict[str, dict[str, float | int]]:
-        """Counters of every directed link, by "sender->receiver", in sorted order."""
-        return {key: self.counters[key].as_dict() for key in sorted(self.counters)}
+        """Counters of every directed link, by "sender->receiver", in sorted order; on a link with
+        a bit rate also ``bits_per_s`` (the sender's bits on the air over the channel's time so
+        far [bit/s]) against ``capacity_bps`` (the link's bit rate [bit/s])."""
+        summary = {key: self.counters[key].as_dict() for key in sorted(self.counters)}
+        if self.link.bit_rate_bps is not None and self._now > 0.0:
+            for row in summary.values():
+                row["bits_per_s"] = row["bits_on_air"] / self._now
+                row["capacity_bps"] = self.link.bit_rate_bps
+        return summary
 
     def totals(self) -> LinkCounters:
         """The counters of all links added up (``delay_max_s``: the largest)."""
@@ -274,6 +353,12 @@ class AcousticChannel:
             total.dropped_range += c.dropped_range
             total.dropped_loss += c.dropped_loss
             total.dropped_queue += c.dropped_queue
+            total.dropped_outage += c.dropped_outage
+            total.dropped_collision += c.dropped_collision
+            total.dropped_half_duplex += c.dropped_half_duplex
+            total.frames_sent += c.frames_sent
+            total.frames_delivered += c.frames_delivered
+            total.bits_on_air += c.bits_on_air
             total.delay_sum_s += c.delay_sum_s
             total.distance_sum_m += c.distance_sum_m
             total.bytes_delivered += c.bytes_delivered
@@ -301,6 +386,34 @@ class AcousticChannel:
         self._bad_state[link_key] = bad
         return 1.0 - (1.0 - loss) * (1.0 - (ge.loss_in_bad if bad else ge.loss_in_good))
 
+    def _start_sending(self, sender: str, start: float, end: float) -> None:
+        """Shared medium: ``sender`` is on the air over [start, end] [s]; whatever it is receiving
+        meanwhile is lost to it (half duplex)."""
+        self._sending.setdefault(sender, []).append((start, end))
+        for other_start, other_end, reception in self._on_air.get(sender, []):
+            if _overlap(start, end, other_start, other_end):
+                self._deafened.add(reception)
+
+    def _receive_on_air(self, receiver: str, start: float, end: float, reception: int) -> None:
+        """Shared medium: a reception at ``receiver`` over [start, end] [s]: it collides with every
+        other reception overlapping it there, and is lost if the receiver is sending meanwhile."""
+        on_air = self._on_air.setdefault(receiver, [])
+        for other_start, other_end, other in on_air:
+            if _overlap(start, end, other_start, other_end):
+                self._collided.update((reception, other))
+        for send_start, send_end in self._sending.get(receiver, []):
+            if _overlap(start, end, send_start, send_end):
+                self._deafened.add(reception)
+        on_air.append((start, end, reception))
+
+    def _forget_past(self) -> None:
+        """Intervals that ended before now can overlap nothing offered from now on."""
+        now = self._now
+        for vid, intervals in self._on_air.items():
+            self._on_air[vid] = [i for i in intervals if i[1] > now - TIME_TOLERANCE_S]
+        for vid, spans in self._sending.items():
+            self._sending[vid] = [s for s in spans if s[1] > now - TIME_TOLERANCE_S]
+
     def _advance(self, t: float) -> None:
         if not np.isfinite(t):
             raise ValueError(f"time must be finite, got {t}")
@@ -309,6 +422,8 @@ class AcousticChannel:
                 f"the channel's clock cannot go back: asked for t = {t} s after t = {self._now} s"
             )
         self._now = max(self._now, t)
+        if self.link.shared_medium:
+            self._forget_past()
 
     def _enqueue(self, sender: str, t: float, n_bytes: int) -> tuple[float, float, bool]:
         """Place one transmission of ``n_bytes`` [B] in the sender's queue: its start on the air [s],
@@ -317,6 +432,8 @@ class AcousticChannel:
         while waiting and waiting[0] <= t + TIME_TOLERANCE_S:
             waiting.popleft()
         start = max(t, self._busy_until.get(sender, t))
+        if self.schedule is not None:
+            start = self.schedule.next_start(sender, start)
         air = self.link.air_time_s(n_bytes)
         if start > t + TIME_TOLERANCE_S:
             limit = self.link.tx_queue_limit
@@ -330,6 +447,11 @@ class AcousticChannel:
 def IdealChannel(range_m: float, seed: int = 0) -> AcousticChannel:  # noqa: N802 (the old class's name)
     """The paper's proximity graph (eq. 3): an ``AcousticChannel`` with the ideal preset."""
     return AcousticChannel(LinkSettings(preset="ideal"), range_m, seed)
+
+
+def _overlap(a_start: float, a_end: float, b_start: float, b_end: float) -> bool:
+    """Whether two closed intervals [s] share more than ``TIME_TOLERANCE_S``."""
+    return a_start < b_end - TIME_TOLERANCE_S and b_start < a_end - TIME_TOLERANCE_S
 
 
 def _as_payloads(value: Payloads) -> list[bytes]:

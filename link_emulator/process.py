@@ -25,6 +25,7 @@ from swarm import wire
 from swarm.mission import Mission
 from swarm.runtime.bus import BusConfig
 from swarm.runtime.node import LivelinessChange, Node, Stopped
+from swarm.wire.acoustic import PayloadCodec
 from swarm.wire.keys import EMULATOR_ID, Keys
 
 STEP_TIMEOUT_S = 120.0
@@ -32,9 +33,9 @@ STEP_TIMEOUT_S = 120.0
 
 def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bool = False) -> int:
     agents = mission.chain_order()
-    channel = AcousticChannel(
-        mission.link, mission.communication_range_m, mission.seed, mission.link_outages()
-    )
+    channel = AcousticChannel.for_mission(mission)
+    codec = PayloadCodec(mission)
+    """Encodes what goes on the air: each sender's broadcast as the channel's payload."""
     transmissions: dict[int, dict[str, bytes]] = {}
     truths: dict[int, dict[str, np.ndarray]] = {}
     expected_tx: dict[int, set[str]] = {}
@@ -71,7 +72,7 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 if source not in agents or message.sender != source:
                     node.count_dropped("broadcast from an unknown or forged sender")
                 else:
-                    transmissions.setdefault(message.step, {})[source] = wire.encode(message)
+                    transmissions.setdefault(message.step, {})[source] = codec.encode(message)
                     tx_times[message.step] = message.t
             elif isinstance(message, wire.Truth) and key == keys.truth(source) and source in agents:
                 truths.setdefault(message.step, {})[source] = np.asarray(message.state)
@@ -155,7 +156,7 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                     publish(step_now + 1, (step_now + 1) * dt)
         except Stopped as reason:
             print(f"emulator: stopping: {reason}", file=sys.stderr)
-        stats = {"links": channel.link_summary(), "dropped": dict(node.dropped)}
+        stats = {"links": channel.link_summary(), "dropped": dict(node.dropped), "codec": codec.stats()}
         node.put(keys.stats("emulator", EMULATOR_ID), wire.Stats(EMULATOR_ID, 0, 0.0, stats))
         time.sleep(0.2)
     return 0

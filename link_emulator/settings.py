@@ -1,8 +1,13 @@
 """The link settings: which acoustic link the channel emulates, as a mission-file section.
 
 This module owns the schema of the ``link`` section of a mission (``LinkSettings``, with its
-nested ``GilbertElliott``), the three presets, and their resolution into the effective numbers the
+nested ``GilbertElliott``), the presets, and their resolution into the effective numbers the
 channel uses (``LinkSettings.resolve() -> ResolvedLink``).
+
+The three modem presets (``m64``, ``micromodem_fsk``, ``micromodem_psk``) take their rate and
+frame size from the makers' published specifications (sources at ``PRESETS``); they also switch
+on what such a modem implies: the compact acoustic codec (``swarm.wire.acoustic``), a shared,
+half-duplex medium with collisions, and a TDMA MAC (``link_emulator.mac``).
 
 How a preset and explicit fields combine: every preset-dependent field defaults to ``None``,
 which means "the preset's value" (the table ``PRESETS``); a field given explicitly overrides the
@@ -14,9 +19,10 @@ the same link. The SNR fields (``frequency_khz`` … ``bandwidth_hz``) are used 
 
 All times [s], distances [m], rates [bit/s], levels [dB] as documented per field.
 
-Deliberately not modelled (equivalently: a perfect MAC and a single-path channel): collisions
-between simultaneous transmissions, half-duplex blanking of a transmitting receiver, multipath
-and Doppler. Loss models stand in for their effect on delivery.
+Deliberately not modelled: multipath and Doppler (loss models stand in for their effect on
+delivery). Collisions and half-duplex blanking are modelled with ``shared_medium`` (on under the
+modem presets, off under the others, whose medium stays perfect: simultaneous transmissions
+never collide and a transmitting vehicle still receives).
 """
 
 from __future__ import annotations
@@ -32,7 +38,9 @@ Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
 
-Preset = Literal["ideal", "propagation", "modem", "acoustic"]
+Preset = Literal["ideal", "propagation", "modem", "acoustic", "m64", "micromodem_fsk", "micromodem_psk"]
+Codec = Literal["msgpack", "acoustic"]
+Mac = Literal["none", "tdma", "aloha"]
 
 
 class GilbertElliott(Strict):
@@ -54,6 +62,28 @@ class GilbertElliott(Strict):
     """Loss probability of a packet sent in the good state [-]."""
 
 
+_PERFECT_MEDIUM: dict[str, Any] = {
+    "codec": "msgpack",
+    "frame_bytes": None,
+    "slot_frames": 1,
+    "mac": "none",
+    "shared_medium": False,
+}
+"""The medium of the presets from before the modem presets: the runtime's msgpack broadcast as one
+packet of its own length, no MAC, no collisions, no half-duplex blanking."""
+
+
+def _modem_medium(frame_bytes: int, slot_frames: int) -> dict[str, Any]:
+    """A modem preset's medium: the acoustic codec in fixed frames, TDMA, collisions, half duplex."""
+    return {
+        "codec": "acoustic",
+        "frame_bytes": frame_bytes,
+        "slot_frames": slot_frames,
+        "mac": "tdma",
+        "shared_medium": True,
+    }
+
+
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's proximity graph E(t) (eq. 3): instant, lossless within d_c, nothing beyond.
     "ideal": {
@@ -65,6 +95,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "loss_at_range": 0.0,
         "loss_exponent": 2.0,
         "tx_queue_limit": None,
+        **_PERFECT_MEDIUM,
     },
     # The physical lower bound of an acoustic link: lossless within d_c, no air time, but sound
     # takes d / 1500 s to arrive. In lockstep a message sent at t_k is therefore read at t_{k+1}.
@@ -77,6 +108,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "loss_at_range": 0.0,
         "loss_exponent": 2.0,
         "tx_queue_limit": None,
+        **_PERFECT_MEDIUM,
     },
     # A medium-range acoustic modem of the 9-34 kHz class (e.g. Teledyne Benthos ATM-900 series,
     # up to 15 360 bit/s; EvoLogics S2C 18/34, up to 13.9 kbit/s, by their makers' figures): a
@@ -91,6 +123,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "loss_at_range": 0.2,
         "loss_exponent": 2.0,
         "tx_queue_limit": 1,
+        **_PERFECT_MEDIUM,
     },
     # The same modem, its loss from a link budget (SNR) instead of the distance law.
     "acoustic": {
@@ -109,6 +142,49 @@ PRESETS: dict[str, dict[str, Any]] = {
         "shipping": 0.5,
         "bandwidth_hz": 16000.0,
         "per_curve": "bpsk_uncoded",
+        **_PERFECT_MEDIUM,
+    },
+    # Water Linked Modem-M64 (the modem sold for the BlueROV2), by its maker's documentation
+    # (waterlinked.github.io, "Modem-M64" and its serial protocol): a half-duplex 64 bit/s link
+    # carrying 8-byte packets, one a second. A 16-B state message takes two packets, so a TDMA
+    # slot holds two. No framing bits on top: the 64 bit/s is the payload rate.
+    "m64": {
+        "sound_speed_m_s": 1500.0,
+        "bit_rate_bps": 64.0,
+        "header_bits": 0,
+        "fixed_latency_s": 0.1,
+        "jitter_s": 0.05,
+        "loss_at_range": 0.0,
+        "loss_exponent": 2.0,
+        "tx_queue_limit": 1,
+        **_modem_medium(frame_bytes=8, slot_frames=2),
+    },
+    # The WHOI Micro-Modem's robust rate (rate 0): 80 bit/s FSK, one 32-byte frame per packet
+    # (Freitag et al., "The WHOI Micro-Modem: an acoustic communications and navigation system
+    # for multiple platforms", OCEANS 2005, its table of packet rates).
+    "micromodem_fsk": {
+        "sound_speed_m_s": 1500.0,
+        "bit_rate_bps": 80.0,
+        "header_bits": 0,
+        "fixed_latency_s": 0.1,
+        "jitter_s": 0.05,
+        "loss_at_range": 0.0,
+        "loss_exponent": 2.0,
+        "tx_queue_limit": 1,
+        **_modem_medium(frame_bytes=32, slot_frames=1),
+    },
+    # The Micro-Modem's fastest PSK rate (rate 5): about 5.3 kbit/s in 256-byte frames (the
+    # same source); one frame a slot carries a state, the formation and a plan.
+    "micromodem_psk": {
+        "sound_speed_m_s": 1500.0,
+        "bit_rate_bps": 5300.0,
+        "header_bits": 0,
+        "fixed_latency_s": 0.1,
+        "jitter_s": 0.05,
+        "loss_at_range": 0.0,
+        "loss_exponent": 2.0,
+        "tx_queue_limit": 1,
+        **_modem_medium(frame_bytes=256, slot_frames=1),
     },
 }
 """Preset → effective value of every preset-dependent field (reasons in ``LinkSettings``)."""
@@ -154,6 +230,28 @@ class ResolvedLink:
     tx_queue_limit: int | None
     gilbert_elliott: GilbertElliott | None
     snr: SnrModel | None
+    codec: Codec = "msgpack"
+    frame_bytes: int | None = None
+    """Payload of one modem frame [B]; a transmission is sent in whole frames, padded; None: one
+    packet of the transmission's own length."""
+    slot_frames: int = 1
+    """Frames a vehicle may send in one transmission (one TDMA slot)."""
+    mac: Mac = "none"
+    shared_medium: bool = False
+    guard_s: float | None = None
+    """TDMA guard time [s]; None: d_c / sound speed (``link_emulator.mac``)."""
+    formation_repeats: int = 3
+
+    @property
+    def transmission_bytes(self) -> int | None:
+        """The most one transmission may carry [B]: ``slot_frames`` frames; None without frames."""
+        return None if self.frame_bytes is None else self.slot_frames * self.frame_bytes
+
+    def frames(self, payload_bytes: int) -> int:
+        """Modem frames a payload of ``payload_bytes`` [B] takes (1 without fixed frames)."""
+        if self.frame_bytes is None:
+            return 1
+        return max(1, -(-payload_bytes // self.frame_bytes))
 
     @property
     def has_delay(self) -> bool:
@@ -166,8 +264,11 @@ class ResolvedLink:
         )
 
     def packet_bits(self, payload_bytes: int) -> int:
-        """Bits on the air for a payload of ``payload_bytes`` [B]: payload plus framing [bit]."""
-        return 8 * payload_bytes + self.header_bits
+        """Bits on the air for a payload of ``payload_bytes`` [B]: payload plus framing [bit]; with
+        fixed frames, every frame full (padded) and with its own framing bits."""
+        if self.frame_bytes is None:
+            return 8 * payload_bytes + self.header_bits
+        return self.frames(payload_bytes) * (8 * self.frame_bytes + self.header_bits)
 
     def air_time_s(self, payload_bytes: int) -> float:
         """Time the transmitter is busy sending one packet [s]; 0 without a bit rate."""
@@ -195,9 +296,14 @@ class LinkSettings(Strict):
     preset: Preset = "ideal"
     """``ideal``: the paper's proximity graph (eq. 3), instant and lossless within d_c, nothing
     beyond; the default, so a mission without a ``link`` section runs the paper's assumption.
+    ``propagation``: lossless, no air time, sound's travel time d/c only.
     ``modem``: a 9600 bit/s acoustic modem with framing, latency, jitter, a bounded transmit queue
     and a loss rising with distance. ``acoustic``: the same modem, its packet error rate from the
-    SNR of a link budget (Thorp absorption, practical spreading, Wenz/Stojanovic noise)."""
+    SNR of a link budget (Thorp absorption, practical spreading, Wenz/Stojanovic noise).
+    ``m64``: Water Linked Modem-M64, 64 bit/s in 8-B packets; ``micromodem_fsk``: WHOI
+    Micro-Modem rate 0, 80 bit/s FSK in 32-B frames; ``micromodem_psk``: its rate 5, about
+    5.3 kbit/s PSK in 256-B frames. These three send the acoustic codec's messages over TDMA on a
+    shared, half-duplex medium (sources in ``PRESETS`` and docs/link-model.md)."""
 
     # ---- timing ---------------------------------------------------------------------------
     sound_speed_m_s: PositiveFloat | None = None
@@ -260,6 +366,47 @@ class LinkSettings(Strict):
     """Packet error rate from SNR. ``bpsk_uncoded``: BER = ½·erfc(√(Eb/N0)) with
     Eb/N0 = SNR·B/R, PER = 1 − (1 − BER)^bits over payload and header bits. None → bpsk_uncoded."""
 
+    # ---- the medium: codec, frames, MAC, collisions -----------------------------------------
+    codec: Codec | None = None
+    """What crosses the acoustic channel. ``msgpack``: the runtime's own broadcast (174-424 B);
+    ``acoustic``: the quantized, bit-packed messages of ``swarm.wire.acoustic`` (a 16-B state,
+    formation entries when they change, a quantized plan). None → preset's: modem presets
+    acoustic, the others msgpack."""
+    frame_bytes: Annotated[int, Field(ge=1, le=4096)] | None = None
+    """Payload of one modem frame [B]; a transmission is sent in whole frames, each padded full and
+    with ``header_bits`` of its own. None → preset's: m64 8, micromodem_fsk 32, micromodem_psk
+    256; the others none (a packet of the message's own length)."""
+    slot_frames: Annotated[int, Field(ge=1, le=64)] | None = None
+    """Frames one transmission (one TDMA slot) may carry [frames]. None → preset's: m64 2 (a 16-B
+    state in two 8-B packets), the others 1."""
+    mac: Mac | None = None
+    """Who may transmit when. ``none``: every vehicle at each of its broadcasts;
+    ``tdma``: one slot per vehicle in chain order, slot = slot_frames·frame air time + guard;
+    ``aloha``: once per TDMA cycle (the same load) at a random instant, no coordination (for
+    comparison). None → preset's: modem presets tdma, the others none."""
+    shared_medium: bool | None = None
+    """One acoustic medium for all: a vehicle that is transmitting receives nothing
+    (half duplex), and two receptions that overlap at a receiver are both lost (collision, no
+    capture). None → preset's: modem presets true, the others false (a perfect medium)."""
+    guard_s: NonNegativeFloat | None = None
+    """TDMA guard time after each slot [s]. None → d_c / sound speed: a frame sent at a slot's
+    start has reached every vehicle within d_c before the next slot begins."""
+    formation_repeats: Annotated[int, Field(ge=1, le=15)] = 3
+    """With the acoustic codec: how many consecutive transmissions carry a changed formation
+    entry (repetition against loss) [transmissions]."""
+
+    @model_validator(mode="after")
+    def _medium_is_consistent(self) -> LinkSettings:
+        link = self.resolve()
+        if link.mac != "none" and (link.bit_rate_bps is None or link.frame_bytes is None):
+            raise ValueError(
+                f"mac {link.mac!r} needs a bit rate and a frame size (bit_rate_bps, frame_bytes) to "
+                "size its slots: set them, or mac: none"
+            )
+        if link.mac != "none" and link.sound_speed_m_s is None and self.guard_s is None:
+            raise ValueError(f"mac {link.mac!r} needs sound_speed_m_s (or guard_s) for its guard time")
+        return self
+
     @model_validator(mode="after")
     def _snr_fields_need_acoustic(self) -> LinkSettings:
         if self.preset != "acoustic":
@@ -303,4 +450,11 @@ class LinkSettings(Strict):
             tx_queue_limit=None if queue is None else int(queue),
             gilbert_elliott=self.gilbert_elliott,
             snr=snr,
+            codec=self._value("codec"),
+            frame_bytes=self._value("frame_bytes"),
+            slot_frames=int(self._value("slot_frames")),
+            mac=self._value("mac"),
+            shared_medium=bool(self._value("shared_medium")),
+            guard_s=self.guard_s,
+            formation_repeats=self.formation_repeats,
         )

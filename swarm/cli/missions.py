@@ -71,7 +71,10 @@ def simulate(
                 mission, out, mission_path=mission_file, progress=progress, steps=steps, on_step=on_step
             )
     console.print(f"simulated {result.steps * dt:.1f} s in {result.wall_s:.1f} s of wall time")
-    finished = finish_results(out, {"wall_s": result.wall_s, "links": result.links}, plots=plots)
+    stats = {"wall_s": result.wall_s, "links": result.links}
+    if result.codec:
+        stats["codec"] = result.codec
+    finished = finish_results(out, stats, plots=plots)
     _print_results(out, finished.summary, finished.plots)
 
 

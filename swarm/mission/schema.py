@@ -264,6 +264,12 @@ class Mission(Strict):
                 )
         if self.reference[0].start_s > 0:
             raise ValueError("reference: the first segment must start at 0 s")
+        mac = self.link.resolve().mac
+        if mac != "none" and self.controller.broadcast_period_s is not None:
+            raise ValueError(
+                f"controller.broadcast_period_s: under link mac {mac!r} the MAC's schedule decides when "
+                "a vehicle transmits; leave broadcast_period_s unset (null), or set link.mac: none"
+            )
         for index, fault in enumerate(self.faults):
             named = [fault.agent] if fault.agent is not None else list(fault.link or ())
             unknown = [agent for agent in named if agent not in ids]

@@ -54,6 +54,17 @@ def _solver_stats(columns: dict[str, np.ndarray], dt: float) -> dict[str, Any]:
     }
 
 
+def _age_of_information(columns: dict[str, np.ndarray]) -> dict[str, float | None]:
+    """Mean and max age [s] of the leader state a follower acted on, over the steps it had one
+    (``leader_msg_age_s``: its step's time minus the leader message's time stamp)."""
+    age = np.asarray(columns["leader_msg_age_s"], dtype=float)
+    age = age[np.isfinite(age)]
+    return {
+        "mean_s": float(age.mean()) if age.size else None,
+        "max_s": float(age.max()) if age.size else None,
+    }
+
+
 def compute_summary(run: Run) -> dict[str, Any]:
     """The content of summary.json, from ground truth only.
 
@@ -116,6 +127,8 @@ def compute_summary(run: Run) -> dict[str, Any]:
             "filter_active_fraction": _fraction(columns["filter_active"] == 1),
             "hold_fraction": _fraction(columns["mode"] == "hold"),
         }
+        if leader is not None:
+            agents[agent_id]["leader_age_of_information_s"] = _age_of_information(columns)
 
     summary = {
         "mission": {

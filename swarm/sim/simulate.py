@@ -26,6 +26,7 @@ from swarm.results import TimeSeriesWriter
 from swarm.sim.commander import Commander
 from swarm.sim.plant import Plant
 from swarm.sim.world import obstacles_at, ocean_current_for
+from swarm.wire.acoustic import PayloadCodec
 from swarm.wire.keys import COORDINATOR_ID
 
 ProgressCallback = Callable[[int, int, float], None]
@@ -78,6 +79,8 @@ class SimulationResult:
     internal_solve_ms: dict[str, list[float]] = field(default_factory=dict)
     """Agent id → the solver's own time of each step [ms], where a solver path reports one apart
     from its whole step (``acados``: acados' ``time_tot``)."""
+    codec: dict[str, object] = field(default_factory=dict)
+    """The acoustic codec's counters (clamped values by field, refused frames); empty with msgpack."""
 
 
 def simulate(
@@ -112,9 +115,10 @@ def simulate(
     if mission.process_faults():
         labels = [f.label() for f in mission.process_faults()]
         raise ValueError(f"faults {labels} act on processes: run this mission with `swarm run`")
-    channel = AcousticChannel(
-        mission.link, mission.communication_range_m, mission.seed, mission.link_outages()
-    )
+    channel = AcousticChannel.for_mission(mission)
+    codec = PayloadCodec(mission)
+    """The channel's payloads: encoded for every sender, decoded for every receiver (the codec
+    keeps each side's state apart, as the emulator and the agent processes do)."""
     commander = Commander(mission)
     n_steps = mission.n_steps if steps is None else min(steps, mission.n_steps)
     for agent_id in order:
@@ -128,7 +132,7 @@ def simulate(
             t = k * dt
             states = {agent_id: plants[agent_id].state.copy() for agent_id in order}
             transmissions = {
-                agent_id: wire.encode(agents[agent_id].transmit(k, t, states[agent_id]))
+                agent_id: codec.encode(agents[agent_id].transmit(k, t, states[agent_id]))
                 for agent_id in order
                 if agents[agent_id].transmits_at(k)
             }
@@ -142,7 +146,7 @@ def simulate(
             rows = {}
             for agent_id in order:
                 agent = agents[agent_id]
-                agent.receive(wire.decode(payload) for _, payload in inbox[agent_id])
+                agent.receive(_decoded(codec, agent_id, inbox[agent_id], k))
                 sensed = sense_obstacles(world, states[agent_id][:3], mission.sensing_range_m)
                 decision = agent.act(k, t, states[agent_id], sensed)
                 plants[agent_id].make_step(decision.tau)
@@ -159,7 +163,25 @@ def simulate(
         for agent_id in order
         if hasattr(agents[agent_id].controller, "internal_solve_ms")
     }
-    return SimulationResult(out_dir, n_steps, wall_s, channel.link_summary(), briefing, internal)
+    return SimulationResult(
+        out_dir, n_steps, wall_s, channel.link_summary(), briefing, internal, codec.stats()
+    )
+
+
+def _decoded(
+    codec: PayloadCodec, receiver: str, items: list[tuple[str, bytes]], step: int
+) -> list[wire.Message]:
+    """The messages in one agent's deliveries: the coordinator's in the runtime's msgpack, the
+    vehicles' through the payload codec (a transmission with no state in it yields none)."""
+    messages: list[wire.Message] = []
+    for sender, payload in items:
+        if sender == COORDINATOR_ID:
+            messages.append(wire.decode(payload))
+            continue
+        decoded = codec.decode(receiver, sender, payload, step)
+        if decoded is not None:
+            messages.append(decoded)
+    return messages
 
 
 def write_run_mission(mission: Mission, mission_path: Path | None, out_dir: Path) -> None:

@@ -1,0 +1,521 @@
+"""The acoustic codec: what crosses the emulated acoustic channel, in modem-sized frames.
+
+This module owns the bit layout of every acoustic message, defined once (``AcousticLayout``),
+in the semantics of Goby3's DCCL: each field is declared by a minimum, a maximum and a
+resolution, which give its size, ceil(log2((max − min)/resolution + 1)) bits; a value is sent as
+round((value − min)/resolution). Fields are packed most significant bit first, each message
+padded to whole bytes. The runtime's own msgpack envelope (``swarm.wire.messages``) stays for
+process traffic: ``PayloadCodec`` is what the channel's payloads are, msgpack or this.
+
+Messages (a 2-bit kind first):
+
+- ``state`` (≤ 16 B, every transmission): the sender's index in the team, the step modulo
+  ``STEP_PERIOD`` (0.1 s steps: 102.4 s, far beyond any leader timeout; the receiver takes the
+  latest step ≤ its own with that remainder), position over the mission's bounds, attitude,
+  body velocities and rates (bounds from the controller's limits).
+- ``formation`` (per relayed entry, only when it changes): the entry's agent, a sequence number
+  modulo 8, its evaluation step, A (6) at that step and dA/dt (6). A changed entry is sent in
+  ``formation_repeats`` consecutive transmissions (repetition against loss); the receiver keeps
+  per (sender, agent) the newest by sequence number.
+- ``plan`` (``leader_prediction: plan``, when it fits): the point spacing in steps, the number
+  of points, and each point as a quantized offset from the previous decoded one (so the error
+  does not accumulate along the plan).
+
+A transmission carries the state, then the pending formation entries that fit, then the plan if
+it fits, within ``ResolvedLink.transmission_bytes``. When a pending entry cannot fit beside the
+state, every second transmission carries entries in the state's place.
+
+Quantization seen by the controllers: a decoded position is within half its resolution (the
+finest of ``POSITION_RESOLUTIONS_M`` that lets the state fit 16 B: 1 cm for the paper mission,
+so 5 mm) of the truth, attitude within 0.01 rad, velocities within 5 mm/s, rates within
+0.0125 rad/s, a plan point within 2.5 cm of the sender's plan, a formation offset within 1 cm
+and its rate within 0.5 mm/s (1 cm over a 20 s segment). The range constraint's margin
+(``range_margin_m``, 0.5 m) and the CBF radii carry these centimetres with room to spare; what
+they must cover on a slow modem is the leader's motion over the age of information
+(docs/link-model.md).
+
+Out-of-range values clamp to the field's bound and are counted by field (``clamped``); a frame
+that is not a valid message (wrong kind, sender or length) is refused and counted (``refused``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from link_emulator.settings import ResolvedLink
+from swarm.mission import Mission, reference_along
+from swarm.wire.messages import Broadcast, FormationEntry, WireError, decode, encode, pack_plan
+
+STEP_PERIOD = 1024
+"""The state's and the formation entries' step stamps are sent modulo this [steps]."""
+STATE_MAX_BYTES = 16
+SEQUENCE_PERIOD = 8
+KIND_BITS = 2
+KIND_STATE, KIND_FORMATION, KIND_PLAN = 0, 1, 2
+POSITION_RESOLUTIONS_M = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+"""Candidate position resolutions [m], finest first: the finest whose state message fits 16 B."""
+PLAN_RESOLUTION_M = 0.05
+BOUNDS_MARGIN_M = 5.0
+"""Added to the mission's box on every side, for the head's tracking error [m]."""
+MAX_PLAN_STRIDE = 63
+MAX_PLAN_POINTS = 63
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """One field: [minimum, maximum] at ``resolution`` (DCCL's semantics). ``wrap``: an angle,
+    taken modulo (maximum − minimum) instead of clamped."""
+
+    name: str
+    minimum: float
+    maximum: float
+    resolution: float
+    wrap: bool = False
+
+    @property
+    def levels(self) -> int:
+        return int(round((self.maximum - self.minimum) / self.resolution)) + 1
+
+    @property
+    def bits(self) -> int:
+        return max(1, math.ceil(math.log2(self.levels)))
+
+    def code(self, value: float) -> tuple[int, bool]:
+        """The integer sent for ``value``, and whether it was out of range (clamped)."""
+        if not math.isfinite(value):
+            return 0, True
+        if self.wrap:
+            span = self.maximum - self.minimum
+            value = self.minimum + (value - self.minimum) % span
+            return int(round((value - self.minimum) / self.resolution)) % (self.levels - 1), False
+        clamped = value < self.minimum or value > self.maximum
+        value = min(max(value, self.minimum), self.maximum)
+        return int(round((value - self.minimum) / self.resolution)), clamped
+
+    def value(self, code: int) -> float:
+        return self.minimum + code * self.resolution
+
+
+@dataclass(frozen=True)
+class Counted:
+    """A field of whole numbers 0 … count − 1."""
+
+    name: str
+    count: int
+
+    @property
+    def bits(self) -> int:
+        return max(1, math.ceil(math.log2(self.count)))
+
+
+class _Writer:
+    def __init__(self) -> None:
+        self.value = 0
+        self.n = 0
+
+    def put(self, code: int, bits: int) -> None:
+        self.value = (self.value << bits) | (code & ((1 << bits) - 1))
+        self.n += bits
+
+    def bytes(self) -> bytes:
+        n_bytes = -(-self.n // 8)
+        return (self.value << (8 * n_bytes - self.n)).to_bytes(n_bytes, "big")
+
+
+class _Reader:
+    def __init__(self, data: bytes) -> None:
+        self.value = int.from_bytes(data, "big")
+        self.left = 8 * len(data)
+        self.total = self.left
+
+    def get(self, bits: int) -> int:
+        if bits > self.left:
+            raise WireError("acoustic frame: truncated message")
+        self.left -= bits
+        return (self.value >> self.left) & ((1 << bits) - 1)
+
+    def align(self) -> None:
+        self.left -= self.left % 8
+
+
+def _bytes(bits: int) -> int:
+    return -(-bits // 8)
+
+
+@dataclass(frozen=True)
+class AcousticLayout:
+    """Every field of every acoustic message, for one mission (bounds from the mission)."""
+
+    team: tuple[str, ...]
+    dt: float
+    state: tuple[Quantity, ...]
+    """x, y, z [m; NED], φ, θ, ψ [rad], u, v, w [m/s; body], p, q, r [rad/s; body]."""
+    formation: tuple[Quantity, ...]
+    """A: 3 offsets [m; NED], 3 angles [rad]; dA/dt: 3 [m/s], 3 [rad/s]."""
+    plan_axis_bound_m: float
+    """Largest per-axis step between decoded plan points the plan field holds [m] per step of
+    spacing (speed bound × dt)."""
+
+    @property
+    def sender(self) -> Counted:
+        return Counted("sender", max(2, len(self.team)))
+
+    @property
+    def stamp(self) -> Counted:
+        return Counted("step", STEP_PERIOD)
+
+    @property
+    def state_bits(self) -> int:
+        return KIND_BITS + self.sender.bits + self.stamp.bits + sum(q.bits for q in self.state)
+
+    @property
+    def state_bytes(self) -> int:
+        return _bytes(self.state_bits)
+
+    @property
+    def formation_bytes(self) -> int:
+        bits = KIND_BITS + self.sender.bits + 3 + self.stamp.bits + sum(q.bits for q in self.formation)
+        return _bytes(bits)
+
+    def plan_quantity(self, stride: int) -> Quantity:
+        bound = self.plan_axis_bound_m * stride
+        return Quantity("plan", -bound, bound, PLAN_RESOLUTION_M)
+
+    def plan_bytes(self, stride: int, points: int) -> int:
+        bits = KIND_BITS + 6 + 6 + 3 * points * self.plan_quantity(stride).bits
+        return _bytes(bits)
+
+    @property
+    def position_resolution_m(self) -> float:
+        return self.state[0].resolution
+
+
+def mission_bounds(mission: Mission) -> tuple[np.ndarray, np.ndarray]:
+    """The box every vehicle stays in [m; NED], (3,) each: the reference path over the mission and
+    every starting position, widened by (n − 1)·d_c (a follower is at most that far from the
+    head, link by link) plus ``BOUNDS_MARGIN_M`` for the head's own tracking error."""
+    times = np.linspace(0.0, mission.duration_s, 201)
+    poses = reference_along(list(mission.reference), times)[0]
+    starts = np.array([v.initial_pose[:3] for v in mission.team], dtype=float)
+    points = np.vstack([np.asarray(poses)[:, :3], starts])
+    pad = (len(mission.team) - 1) * mission.communication_range_m + BOUNDS_MARGIN_M
+    return points.min(axis=0) - pad, points.max(axis=0) + pad
+
+
+def layout_for(mission: Mission) -> AcousticLayout:
+    """The layout of ``mission``: the finest position resolution whose state fits 16 B."""
+    spec = mission.controller
+    low, high = mission_bounds(mission)
+    v, w = spec.linear_speed_limit_m_s, spec.angular_speed_limit_rad_s
+    attitude = spec.attitude_limit_rad
+    rest = (
+        Quantity("roll", -attitude, attitude, 0.02),
+        Quantity("pitch", -attitude, attitude, 0.02),
+        Quantity("yaw", -math.pi, math.pi, 0.01, wrap=True),
+        *(Quantity(name, -v, v, 0.01) for name in ("u", "v", "w")),
+        *(Quantity(name, -w, w, 0.025) for name in ("p", "q", "r")),
+    )
+    rate_bound = np.full(6, 0.01)
+    for segment in mission.formation:
+        for vector in segment.vectors.values():
+            rate_bound = np.maximum(rate_bound, np.abs(np.asarray(vector.b, dtype=float)))
+    d_c = mission.communication_range_m
+    formation = (
+        *(Quantity(f"a_{axis}", -d_c, d_c, 0.02) for axis in "xyz"),
+        *(Quantity(f"a_{angle}", -math.pi, math.pi, 0.02) for angle in ("roll", "pitch")),
+        Quantity("a_yaw", -math.pi, math.pi, 0.02, wrap=True),
+        *(
+            Quantity(f"rate_{axis}", -float(b), float(b), 0.001)
+            for axis, b in zip("xyz", rate_bound[:3], strict=True)
+        ),
+        *(
+            Quantity(f"rate_{angle}", -float(b), float(b), 0.004)
+            for angle, b in zip(("roll", "pitch", "yaw"), rate_bound[3:], strict=True)
+        ),
+    )
+    for resolution in POSITION_RESOLUTIONS_M:
+        position = tuple(
+            Quantity(axis, float(lo), float(lo) + resolution * math.ceil((hi - lo) / resolution), resolution)
+            for axis, lo, hi in zip("xyz", low, high, strict=True)
+        )
+        layout = AcousticLayout(
+            tuple(mission.chain_order()),
+            mission.timing.control_dt_s,
+            (*position, *rest),
+            formation,
+            # Per axis in NED each body speed adds up: at most √3·v per axis.
+            math.sqrt(3.0) * v * mission.timing.control_dt_s,
+        )
+        if layout.state_bytes <= STATE_MAX_BYTES:
+            return layout
+    raise ValueError(f"the mission's bounds {low}..{high} m do not fit a {STATE_MAX_BYTES}-B state message")
+
+
+def _unwrap_step(stamp: int, now_step: int) -> int:
+    """The latest step ≤ ``now_step`` congruent to ``stamp`` modulo ``STEP_PERIOD``."""
+    return now_step - ((now_step - stamp) % STEP_PERIOD)
+
+
+@dataclass
+class CodecCounters:
+    clamped: Counter = field(default_factory=Counter)
+    """Values out of their field's range, clamped to it, by field name."""
+    refused: Counter = field(default_factory=Counter)
+    """Frames refused at decoding, by reason."""
+    frames_encoded: int = 0
+    state_replaced: int = 0
+    """Transmissions that carried formation entries in the state's place."""
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "clamped": dict(sorted(self.clamped.items())),
+            "refused": dict(sorted(self.refused.items())),
+            "frames_encoded": self.frames_encoded,
+            "state_replaced": self.state_replaced,
+        }
+
+
+@dataclass
+class _Pending:
+    entry: FormationEntry
+    """The entry as the receivers will decode it (quantized)."""
+    sequence: int
+    repeats_left: int
+
+
+class AcousticCodec:
+    """Encodes each sender's broadcasts into frames, decodes frames for one or more receivers.
+    Stateful on both sides: the encoder remembers per sender which formation entries it has sent,
+    the decoder per (receiver, sender) which entries it holds."""
+
+    def __init__(self, mission: Mission, link: ResolvedLink) -> None:
+        self.layout = layout_for(mission)
+        self.capacity = link.transmission_bytes
+        self.repeats = link.formation_repeats
+        self.counters = CodecCounters()
+        self._sent: dict[str, dict[str, _Pending]] = {}
+        self._transmissions: dict[str, int] = {}
+        self._held: dict[tuple[str, str], dict[str, tuple[int, FormationEntry]]] = {}
+        if self.capacity is not None and self.capacity < self.layout.state_bytes:
+            raise ValueError(
+                f"a {self.capacity}-B transmission cannot hold a {self.layout.state_bytes}-B state"
+            )
+
+    # ---- encoding ---------------------------------------------------------------------------
+    def encode(self, message: Broadcast) -> bytes:
+        """One transmission of ``message``'s sender (module docstring for what it carries)."""
+        state = self._state_bytes(message)
+        entries = self._formation_frames(message)
+        plan = self._plan_bytes(message)
+        capacity = self.capacity if self.capacity is not None else 1 << 30
+        count = self._transmissions.get(message.sender, 0)
+        self._transmissions[message.sender] = count + 1
+        parts: list[bytes] = []
+        room = capacity
+        pending = [frame for _, frame in entries]
+        replace = bool(pending) and len(state) + len(pending[0]) > capacity and count % 2 == 1
+        if not replace:
+            parts.append(state)
+            room -= len(state)
+        else:
+            self.counters.state_replaced += 1
+        carried = []
+        for agent, frame in entries:
+            if len(frame) <= room:
+                parts.append(frame)
+                room -= len(frame)
+                carried.append(agent)
+        for agent in carried:
+            pending_entry = self._sent[message.sender][agent]
+            pending_entry.repeats_left -= 1
+        if plan and len(plan) <= room and not replace:
+            parts.append(plan)
+        self.counters.frames_encoded += 1
+        return b"".join(parts)
+
+    def _state_bytes(self, message: Broadcast) -> bytes:
+        writer = _Writer()
+        writer.put(KIND_STATE, KIND_BITS)
+        writer.put(self.layout.team.index(message.sender), self.layout.sender.bits)
+        writer.put(message.step % STEP_PERIOD, self.layout.stamp.bits)
+        for quantity, value in zip(self.layout.state, message.state, strict=True):
+            writer.put(self._code(quantity, value), quantity.bits)
+        return writer.bytes()
+
+    def _code(self, quantity: Quantity, value: float) -> int:
+        code, clamped = quantity.code(float(value))
+        if clamped:
+            self.counters.clamped[quantity.name] += 1
+        return code
+
+    def _quantized_entry(self, entry: FormationEntry, step: int) -> tuple[FormationEntry, list[int]]:
+        """``entry`` as it will be decoded, evaluated at ``step``, and its codes."""
+        t = step * self.layout.dt
+        values = [*entry.value(t), *entry.rate]
+        codes = [self._code(q, v) for q, v in zip(self.layout.formation, values, strict=True)]
+        decoded = [q.value(c) for q, c in zip(self.layout.formation, codes, strict=True)]
+        return FormationEntry(tuple(decoded[:6]), tuple(decoded[6:]), t), codes
+
+    def _formation_frames(self, message: Broadcast) -> list[tuple[str, bytes]]:
+        """The frames of the entries still to send: the changed ones and those repeating."""
+        sent = self._sent.setdefault(message.sender, {})
+        t = message.t
+        for agent, entry in message.formation.items():
+            last = sent.get(agent)
+            if last is not None and _same(last.entry, entry, t, self.layout.formation):
+                continue
+            quantized, _ = self._quantized_entry(entry, message.step)
+            sequence = 0 if last is None else (last.sequence + 1) % SEQUENCE_PERIOD
+            sent[agent] = _Pending(quantized, sequence, self.repeats)
+        frames = []
+        for agent in sorted(sent, key=self.layout.team.index):
+            pending = sent[agent]
+            if pending.repeats_left <= 0 or agent not in message.formation:
+                continue
+            step = round(pending.entry.t_eval / self.layout.dt)
+            _, codes = self._quantized_entry(pending.entry, step)
+            writer = _Writer()
+            writer.put(KIND_FORMATION, KIND_BITS)
+            writer.put(self.layout.team.index(agent), self.layout.sender.bits)
+            writer.put(pending.sequence, 3)
+            writer.put(step % STEP_PERIOD, self.layout.stamp.bits)
+            for quantity, code in zip(self.layout.formation, codes, strict=True):
+                writer.put(code, quantity.bits)
+            frames.append((agent, writer.bytes()))
+        return frames
+
+    def _plan_bytes(self, message: Broadcast) -> bytes:
+        if not message.plan:
+            return b""
+        stride = max(1, round(message.plan_dt / self.layout.dt))
+        points = message.plan_positions()
+        if stride > MAX_PLAN_STRIDE or len(points) > MAX_PLAN_POINTS:
+            self.counters.refused["plan too long"] += 1
+            return b""
+        quantity = self.layout.plan_quantity(stride)
+        writer = _Writer()
+        writer.put(KIND_PLAN, KIND_BITS)
+        writer.put(stride, 6)
+        writer.put(len(points), 6)
+        previous = self._decoded_position(message)
+        for point in points:
+            decoded = []
+            for axis in range(3):
+                code = self._code(quantity, float(point[axis] - previous[axis]))
+                writer.put(code, quantity.bits)
+                decoded.append(previous[axis] + quantity.value(code))
+            previous = np.array(decoded)
+        return writer.bytes()
+
+    def _decoded_position(self, message: Broadcast) -> np.ndarray:
+        return np.array(
+            [
+                q.value(q.code(float(v))[0])
+                for q, v in zip(self.layout.state[:3], message.state[:3], strict=True)
+            ]
+        )
+
+    # ---- decoding ---------------------------------------------------------------------------
+    def decode(self, receiver: str, sender: str, payload: bytes, now_step: int) -> Broadcast | None:
+        """The broadcast ``receiver`` makes of one transmission of ``sender`` at its step
+        ``now_step``: the quantized state, every formation entry it holds from ``sender``, the
+        plan. None if the transmission carried no state (its entries are kept) or was refused."""
+        layout = self.layout
+        reader = _Reader(bytes(payload))
+        held = self._held.setdefault((receiver, sender), {})
+        state = None
+        step = None
+        plan, plan_dt = b"", 0.0
+        try:
+            while reader.left >= 8:
+                kind = reader.get(KIND_BITS)
+                if kind == KIND_STATE:
+                    index = reader.get(layout.sender.bits)
+                    if index >= len(layout.team) or layout.team[index] != sender:
+                        raise WireError("state of another sender")
+                    step = _unwrap_step(reader.get(layout.stamp.bits), now_step)
+                    state = tuple(q.value(reader.get(q.bits)) for q in layout.state)
+                elif kind == KIND_FORMATION:
+                    index = reader.get(layout.sender.bits)
+                    if index >= len(layout.team):
+                        raise WireError("formation entry for an unknown agent")
+                    sequence = reader.get(3)
+                    entry_step = _unwrap_step(reader.get(layout.stamp.bits), now_step)
+                    values = [q.value(reader.get(q.bits)) for q in layout.formation]
+                    agent = layout.team[index]
+                    last = held.get(agent)
+                    if last is None or 0 < (sequence - last[0]) % SEQUENCE_PERIOD < SEQUENCE_PERIOD // 2:
+                        entry = FormationEntry(tuple(values[:6]), tuple(values[6:]), entry_step * layout.dt)
+                        held[agent] = (sequence, entry)
+                elif kind == KIND_PLAN:
+                    if state is None:
+                        raise WireError("plan before state")
+                    stride, count = reader.get(6), reader.get(6)
+                    if stride == 0 or count < 2:
+                        raise WireError("empty plan")
+                    quantity = layout.plan_quantity(stride)
+                    previous = np.asarray(state[:3])
+                    points = []
+                    for _ in range(count):
+                        previous = previous + np.array(
+                            [quantity.value(reader.get(quantity.bits)) for _ in range(3)]
+                        )
+                        points.append(previous)
+                    plan, plan_dt = pack_plan(np.array(points), np.asarray(state[:3])), stride * layout.dt
+                else:
+                    raise WireError(f"unknown message kind {kind}")
+                reader.align()
+        except WireError as exc:
+            self.counters.refused[str(exc)] += 1
+            return None
+        if state is None or step is None:
+            return None
+        formation = {agent: entry for agent, (_, entry) in held.items()}
+        return Broadcast(sender, step, step * layout.dt, state, formation, plan, plan_dt)
+
+
+def _same(sent: FormationEntry, entry: FormationEntry, t: float, quantities: Sequence[Quantity]) -> bool:
+    """Whether ``entry`` is what ``sent`` (as decoded) already says at time ``t``, to within one
+    resolution of each field."""
+    new = [*entry.value(t), *entry.rate]
+    old = [*sent.value(t), *sent.rate]
+    for q, a, b in zip(quantities, new, old, strict=True):
+        difference = a - b
+        if q.wrap:
+            span = q.maximum - q.minimum
+            difference = (difference + span / 2) % span - span / 2
+        if abs(difference) > q.resolution:
+            return False
+    return True
+
+
+class PayloadCodec:
+    """What a channel payload is, for both drivers: the runtime's msgpack broadcast, or the
+    acoustic codec's frames. ``encode`` on the sending side; ``decode`` per receiver."""
+
+    def __init__(self, mission: Mission) -> None:
+        link = mission.link.resolve()
+        self.acoustic = AcousticCodec(mission, link) if link.codec == "acoustic" else None
+
+    def encode(self, message: Broadcast) -> bytes:
+        if self.acoustic is None:
+            return encode(message)
+        return self.acoustic.encode(message)
+
+    def decode(self, receiver: str, sender: str, payload: bytes, now_step: int) -> Broadcast | None:
+        """The broadcast in ``payload`` from ``sender``; None if there is none to act on. Raises
+        ``WireError`` for a msgpack payload that is not a valid message."""
+        if self.acoustic is None:
+            message = decode(payload)
+            if not isinstance(message, Broadcast):
+                raise WireError(f"a {message.kind} on the acoustic channel")
+            return message
+        return self.acoustic.decode(receiver, sender, payload, now_step)
+
+    def stats(self) -> dict[str, object]:
+        return {} if self.acoustic is None else self.acoustic.counters.as_dict()
