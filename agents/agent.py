@@ -107,6 +107,22 @@ class AuvAgent:
             mission.link.resolve(), mission.chain_order(), mission.communication_range_m, mission.seed
         )
         """The medium-access schedule (``link_emulator.mac``) the channel also follows; None: no MAC."""
+        link = mission.link.resolve()
+        self.age_bound_s = (
+            None
+            if self.mac is None
+            else self.mac.cycle_s + self.mac.slot_s + link.fixed_latency_s + link.jitter_s + self.dt
+        )
+        """Under a MAC, the oldest a leader state can be when the next one arrives [s]: a cycle
+        between a sender's slots, then a slot's air time and guard, the modem's latency and
+        jitter, and the lockstep step that rounds the arrival up. None without a MAC."""
+        self.leader_timeout_s = (
+            self.spec.leader_timeout_s
+            if self.age_bound_s is None
+            else max(self.spec.leader_timeout_s, 2.0 * self.age_bound_s)
+        )
+        """The leader is given up after this long without a message [s]: ``leader_timeout_s``, or
+        under a MAC at least two ages of information (one lost message is not yet a lost leader)."""
         self.horizon = self.spec.horizon
         model = model or VehicleModel()
         self._build = (model, sum(cbf_slots(self.spec)), cbf_slack_nonnegative, realtime)
@@ -173,7 +189,7 @@ class AuvAgent:
             return
         candidate, chain = nearest_live_above(self.mission, self.id, active)
         heard = self.knowledge.heard.get(candidate) if candidate is not None else None
-        if in_reach(heard, t, state[:3], self.spec.leader_timeout_s, self.mission.communication_range_m):
+        if in_reach(heard, t, state[:3], self.leader_timeout_s, self.mission.communication_range_m):
             self.leader_id, self.offset_chain, self.detached = candidate, tuple(chain), False
             self.knowledge.leader = heard
             event = {"t": t, "agent": self.id, "event": "reattached", "leader": candidate, "lost": chain[:-1]}
@@ -324,7 +340,7 @@ class AuvAgent:
         leader_msg = self.knowledge.leader
         age = float("nan") if leader_msg is None else t - leader_msg.t
         entry = None if leader_msg is None or self.detached else composed_entry(leader_msg, self.offset_chain)
-        if entry is None or age > self.spec.leader_timeout_s:
+        if entry is None or age > self.leader_timeout_s:
             return self._hold_target(xi_fb), None, "hold", age
         self.knowledge.hold_pose = None
         target, leader_positions = leader_target(leader_msg, entry, times, xi_fb[5], self.spec)
@@ -361,11 +377,20 @@ class AuvAgent:
             if leader_positions is None
             else leader_positions,
             range_active=1.0 if (leader_positions is not None and mode == "track") else 0.0,
-            range_m=self.mission.communication_range_m,
+            range_m=self.mission.communication_range_m - self._age_margin_m(),
             sphere_centres=spheres.centres,
             sphere_radii=spheres.radii,
             sphere_active=spheres.active,
         )
+
+    def _age_margin_m(self) -> float:
+        """Under a MAC, what the leader can move in the age of information [m]: its reported speed
+        times ``age_bound_s``, kept off d_c on top of ``range_margin_m`` (which covers a step's
+        prediction error and the codec's centimetres). 0 without a MAC or a leader message."""
+        leader_msg = self.knowledge.leader
+        if self.age_bound_s is None or leader_msg is None:
+            return 0.0
+        return float(np.linalg.norm(leader_msg.state[6:9])) * self.age_bound_s
 
     def _guard(
         self, xi_fb: np.ndarray, tau: np.ndarray, current: np.ndarray, spheres: Spheres
