@@ -59,7 +59,12 @@ def test_fixed_frames_are_padded_and_the_presets_carry_their_sources_numbers() -
     assert (psk.frame_bytes, psk.codec, psk.mac, psk.shared_medium) == (256, "acoustic", "tdma", True)
     for old in ("ideal", "propagation", "modem", "acoustic"):
         link = LinkSettings(preset=old).resolve()
-        assert (link.codec, link.mac, link.shared_medium, link.frame_bytes) == ("msgpack", "none", False, None)
+        assert (link.codec, link.mac, link.shared_medium, link.frame_bytes) == (
+            "msgpack",
+            "none",
+            False,
+            None,
+        )
 
 
 def test_half_duplex_a_transmitting_vehicle_hears_nothing_both_ways() -> None:

@@ -60,6 +60,8 @@ def test_modem_preset_lockstep_run_reproduces_simulate(
     delivered = sum(counters["delivered"] for counters in simulated.links.values())
     # On the slowest (80 bit/s FSK: 3.2-s frames) the first two slots' frames reach the other two.
     assert delivered >= 4
-    assert all(c["dropped_collision"] == 0 and c["dropped_half_duplex"] == 0 for c in simulated.links.values())
+    assert all(
+        c["dropped_collision"] == 0 and c["dropped_half_duplex"] == 0 for c in simulated.links.values()
+    )
     codec = outcome.stats["emulator/emulator"]["codec"]
     assert codec["frames_encoded"] == simulated.codec["frames_encoded"]

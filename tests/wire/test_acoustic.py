@@ -65,7 +65,20 @@ def test_state_message_is_16_bytes_and_the_layout_is_the_papers() -> None:
     assert layout.state_bytes <= STATE_MAX_BYTES
     assert layout.state_bits <= 8 * STATE_MAX_BYTES
     assert layout.position_resolution_m == 0.01
-    assert [q.name for q in layout.state] == ["x", "y", "z", "roll", "pitch", "yaw", "u", "v", "w", "p", "q", "r"]
+    assert [q.name for q in layout.state] == [
+        "x",
+        "y",
+        "z",
+        "roll",
+        "pitch",
+        "yaw",
+        "u",
+        "v",
+        "w",
+        "p",
+        "q",
+        "r",
+    ]
 
 
 @pytest.mark.parametrize("preset", MODEM_PRESETS)
@@ -95,9 +108,7 @@ def test_every_transmission_fits_the_presets_slot(preset: str) -> None:
 
 def _states(mission: Mission) -> st.SearchStrategy:
     layout = layout_for(mission)
-    return st.tuples(
-        *(st.floats(q.minimum, q.maximum, allow_nan=False) for q in layout.state)
-    )
+    return st.tuples(*(st.floats(q.minimum, q.maximum, allow_nan=False) for q in layout.state))
 
 
 MISSION = paper()
