@@ -1,6 +1,7 @@
 """The README's modem table: a mission flown on each modem preset with each leader prediction.
 
-``python -m swarm.bench.link_table [mission] [--out DIR] [--presets a,b] [--predictions a,b]``
+``python -m swarm.bench.link_table [mission] [--out DIR] [--presets a,b] [--predictions a,b]
+[--set KEY=VALUE]``
 simulates every (preset, prediction) pair and prints one Markdown row per pair: the followers'
 steady RMS tracking error, the connectivity, the age of information at the followers (mean and
 max age of the leader state acted on), the collisions, and the message sizes on the air.
@@ -50,13 +51,14 @@ def main() -> None:
     parser.add_argument("--out", default="runs/link_table")
     parser.add_argument("--presets", default=",".join(PRESETS))
     parser.add_argument("--predictions", default=",".join(PREDICTIONS))
+    parser.add_argument("--set", action="append", default=[], help="KEY=VALUE, as swarm simulate --set")
     args = parser.parse_args()
     lines = [HEADER]
     for preset in args.presets.split(","):
         for prediction in args.predictions.split(","):
             mission = load_mission(
                 Path(args.mission),
-                [f"link.preset={preset}", f"controller.leader_prediction={prediction}"],
+                [f"link.preset={preset}", f"controller.leader_prediction={prediction}", *args.set],
             )
             out = Path(args.out) / f"{preset}-{prediction}"
             result = simulate(mission, out)

@@ -21,8 +21,9 @@ Messages (a 2-bit kind first):
   of points, and each point as a quantized offset from the previous decoded one (so the error
   does not accumulate along the plan).
 
-A transmission carries the state, then the pending formation entries that fit, then the plan if
-it fits, within ``ResolvedLink.transmission_bytes``. When a pending entry cannot fit beside the
+A transmission carries the state, then the pending formation entries that fit (in turn, round
+robin over the transmissions), then the plan if it fits, within
+``ResolvedLink.transmission_bytes``. When a pending entry cannot fit beside the
 state, every second transmission carries entries in the state's place.
 
 Quantization seen by the controllers: a decoded position is within half its resolution (the
@@ -315,6 +316,11 @@ class AcousticCodec:
         capacity = self.capacity if self.capacity is not None else 1 << 30
         count = self._transmissions.get(message.sender, 0)
         self._transmissions[message.sender] = count + 1
+        if entries:
+            # Round robin: when not every pending entry fits, each gets its turn first (a head
+            # relaying for a long chain would otherwise send the farthest follower's last).
+            turn = count % len(entries)
+            entries = entries[turn:] + entries[:turn]
         parts: list[bytes] = []
         room = capacity
         pending = [frame for _, frame in entries]

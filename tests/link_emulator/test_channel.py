@@ -96,7 +96,9 @@ def test_explicit_fields_override_the_preset_one_at_a_time() -> None:
     assert latency_only.bit_rate_bps is None and latency_only.sound_speed_m_s is None
     unbounded = LinkSettings(preset="modem", tx_queue_limit=None).resolve()
     assert unbounded.tx_queue_limit == 1  # None means "the preset's", not "unbounded"
-    assert set(PRESETS) == {"ideal", "propagation", "modem", "acoustic"}
+    assert set(PRESETS) == {
+        "ideal", "propagation", "modem", "acoustic", "m64", "micromodem_fsk", "micromodem_psk"
+    }  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -138,7 +140,8 @@ def test_ideal_delivers_instantly_within_range_and_nothing_beyond() -> None:
     assert summary["a->b"]["delivered"] == 1 and summary["a->b"]["max_delay_s"] == 0.0  # exactly at d_c
     assert summary["a->c"] == {
         "sent": 1, "delivered": 0, "dropped_range": 1, "dropped_loss": 0, "dropped_queue": 0,
-        "dropped_outage": 0,
+        "dropped_outage": 0, "dropped_collision": 0, "dropped_half_duplex": 0,
+        "frames_sent": 1, "frames_delivered": 0, "bits_on_air": 48,
         "mean_delay_s": 0.0, "max_delay_s": 0.0, "mean_distance_m": 0.0, "mean_payload_bytes": 0.0,
     }  # fmt: skip
     assert summary["a->b"]["mean_distance_m"] == D_C and summary["a->b"]["mean_payload_bytes"] == len(

@@ -217,3 +217,19 @@ def test_payload_codec_keeps_msgpack_for_the_shipped_presets() -> None:
     assert codec.encode(message) == encode(message)
     assert codec.decode("auv2", "auv1", encode(message), 2) == message
     assert PayloadCodec(paper("modem", "link.codec=acoustic")).acoustic is not None
+
+
+def test_pending_entries_that_do_not_all_fit_take_turns() -> None:
+    # The 32-B FSK frame holds the state and one 15-B entry: auv2's and auv3's alternate.
+    mission = paper("micromodem_fsk")
+    codec = AcousticCodec(mission, mission.link.resolve())
+    formation = {
+        "auv2": FormationEntry((0.0, 1.0, 4.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0),
+        "auv3": FormationEntry((0.0, -2.0, 0.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0),
+    }
+    held = []
+    for step in range(4):
+        payload = codec.encode(Broadcast("auv1", step, step * 0.1, state_at(mission), formation))
+        assert len(payload) == 16 + codec.layout.formation_bytes
+        held.append(sorted(codec.decode("auv2", "auv1", payload, step).formation))
+    assert held == [["auv2"], ["auv2", "auv3"], ["auv2", "auv3"], ["auv2", "auv3"]]
