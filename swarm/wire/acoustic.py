@@ -301,6 +301,7 @@ class AcousticCodec:
         self.counters = CodecCounters()
         self._sent: dict[str, dict[str, _Pending]] = {}
         self._transmissions: dict[str, int] = {}
+        self._entry_turns: dict[str, int] = {}
         self._held: dict[tuple[str, str], dict[str, tuple[int, FormationEntry]]] = {}
         if self.capacity is not None and self.capacity < self.layout.state_bytes:
             raise ValueError(
@@ -318,8 +319,11 @@ class AcousticCodec:
         self._transmissions[message.sender] = count + 1
         if entries:
             # Round robin: when not every pending entry fits, each gets its turn first (a head
-            # relaying for a long chain would otherwise send the farthest follower's last).
-            turn = count % len(entries)
+            # relaying for a long chain would otherwise send the farthest follower's last). The
+            # turns count the transmissions that carried an entry, not all of them: on the M64
+            # entries ride every second one, and a count of all would give the same entry first
+            # every time.
+            turn = self._entry_turns.get(message.sender, 0) % len(entries)
             entries = entries[turn:] + entries[:turn]
         parts: list[bytes] = []
         room = capacity
@@ -339,6 +343,8 @@ class AcousticCodec:
         for agent in carried:
             pending_entry = self._sent[message.sender][agent]
             pending_entry.repeats_left -= 1
+        if carried:
+            self._entry_turns[message.sender] = self._entry_turns.get(message.sender, 0) + 1
         if plan and len(plan) <= room and not replace:
             parts.append(plan)
         self.counters.frames_encoded += 1

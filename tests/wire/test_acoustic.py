@@ -219,9 +219,11 @@ def test_payload_codec_keeps_msgpack_for_the_shipped_presets() -> None:
     assert PayloadCodec(paper("modem", "link.codec=acoustic")).acoustic is not None
 
 
-def test_pending_entries_that_do_not_all_fit_take_turns() -> None:
-    # The 32-B FSK frame holds the state and one 15-B entry: auv2's and auv3's alternate.
-    mission = paper("micromodem_fsk")
+@pytest.mark.parametrize("preset", ["micromodem_fsk", "m64"])
+def test_pending_entries_that_do_not_all_fit_take_turns(preset: str) -> None:
+    # The 32-B FSK frame holds the state and one 15-B entry: auv2's and auv3's alternate. The M64's
+    # 16 B hold the state or one entry, an entry every second transmission: they alternate too.
+    mission = paper(preset)
     codec = AcousticCodec(mission, mission.link.resolve())
     formation = {
         "auv2": FormationEntry((0.0, 1.0, 4.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0),
@@ -230,6 +232,11 @@ def test_pending_entries_that_do_not_all_fit_take_turns() -> None:
     held = []
     for step in range(4):
         payload = codec.encode(Broadcast("auv1", step, step * 0.1, state_at(mission), formation))
-        assert len(payload) == 16 + codec.layout.formation_bytes
-        held.append(sorted(codec.decode("auv2", "auv1", payload, step).formation))
-    assert held == [["auv2"], ["auv2", "auv3"], ["auv2", "auv3"], ["auv2", "auv3"]]
+        decoded = codec.decode("auv2", "auv1", payload, step)
+        held.append(None if decoded is None else sorted(decoded.formation))
+    if preset == "micromodem_fsk":
+        assert held == [["auv2"], ["auv2", "auv3"], ["auv2", "auv3"], ["auv2", "auv3"]]
+    else:  # state; auv2's entry; state (with auv2's held); auv3's entry
+        assert held == [[], None, ["auv2"], None]
+        payload = codec.encode(Broadcast("auv1", 4, 0.4, state_at(mission), formation))
+        assert sorted(codec.decode("auv2", "auv1", payload, 4).formation) == ["auv2", "auv3"]
