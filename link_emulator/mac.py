@@ -7,10 +7,15 @@ start) read one schedule.
 
 - ``none``: no schedule; a transmission starts when it is offered (or when the sender's previous
   one has left the air).
-- ``tdma``: one slot per vehicle, in chain order, repeating every cycle of n slots. A slot lasts
-  ``slot_frames`` frames' air time plus a guard, by default d_c / c: a frame sent at its slot's
-  start has reached every vehicle within d_c before the next slot starts, so within d_c no two
-  receptions overlap and no vehicle is sent to while it transmits.
+- ``tdma``: one slot per vehicle, repeating every cycle of n slots. A slot lasts ``slot_frames``
+  frames' air time plus a guard, by default d_c / c: a frame sent at its slot's start has
+  reached every vehicle within d_c before the next slot starts, so within d_c no two receptions
+  overlap and no vehicle is sent to while it transmits. The slots go to the chain's vehicles at
+  odd places first, then those at even places (AUV1, AUV3, …, AUV2, AUV4, …): a vehicle's slot
+  then never follows its leader's directly. In chain order it would, and the leader's frame,
+  arriving a frame's air time plus the modem's latency after its slot started, would come just
+  after the follower's slot had begun: every formation vector relayed down the chain would wait
+  a whole cycle at each hop.
 - ``aloha``: once per cycle (the TDMA cycle: the same offered load) each vehicle starts at an
   instant drawn uniformly over the cycle, less one slot's air time, independently of the others
   (unslotted ALOHA); receptions that overlap collide. The draws are seeded by (mission seed,
@@ -39,6 +44,7 @@ class MacSchedule:
 
     kind: str
     order: tuple[str, ...]
+    """The vehicles in slot order (``slot_order``)."""
     air_s: float
     """Air time of one full transmission: ``slot_frames`` frames [s]."""
     guard_s: float
@@ -76,6 +82,11 @@ class MacSchedule:
         return self.next_start(vehicle, t) < t + dt - TOLERANCE_S
 
 
+def slot_order(chain: Sequence[str]) -> tuple[str, ...]:
+    """TDMA slot order of a chain (head first): its 1st, 3rd, 5th … vehicles, then its 2nd, 4th …"""
+    return (*chain[0::2], *chain[1::2])
+
+
 def mac_schedule(link: ResolvedLink, order: Sequence[str], range_m: float, seed: int) -> MacSchedule | None:
     """The schedule of ``link`` for the team ``order`` (chain order) with d_c = ``range_m`` [m];
     None with ``mac: none``."""
@@ -89,4 +100,4 @@ def mac_schedule(link: ResolvedLink, order: Sequence[str], range_m: float, seed:
             raise ValueError(f"mac {link.mac!r} needs a sound speed (or guard_s)")
         guard = range_m / link.sound_speed_m_s
     air = link.air_time_s(link.slot_frames * link.frame_bytes)
-    return MacSchedule(link.mac, tuple(order), air, float(guard), seed)
+    return MacSchedule(link.mac, slot_order(order), air, float(guard), seed)

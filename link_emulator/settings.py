@@ -381,7 +381,8 @@ class LinkSettings(Strict):
     state in two 8-B packets), the others 1."""
     mac: Mac | None = None
     """Who may transmit when. ``none``: every vehicle at each of its broadcasts;
-    ``tdma``: one slot per vehicle in chain order, slot = slot_frames·frame air time + guard;
+    ``tdma``: one slot per vehicle (odd places in the chain first, then even: a vehicle's slot
+    never directly follows its leader's), slot = slot_frames·frame air time + guard;
     ``aloha``: once per TDMA cycle (the same load) at a random instant, no coordination (for
     comparison). None → preset's: modem presets tdma, the others none."""
     shared_medium: bool | None = None

@@ -7,7 +7,8 @@ latency unless said:
 - collisions: two receptions overlapping at a receiver are both lost, there only; receptions
   that do not overlap both arrive; two frames sent back to back collide at a receiver whose
   propagation delays make them overlap (the reason for the guard time);
-- the TDMA schedule of the M64 preset (2 s slots + d_c/c guard) by hand; under TDMA the agents'
+- the TDMA schedule of the M64 preset (2 s slots + d_c/c guard, odd places in the chain first)
+  by hand; under TDMA the agents'
   steps to transmit and the channel's slot starts agree, nothing collides and nothing is lost to
   half duplex; unslotted ALOHA at the same load does collide;
 - presets: their frame sizes and medium, sourced values; fixed frames are padded.
@@ -19,7 +20,7 @@ import numpy as np
 import pytest
 
 from link_emulator.channel import AcousticChannel
-from link_emulator.mac import mac_schedule
+from link_emulator.mac import mac_schedule, slot_order
 from link_emulator.settings import LinkSettings
 
 FSK = {
@@ -125,12 +126,15 @@ def test_tdma_schedule_of_the_m64_preset_by_hand() -> None:
     guard = 20.0 / 1500.0
     slot = 2.0 + guard  # two 8-B packets at 64 bit/s, then the guard
     assert schedule.slot_s == pytest.approx(slot) and schedule.cycle_s == pytest.approx(3 * slot)
+    # Slots: auv1, auv3, auv2 (odd places in the chain first: auv2's never follows auv1's directly).
+    assert schedule.order == ("auv1", "auv3", "auv2")
+    assert slot_order(["a", "b", "c", "d", "e"]) == ("a", "c", "e", "b", "d")
     assert schedule.next_start("auv1", 0.0) == 0.0
-    assert schedule.next_start("auv2", 0.0) == pytest.approx(slot)
-    assert schedule.next_start("auv3", 0.0) == pytest.approx(2 * slot)
+    assert schedule.next_start("auv3", 0.0) == pytest.approx(slot)
+    assert schedule.next_start("auv2", 0.0) == pytest.approx(2 * slot)
     assert schedule.next_start("auv1", 0.05) == pytest.approx(3 * slot)
-    # At 0.1-s steps: auv2's first slot (2.0133 s) starts within step 20, [2.0, 2.1).
-    steps = [k for k in range(200) if schedule.starts_within("auv2", k * 0.1, 0.1)]
+    # At 0.1-s steps: auv3's first slot (2.0133 s) starts within step 20, [2.0, 2.1).
+    steps = [k for k in range(200) if schedule.starts_within("auv3", k * 0.1, 0.1)]
     assert steps[:3] == [20, 80, 140]  # 2.0133, 8.0533, 14.0933 s
     explicit = mac_schedule(LinkSettings(preset="m64", guard_s=0.5).resolve(), ["a", "b"], 20.0, 0)
     assert explicit.slot_s == pytest.approx(2.5)
