@@ -55,12 +55,16 @@ import heapq
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from link_emulator.acoustics import per_from_snr, snr_db
 from link_emulator.mac import MacSchedule, mac_schedule
 from link_emulator.settings import LinkSettings, ResolvedLink
+
+if TYPE_CHECKING:
+    from swarm.mission import Mission
 
 TIME_TOLERANCE_S = 1e-9
 """Arrivals up to this much after the asked time count as due [s]; a transmission waits in the
@@ -165,16 +169,16 @@ class AcousticChannel:
         self.schedule: MacSchedule | None = (
             None if order is None else mac_schedule(self.link, order, self.range_m, seed)
         )
-        self._on_air: dict[str, list[tuple[float, float, int]]] = {}
-        """Shared medium: per receiver, (start, end [s], reception number) of every reception
-        within d_c that can still overlap a new one."""
+        self._on_air: dict[str, list[tuple[float, float, int | None]]] = {}
+        """Shared medium: per receiver, (start, end [s], reception number or None if it will not
+        be delivered anyway) of every reception within d_c that can still overlap a new one."""
         self._sending: dict[str, list[tuple[float, float]]] = {}
         """Shared medium: per vehicle, (start, end [s]) of its own transmissions still relevant."""
         self._collided: set[int] = set()
         self._deafened: set[int] = set()
 
     @classmethod
-    def for_mission(cls, mission) -> AcousticChannel:  # noqa: ANN001 - swarm.mission.Mission
+    def for_mission(cls, mission: Mission) -> AcousticChannel:
         """The channel of ``mission``: its link, d_c, seed, link outages and MAC schedule."""
         return cls(
             mission.link,
@@ -244,10 +248,12 @@ class AcousticChannel:
                         continue
                     reception = self._sequence
                     self._sequence += 1
+                    lost = u_loss < self._loss_probability(key, distance, len(payload), float(u_state))
                     if shared:
+                        # A frame lost to its own loss draw still occupies the receiver.
                         heard_from = start + self.link.propagation_s(distance)
-                        self._receive_on_air(receiver, heard_from, heard_from + air, reception)
-                    if u_loss < self._loss_probability(key, distance, len(payload), float(u_state)):
+                        self._receive_on_air(receiver, heard_from, heard_from + air, reception, not lost)
+                    if lost:
                         link.dropped_loss += 1
                         continue
                     arrival = (
@@ -391,20 +397,25 @@ class AcousticChannel:
         meanwhile is lost to it (half duplex)."""
         self._sending.setdefault(sender, []).append((start, end))
         for other_start, other_end, reception in self._on_air.get(sender, []):
-            if _overlap(start, end, other_start, other_end):
+            if reception is not None and _overlap(start, end, other_start, other_end):
                 self._deafened.add(reception)
 
-    def _receive_on_air(self, receiver: str, start: float, end: float, reception: int) -> None:
+    def _receive_on_air(
+        self, receiver: str, start: float, end: float, reception: int, scheduled: bool
+    ) -> None:
         """Shared medium: a reception at ``receiver`` over [start, end] [s]: it collides with every
-        other reception overlapping it there, and is lost if the receiver is sending meanwhile."""
+        other reception overlapping it there, and is lost if the receiver is sending meanwhile.
+        ``scheduled``: it will be delivered unless the medium loses it (only such are marked)."""
         on_air = self._on_air.setdefault(receiver, [])
+        own = reception if scheduled else None
         for other_start, other_end, other in on_air:
             if _overlap(start, end, other_start, other_end):
-                self._collided.update((reception, other))
-        for send_start, send_end in self._sending.get(receiver, []):
-            if _overlap(start, end, send_start, send_end):
-                self._deafened.add(reception)
-        on_air.append((start, end, reception))
+                self._collided.update(r for r in (own, other) if r is not None)
+        if own is not None:
+            for send_start, send_end in self._sending.get(receiver, []):
+                if _overlap(start, end, send_start, send_end):
+                    self._deafened.add(own)
+        on_air.append((start, end, own))
 
     def _forget_past(self) -> None:
         """Intervals that ended before now can overlap nothing offered from now on."""

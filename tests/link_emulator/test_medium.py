@@ -173,3 +173,14 @@ def test_tdma_transmissions_start_at_their_slot() -> None:
     assert ch.due(4.0) == {"a": [], "b": []}
     assert ch.due(4.1)["a"] == [("b", b"z" * 16)]
     assert ch.link_summary()["b->a"]["mean_delay_s"] == pytest.approx(20.0 / 1500 + 2.0 + 15.0 / 1500)
+
+
+def test_a_frame_lost_to_its_loss_draw_still_collides_with_another() -> None:
+    # p(d) = (d/d_c)^50: certain loss at d_c = 20 m (a to c), ~1e-15 at 10 m (b to c). a's frame
+    # is lost at c to the loss draw, yet its energy there still destroys b's overlapping frame.
+    positions = {"a": np.zeros(3), "b": np.array([10.0, 5.0, 0]), "c": np.array([20.0, 0, 0])}
+    ch = channel(loss_at_range=1.0, loss_exponent=50.0)
+    got = run(ch, [(0.0, "a"), (1.0, "b")], positions, until=10.0)
+    links = ch.link_summary()
+    assert links["a->c"]["dropped_loss"] == 1
+    assert links["b->c"]["dropped_collision"] == 1 and got["c"] == []
