@@ -1,4 +1,5 @@
-"""What crosses the network, transport-free: the key layout (``keys``) and the message schema (``messages``).
+"""What crosses the network, transport-free: the key layout (``keys``), the message schema
+(``messages``), and what crosses the acoustic channel (``acoustic``, of DCCL-style ``fields``).
 """
 
 from swarm.wire.keys import (

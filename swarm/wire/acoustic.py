@@ -1,10 +1,10 @@
 """The acoustic codec: what crosses the emulated acoustic channel, in modem-sized frames.
 
 This module owns the bit layout of every acoustic message, defined once (``AcousticLayout``),
-in the semantics of Goby3's DCCL: each field is declared by a minimum, a maximum and a
-resolution, which give its size, ceil(log2((max − min)/resolution + 1)) bits; a value is sent as
-round((value − min)/resolution). Fields are packed most significant bit first, each message
-padded to whole bytes. The runtime's own msgpack envelope (``swarm.wire.messages``) stays for
+of fields in the semantics of Goby3's DCCL (``swarm.wire.fields``): each declared by a minimum,
+a maximum and a resolution, which give its size, ceil(log2((max − min)/resolution + 1)) bits; a
+value is sent as round((value − min)/resolution). Fields are packed most significant bit first,
+each message padded to whole bytes. The runtime's own msgpack envelope (``swarm.wire.messages``) stays for
 process traffic: ``PayloadCodec`` is what the channel's payloads are, msgpack or this.
 
 Messages (a 2-bit kind first):
@@ -50,6 +50,7 @@ import numpy as np
 
 from link_emulator.settings import ResolvedLink
 from swarm.mission import Mission, reference_along
+from swarm.wire.fields import Counted, Quantity, Reader, Writer, whole_bytes
 from swarm.wire.messages import Broadcast, FormationEntry, WireError, decode, encode, pack_plan
 
 STEP_PERIOD = 1024
@@ -65,87 +66,6 @@ BOUNDS_MARGIN_M = 5.0
 """Added to the mission's box on every side, for the head's tracking error [m]."""
 MAX_PLAN_STRIDE = 63
 MAX_PLAN_POINTS = 63
-
-
-@dataclass(frozen=True)
-class Quantity:
-    """One field: [minimum, maximum] at ``resolution`` (DCCL's semantics). ``wrap``: an angle,
-    taken modulo (maximum − minimum) instead of clamped."""
-
-    name: str
-    minimum: float
-    maximum: float
-    resolution: float
-    wrap: bool = False
-
-    @property
-    def levels(self) -> int:
-        return int(round((self.maximum - self.minimum) / self.resolution)) + 1
-
-    @property
-    def bits(self) -> int:
-        return max(1, math.ceil(math.log2(self.levels)))
-
-    def code(self, value: float) -> tuple[int, bool]:
-        """The integer sent for ``value``, and whether it was out of range (clamped)."""
-        if not math.isfinite(value):
-            return 0, True
-        if self.wrap:
-            span = self.maximum - self.minimum
-            value = self.minimum + (value - self.minimum) % span
-            return int(round((value - self.minimum) / self.resolution)) % (self.levels - 1), False
-        clamped = value < self.minimum or value > self.maximum
-        value = min(max(value, self.minimum), self.maximum)
-        return int(round((value - self.minimum) / self.resolution)), clamped
-
-    def value(self, code: int) -> float:
-        return self.minimum + code * self.resolution
-
-
-@dataclass(frozen=True)
-class Counted:
-    """A field of whole numbers 0 … count − 1."""
-
-    name: str
-    count: int
-
-    @property
-    def bits(self) -> int:
-        return max(1, math.ceil(math.log2(self.count)))
-
-
-class _Writer:
-    def __init__(self) -> None:
-        self.value = 0
-        self.n = 0
-
-    def put(self, code: int, bits: int) -> None:
-        self.value = (self.value << bits) | (code & ((1 << bits) - 1))
-        self.n += bits
-
-    def bytes(self) -> bytes:
-        n_bytes = -(-self.n // 8)
-        return (self.value << (8 * n_bytes - self.n)).to_bytes(n_bytes, "big")
-
-
-class _Reader:
-    def __init__(self, data: bytes) -> None:
-        self.value = int.from_bytes(data, "big")
-        self.left = 8 * len(data)
-        self.total = self.left
-
-    def get(self, bits: int) -> int:
-        if bits > self.left:
-            raise WireError("acoustic frame: truncated message")
-        self.left -= bits
-        return (self.value >> self.left) & ((1 << bits) - 1)
-
-    def align(self) -> None:
-        self.left -= self.left % 8
-
-
-def _bytes(bits: int) -> int:
-    return -(-bits // 8)
 
 
 @dataclass(frozen=True)
@@ -176,12 +96,12 @@ class AcousticLayout:
 
     @property
     def state_bytes(self) -> int:
-        return _bytes(self.state_bits)
+        return whole_bytes(self.state_bits)
 
     @property
     def formation_bytes(self) -> int:
         bits = KIND_BITS + self.sender.bits + 3 + self.stamp.bits + sum(q.bits for q in self.formation)
-        return _bytes(bits)
+        return whole_bytes(bits)
 
     def plan_quantity(self, stride: int) -> Quantity:
         bound = self.plan_axis_bound_m * stride
@@ -189,7 +109,7 @@ class AcousticLayout:
 
     def plan_bytes(self, stride: int, points: int) -> int:
         bits = KIND_BITS + 6 + 6 + 3 * points * self.plan_quantity(stride).bits
-        return _bytes(bits)
+        return whole_bytes(bits)
 
     @property
     def position_resolution_m(self) -> float:
@@ -351,7 +271,7 @@ class AcousticCodec:
         return b"".join(parts)
 
     def _state_bytes(self, message: Broadcast) -> bytes:
-        writer = _Writer()
+        writer = Writer()
         writer.put(KIND_STATE, KIND_BITS)
         writer.put(self.layout.team.index(message.sender), self.layout.sender.bits)
         writer.put(message.step % STEP_PERIOD, self.layout.stamp.bits)
@@ -391,7 +311,7 @@ class AcousticCodec:
                 continue
             step = round(pending.entry.t_eval / self.layout.dt)
             _, codes = self._quantized_entry(pending.entry, step)
-            writer = _Writer()
+            writer = Writer()
             writer.put(KIND_FORMATION, KIND_BITS)
             writer.put(self.layout.team.index(agent), self.layout.sender.bits)
             writer.put(pending.sequence, 3)
@@ -410,7 +330,7 @@ class AcousticCodec:
             self.counters.refused["plan too long"] += 1
             return b""
         quantity = self.layout.plan_quantity(stride)
-        writer = _Writer()
+        writer = Writer()
         writer.put(KIND_PLAN, KIND_BITS)
         writer.put(stride, 6)
         writer.put(len(points), 6)
@@ -438,7 +358,7 @@ class AcousticCodec:
         ``now_step``: the quantized state, every formation entry it holds from ``sender``, the
         plan. None if the transmission carried no state (its entries are kept) or was refused."""
         layout = self.layout
-        reader = _Reader(bytes(payload))
+        reader = Reader(bytes(payload))
         held = self._held.setdefault((receiver, sender), {})
         state = None
         step = None

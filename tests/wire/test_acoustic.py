@@ -28,10 +28,10 @@ from swarm.wire.acoustic import (
     STEP_PERIOD,
     AcousticCodec,
     PayloadCodec,
-    Quantity,
     _unwrap_step,
     layout_for,
 )
+from swarm.wire.fields import Quantity
 from tests.support.repo import PAPER
 
 MODEM_PRESETS = ("m64", "micromodem_fsk", "micromodem_psk")
