@@ -23,8 +23,8 @@ Messages (a 2-bit kind first):
 
 A transmission carries the state, then the pending formation entries that fit (in turn, round
 robin over the transmissions), then the plan if it fits, within
-``ResolvedLink.transmission_bytes``. When a pending entry cannot fit beside the
-state, every second transmission carries entries in the state's place.
+``ResolvedLink.transmission_bytes``. When the pending entries do not all fit beside the state,
+every second transmission carries entries in the state's place.
 
 Quantization seen by the controllers: a decoded position is within half its resolution (the
 finest of ``POSITION_RESOLUTIONS_M`` that lets the state fit 16 B: 1 cm for the paper mission,
@@ -41,6 +41,7 @@ that is not a valid message (wrong kind, sender or length) is refused and counte
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from collections.abc import Sequence
@@ -222,6 +223,10 @@ class AcousticCodec:
         self._sent: dict[str, dict[str, _Pending]] = {}
         self._transmissions: dict[str, int] = {}
         self._entry_turns: dict[str, int] = {}
+        self._last: dict[tuple[str, str], Broadcast] = {}
+        """Per (receiver, sender), the last broadcast decoded."""
+        self._carried_state: dict[str, bool] = {}
+        """Per sender, whether its last transmission carried its state."""
         self._held: dict[tuple[str, str], dict[str, tuple[int, FormationEntry]]] = {}
         if self.capacity is not None and self.capacity < self.layout.state_bytes:
             raise ValueError(
@@ -235,8 +240,7 @@ class AcousticCodec:
         entries = self._formation_frames(message)
         plan = self._plan_bytes(message)
         capacity = self.capacity if self.capacity is not None else 1 << 30
-        count = self._transmissions.get(message.sender, 0)
-        self._transmissions[message.sender] = count + 1
+        self._transmissions[message.sender] = self._transmissions.get(message.sender, 0) + 1
         if entries:
             # Round robin: when not every pending entry fits, each gets its turn first (a head
             # relaying for a long chain would otherwise send the farthest follower's last). The
@@ -247,8 +251,14 @@ class AcousticCodec:
             entries = entries[turn:] + entries[:turn]
         parts: list[bytes] = []
         room = capacity
-        pending = [frame for _, frame in entries]
-        replace = bool(pending) and len(state) + len(pending[0]) > capacity and count % 2 == 1
+        pending = sum(len(frame) for _, frame in entries)
+        # Entries that do not all fit beside the state take its place every second transmission:
+        # a follower cannot track without its formation vector, while a state a cycle older only
+        # ages (on the M64 an entry never fits beside the state; on the FSK frame two do not).
+        replace = (
+            pending > 0 and len(state) + pending > capacity and self._carried_state.get(message.sender, False)
+        )
+        self._carried_state[message.sender] = not replace
         if not replace:
             parts.append(state)
             room -= len(state)
@@ -356,7 +366,8 @@ class AcousticCodec:
     def decode(self, receiver: str, sender: str, payload: bytes, now_step: int) -> Broadcast | None:
         """The broadcast ``receiver`` makes of one transmission of ``sender`` at its step
         ``now_step``: the quantized state, every formation entry it holds from ``sender``, the
-        plan. None if the transmission carried no state (its entries are kept) or was refused."""
+        plan. A transmission of entries alone gives the last state decoded from ``sender`` with
+        the entries now held (None if that changes nothing); a refused one gives None."""
         layout = self.layout
         reader = Reader(bytes(payload))
         held = self._held.setdefault((receiver, sender), {})
@@ -405,10 +416,18 @@ class AcousticCodec:
         except WireError as exc:
             self.counters.refused[str(exc)] += 1
             return None
-        if state is None or step is None:
-            return None
         formation = {agent: entry for agent, (_, entry) in held.items()}
-        return Broadcast(sender, step, step * layout.dt, state, formation, plan, plan_dt)
+        last = self._last.get((receiver, sender))
+        if state is None or step is None:
+            # Entries in the state's place: the last state heard, with them (same step, so the
+            # receiver takes it only for the entries it brings).
+            if last is None or last.formation == formation:
+                return None
+            message = dataclasses.replace(last, formation=formation)
+        else:
+            message = Broadcast(sender, step, step * layout.dt, state, formation, plan, plan_dt)
+        self._last[(receiver, sender)] = message
+        return message
 
 
 def _same(sent: FormationEntry, entry: FormationEntry, t: float, quantities: Sequence[Quantity]) -> bool:
