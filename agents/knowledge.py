@@ -34,20 +34,15 @@ class Knowledge:
 
     def take(self, msg: Message, is_head: bool, leader_id: str | None) -> bool:
         """Keep one delivered message from another vehicle or the coordinator; False if it is
-        ignored: a command to a follower, or a message older than the last one kept from its
-        sender, or as old and relaying the same formation entries. A broadcast from
-        ``leader_id`` becomes the leader message."""
+        ignored: a command to a follower, or a message older than (or as old as) the last one
+        kept from its sender. A broadcast from ``leader_id`` becomes the leader message."""
         if isinstance(msg, Command):
             if is_head and (self.command is None or msg.step >= self.command.step):
                 self.command = msg
                 return True
             return False
         last = self.heard.get(msg.sender)
-        # A broadcast of the same step is taken only for new formation entries: the acoustic
-        # codec sends them in the state's place on small frames (swarm.wire.acoustic).
-        if last is not None and (
-            msg.step < last.step or (msg.step == last.step and msg.formation == last.formation)
-        ):
+        if last is not None and msg.step <= last.step:
             return False
         self.heard[msg.sender] = msg
         if msg.sender == leader_id:

@@ -41,7 +41,6 @@ that is not a valid message (wrong kind, sender or length) is refused and counte
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import Counter
 from collections.abc import Sequence
@@ -223,8 +222,6 @@ class AcousticCodec:
         self._sent: dict[str, dict[str, _Pending]] = {}
         self._transmissions: dict[str, int] = {}
         self._entry_turns: dict[str, int] = {}
-        self._last: dict[tuple[str, str], Broadcast] = {}
-        """Per (receiver, sender), the last broadcast decoded."""
         self._carried_state: dict[str, bool] = {}
         """Per sender, whether its last transmission carried its state."""
         self._held: dict[tuple[str, str], dict[str, tuple[int, FormationEntry]]] = {}
@@ -366,8 +363,8 @@ class AcousticCodec:
     def decode(self, receiver: str, sender: str, payload: bytes, now_step: int) -> Broadcast | None:
         """The broadcast ``receiver`` makes of one transmission of ``sender`` at its step
         ``now_step``: the quantized state, every formation entry it holds from ``sender``, the
-        plan. A transmission of entries alone gives the last state decoded from ``sender`` with
-        the entries now held (None if that changes nothing); a refused one gives None."""
+        plan. None if the transmission carried no state (its entries are kept, and come with the
+        next state) or was refused."""
         layout = self.layout
         reader = Reader(bytes(payload))
         held = self._held.setdefault((receiver, sender), {})
@@ -416,18 +413,10 @@ class AcousticCodec:
         except WireError as exc:
             self.counters.refused[str(exc)] += 1
             return None
-        formation = {agent: entry for agent, (_, entry) in held.items()}
-        last = self._last.get((receiver, sender))
         if state is None or step is None:
-            # Entries in the state's place: the last state heard, with them (same step, so the
-            # receiver takes it only for the entries it brings).
-            if last is None or last.formation == formation:
-                return None
-            message = dataclasses.replace(last, formation=formation)
-        else:
-            message = Broadcast(sender, step, step * layout.dt, state, formation, plan, plan_dt)
-        self._last[(receiver, sender)] = message
-        return message
+            return None
+        formation = {agent: entry for agent, (_, entry) in held.items()}
+        return Broadcast(sender, step, step * layout.dt, state, formation, plan, plan_dt)
 
 
 def _same(sent: FormationEntry, entry: FormationEntry, t: float, quantities: Sequence[Quantity]) -> bool:

@@ -230,32 +230,15 @@ def test_pending_entries_that_do_not_all_fit_take_turns(preset: str) -> None:
         "auv2": FormationEntry((0.0, 1.0, 4.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0),
         "auv3": FormationEntry((0.0, -2.0, 0.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0),
     }
-    held, steps = [], []
+    held = []
     for step in range(4):
         payload = codec.encode(Broadcast("auv1", step, step * 0.1, state_at(mission), formation))
         decoded = codec.decode("auv2", "auv1", payload, step)
-        held.append(sorted(decoded.formation))
-        steps.append(decoded.step)
-    # Entries alone come with the last state decoded (its step): the receiver takes them only
-    # for the entries (agents.knowledge).
+        held.append(None if decoded is None else sorted(decoded.formation))
+    # Entries alone decode to nothing; they are held, and come with the next state.
     if preset == "micromodem_fsk":  # state + auv2's entry; both entries in the state's place; ...
-        assert held == [["auv2"], ["auv2", "auv3"], ["auv2", "auv3"], ["auv2", "auv3"]]
-        assert steps == [0, 0, 2, 3]
+        assert held == [["auv2"], None, ["auv2", "auv3"], ["auv2", "auv3"]]
     else:  # state; auv2's entry; state (with auv2's held); auv3's entry
-        assert held == [[], ["auv2"], ["auv2"], ["auv2", "auv3"]]
-        assert steps == [0, 0, 2, 2]
-
-
-def test_a_same_step_broadcast_is_taken_for_new_formation_entries_only() -> None:
-    from agents.knowledge import Knowledge
-
-    knowledge = Knowledge()
-    state = state_at(MISSION)
-    entry = FormationEntry((0.0, 1.0, 4.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0)
-    first = Broadcast("auv1", 5, 0.5, state)
-    assert knowledge.take(first, is_head=False, leader_id="auv1")
-    assert not knowledge.take(first, is_head=False, leader_id="auv1")  # the same again
-    updated = Broadcast("auv1", 5, 0.5, state, {"auv2": entry})
-    assert knowledge.take(updated, is_head=False, leader_id="auv1")
-    assert knowledge.leader.formation == {"auv2": entry}
-    assert not knowledge.take(Broadcast("auv1", 4, 0.4, state, {}), is_head=False, leader_id="auv1")
+        assert held == [[], None, ["auv2"], None]
+        payload = codec.encode(Broadcast("auv1", 4, 0.4, state_at(mission), formation))
+        assert sorted(codec.decode("auv2", "auv1", payload, 4).formation) == ["auv2", "auv3"]
