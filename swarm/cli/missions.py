@@ -84,6 +84,8 @@ def simulate(
         # An interrupt after the last step (while the results are written) cut nothing short.
         interrupted = interrupt.name if result.stopped else None
         extra = {"wall_s": result.wall_s, "links": result.links}
+        if result.codec:
+            extra["codec"] = result.codec
         extra.update(flight_extent(mission, result.steps, result.steps >= mission.n_steps, interrupted))
         finished = finish_results(out, extra, plots=plots)
         _print_results(out, finished.summary, finished.plots)
