@@ -11,15 +11,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from swarm.mission import load_mission
-from swarm.results import load_run
-from swarm.runtime.launcher import run_swarm
-from swarm.sim.simulate import simulate
 from tests.support.missions import MissionFile, paper_data
-from tests.support.runs import STATE_COLUMNS
+from tests.support.runs import STATE_COLUMNS, simulate_and_run
 
 COUNTERS = (
     "sent",
@@ -44,14 +40,7 @@ def test_modem_preset_lockstep_run_reproduces_simulate(
     data.setdefault("controller", {}).update(solver="rti", leader_prediction="plan")
     path = mission_file(data, f"paper_{preset}.yaml")
     mission = load_mission(path)
-    simulated = simulate(mission, tmp_path / "simulate", mission_path=path)
-    outcome = run_swarm(mission, path, tmp_path / "run")
-    assert all(code == 0 for code in outcome.exit_codes.values()), outcome.exit_codes
-    assert outcome.steps_recorded == {a: mission.n_steps for a in mission.chain_order()}
-    reference, run = load_run(tmp_path / "simulate").agents, load_run(tmp_path / "run").agents
-    for agent_id in mission.chain_order():
-        for column in (*STATE_COLUMNS, "leader_msg_age_s"):
-            np.testing.assert_allclose(run[agent_id][column], reference[agent_id][column], rtol=0, atol=1e-6)
+    simulated, outcome = simulate_and_run(mission, path, tmp_path, (*STATE_COLUMNS, "leader_msg_age_s"))
     links = outcome.stats["emulator/emulator"]["links"]
     assert links.keys() == simulated.links.keys()
     for name, counters in simulated.links.items():

@@ -33,7 +33,7 @@ from swarm.sim.simulate import simulate
 from swarm.wire.keys import EMULATOR_ID, Keys
 from tests.support.bus import open_loopback_router
 from tests.support.missions import MissionFile, chain_mission, paper_data, write_mission
-from tests.support.runs import STATE_COLUMNS
+from tests.support.runs import STATE_COLUMNS, simulate_and_run
 
 
 class Harness:
@@ -314,14 +314,7 @@ def test_delayed_link_lockstep_run_delivers_a_step_ahead_and_reproduces_simulate
     path = mission_file(data, "paper_short_delayed.yaml")
     mission = load_mission(path)
     assert mission.link.resolve().has_delay
-    simulated = simulate(mission, tmp_path / "simulate", mission_path=path)
-    outcome = run_swarm(mission, path, tmp_path / "run")
-    assert all(code == 0 for code in outcome.exit_codes.values()), outcome.exit_codes
-    assert outcome.steps_recorded == {a: mission.n_steps for a in mission.chain_order()}
-    reference, run = load_run(tmp_path / "simulate").agents, load_run(tmp_path / "run").agents
-    for agent_id in mission.chain_order():
-        for column in (*STATE_COLUMNS, *LATER_COLUMNS):
-            np.testing.assert_allclose(run[agent_id][column], reference[agent_id][column], rtol=0, atol=1e-6)
+    simulated, outcome = simulate_and_run(mission, path, tmp_path, (*STATE_COLUMNS, *LATER_COLUMNS))
     links = outcome.stats["emulator/emulator"]["links"]
     assert links.keys() == simulated.links.keys()
     for name, counters in simulated.links.items():

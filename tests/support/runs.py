@@ -10,11 +10,12 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from mcap.reader import make_reader
 
 from swarm import wire
-from swarm.mission import load_mission
-from swarm.results import SUMMARY_FILE, TIMESERIES_DIR
+from swarm.mission import Mission, load_mission
+from swarm.results import SUMMARY_FILE, TIMESERIES_DIR, load_run
 from swarm.results.scene import PLOT_TOPIC, SCENE_TOPIC
 from swarm.wire.keys import RECORDER_ID
 from tests.support.protobuf import decode
@@ -22,6 +23,25 @@ from tests.support.repo import REPO_ROOT, SWARM_CLI
 
 STATE_COLUMNS = ("x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
 """The state's columns in a vehicle's time series."""
+
+def simulate_and_run(mission: Mission, path: Path, out: Path, columns: tuple[str, ...]) -> tuple[Any, Any]:
+    """``swarm simulate`` into ``out/simulate`` and a lockstep ``swarm run`` into ``out/run`` of
+    the same mission file: every process ends cleanly, every agent records every step, and each
+    of ``columns`` is equal in both to 1e-6. Returns (the simulation's result, the run's outcome)
+    for the caller's own checks."""
+    from swarm.runtime.launcher import run_swarm
+    from swarm.sim.simulate import simulate
+
+    simulated = simulate(mission, out / "simulate", mission_path=path)
+    outcome = run_swarm(mission, path, out / "run")
+    assert all(code == 0 for code in outcome.exit_codes.values()), outcome.exit_codes
+    assert outcome.steps_recorded == {a: mission.n_steps for a in mission.chain_order()}
+    reference, run = load_run(out / "simulate").agents, load_run(out / "run").agents
+    for agent_id in mission.chain_order():
+        for column in columns:
+            np.testing.assert_allclose(run[agent_id][column], reference[agent_id][column], rtol=0, atol=1e-6)
+    return simulated, outcome
+
 
 _TYPES: dict[str, tuple[type, ...]] = {
     "object": (dict,),
