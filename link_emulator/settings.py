@@ -73,9 +73,20 @@ _PERFECT_MEDIUM: dict[str, Any] = {
 packet of its own length, no MAC, no collisions, no half-duplex blanking."""
 
 
-def _modem_medium(frame_bytes: int, slot_frames: int) -> dict[str, Any]:
-    """A modem preset's medium: the acoustic codec in fixed frames, TDMA, collisions, half duplex."""
+def _modem_preset(bit_rate_bps: float, frame_bytes: int, slot_frames: int) -> dict[str, Any]:
+    """A modem preset from its published rate and frame size: the acoustic codec in fixed frames,
+    TDMA, collisions and half duplex. No framing bits on top (the rates are payload rates);
+    latency and jitter are the ``modem`` preset's, and loss within d_c is left at zero: neither
+    is a published figure of these modems."""
     return {
+        "sound_speed_m_s": 1500.0,
+        "bit_rate_bps": bit_rate_bps,
+        "header_bits": 0,
+        "fixed_latency_s": 0.1,
+        "jitter_s": 0.05,
+        "loss_at_range": 0.0,
+        "loss_exponent": 2.0,
+        "tx_queue_limit": 1,
         "codec": "acoustic",
         "frame_bytes": frame_bytes,
         "slot_frames": slot_frames,
@@ -147,45 +158,17 @@ PRESETS: dict[str, dict[str, Any]] = {
     # Water Linked Modem-M64 (the modem sold for the BlueROV2), by its maker's documentation
     # (waterlinked.github.io, "Modem-M64" and its serial protocol): a half-duplex 64 bit/s link
     # carrying 8-byte packets, one a second. A 16-B state message takes two packets, so a TDMA
-    # slot holds two. No framing bits on top: the 64 bit/s is the payload rate.
-    "m64": {
-        "sound_speed_m_s": 1500.0,
-        "bit_rate_bps": 64.0,
-        "header_bits": 0,
-        "fixed_latency_s": 0.1,
-        "jitter_s": 0.05,
-        "loss_at_range": 0.0,
-        "loss_exponent": 2.0,
-        "tx_queue_limit": 1,
-        **_modem_medium(frame_bytes=8, slot_frames=2),
-    },
+    # slot holds two.
+    "m64": _modem_preset(bit_rate_bps=64.0, frame_bytes=8, slot_frames=2),
     # The WHOI Micro-Modem's robust rate (rate 0): 80 bit/s FSK, one 32-byte frame per packet
     # (Freitag et al., "The WHOI Micro-Modem: an acoustic communications and navigation system
     # for multiple platforms", OCEANS 2005, its table of packet rates).
-    "micromodem_fsk": {
-        "sound_speed_m_s": 1500.0,
-        "bit_rate_bps": 80.0,
-        "header_bits": 0,
-        "fixed_latency_s": 0.1,
-        "jitter_s": 0.05,
-        "loss_at_range": 0.0,
-        "loss_exponent": 2.0,
-        "tx_queue_limit": 1,
-        **_modem_medium(frame_bytes=32, slot_frames=1),
-    },
-    # The Micro-Modem's fastest PSK rate (rate 5): about 5.3 kbit/s in 256-byte frames (the
-    # same source); one frame a slot carries a state, the formation and a plan.
-    "micromodem_psk": {
-        "sound_speed_m_s": 1500.0,
-        "bit_rate_bps": 5300.0,
-        "header_bits": 0,
-        "fixed_latency_s": 0.1,
-        "jitter_s": 0.05,
-        "loss_at_range": 0.0,
-        "loss_exponent": 2.0,
-        "tx_queue_limit": 1,
-        **_modem_medium(frame_bytes=256, slot_frames=1),
-    },
+    "micromodem_fsk": _modem_preset(bit_rate_bps=80.0, frame_bytes=32, slot_frames=1),
+    # The Micro-Modem's fast PSK rate (rate 5): about 5.3 kbit/s in 256-byte frames (the same
+    # source; WHOI's Micro-Modem page, acomms.whoi.edu, gives its rates as 80-5400 bit/s and
+    # rate 5's burst rate as about 5000 bit/s); one frame a slot carries a state, the formation
+    # and a plan.
+    "micromodem_psk": _modem_preset(bit_rate_bps=5300.0, frame_bytes=256, slot_frames=1),
 }
 """Preset → effective value of every preset-dependent field (reasons in ``LinkSettings``)."""
 
