@@ -103,11 +103,9 @@ class AuvAgent:
         """(start, end) [s] of injected solver failures (``solver-fail`` faults)."""
         self.below = mission.followers_below(agent_id)
         self.dt = mission.timing.control_dt_s
-        self.mac = mac_schedule(
-            mission.link.resolve(), mission.chain_order(), mission.communication_range_m, mission.seed
-        )
-        """The medium-access schedule (``link_emulator.mac``) the channel also follows; None: no MAC."""
         link = mission.link.resolve()
+        self.mac = mac_schedule(link, mission.chain_order(), mission.communication_range_m, mission.seed)
+        """The medium-access schedule (``link_emulator.mac``) the channel also follows; None: no MAC."""
         self.age_bound_s = (
             None
             if self.mac is None
