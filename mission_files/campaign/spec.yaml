@@ -24,6 +24,7 @@ reference:                  # AUV1's path, piece by piece
 formation:
   switches: [0, 3]          # switches after the first formation
   min_gap_s: 10
+  settle_after_last_s: 25   # the last switch at least this long before the end
   separation_m: [3, 8]      # |A_i|, within d_c
   lateral_jitter: 0.3
   vertical_fraction: 0.2

@@ -149,11 +149,13 @@ def _reference(spec: GeneratorSpec, rng: np.random.Generator, duration: float) -
 
 
 def _switch_times(spec: GeneratorSpec, rng: np.random.Generator, duration: float) -> list[float]:
-    """Formation switch times, ``min_gap_s`` apart and from both ends of the mission."""
+    """Formation switch times, ``min_gap_s`` apart and from the start, the last one at least
+    ``settle_after_last_s`` (and ``min_gap_s``) before the end."""
     gap = spec.formation.min_gap_s
+    last = duration - max(gap, spec.formation.settle_after_last_s)
     count = _integer(rng, spec.formation.switches)
-    count = min(count, max(0, int(duration // gap) - 1))
-    free = duration - gap * (count + 1)
+    count = min(count, max(0, int(last // gap + 1e-9)))
+    free = max(0.0, last - gap * count)
     offsets = np.sort(rng.uniform(0.0, free, count)) if count else np.zeros(0)
     return [round(gap * (j + 1) + float(offsets[j]), 1) for j in range(count)]
 

@@ -98,6 +98,11 @@ class FormationRanges(Ranged):
     """Formation switches after the first formation, at least ``min_gap_s`` apart."""
     min_gap_s: PositiveFloat = 10.0
     """Shortest time between switches, and from the start to the first."""
+    settle_after_last_s: NonNegativeFloat = 25.0
+    """The last switch comes at least this long (and at least ``min_gap_s``) before the
+    mission's end: time for a chain to catch up with its last formation and hold it, so that
+    the campaign has steady windows to judge its followers on (``metrics.transient_s`` plus the
+    catch-up time after a switch are left out of them)."""
     separation_m: FloatRange = (3.0, 8.0)
     """|A_i| of a follower, the distance asked from its leader."""
     lateral_jitter: Annotated[float, Field(ge=0, le=1)] = 0.3

@@ -121,7 +121,11 @@ class MetricsSpec(Strict):
     settle_s: NonNegativeFloat = 20.0
     """RMS tracking error is taken over t ≥ settle_s."""
     transient_s: NonNegativeFloat = 10.0
-    """Steady windows exclude this long after a switch of reference or formation segment."""
+    """Steady windows exclude this long after a switch of an agent's nominal target (the
+    reference plus the formation vectors of the chain down to it: a switch of a vector above a
+    follower moves its target too), plus the catch-up time: the target's position jump over the
+    speed the vehicle can gain on it (``linear_speed_limit_m_s`` less the target's speed, at
+    least a tenth of the bound). No controller within the speed bound is there sooner."""
     switch_jump_m: NonNegativeFloat = 0.01
     """A change of segment is a switch only where the scheduled pose jumps by more than this
     [m; rad for the angles] or its rate by more than ``switch_rate_jump_m_s``: a path written as
@@ -134,7 +138,10 @@ class MetricsSpec(Strict):
     more than about 17° at 1 m/s, is above it. The end of the last segment, where the pose is
     held, counts too."""
     obstacle_margin_m: NonNegativeFloat = 2.0
-    """Steady windows exclude times when the reference lies within r_ob + r_rb + this of an obstacle."""
+    """Steady windows exclude times when the agent's target lies within r_ob + r_rb + this of an
+    obstacle; a follower's also exclude such times of any vehicle above it in the chain (its
+    target is its leader's true position, pushed off the path by the avoidance), each followed
+    by ``transient_s``."""
 
 
 class NetworkSpec(Strict):

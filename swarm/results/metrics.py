@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
 import numpy as np
@@ -185,21 +184,28 @@ class TrackingSeries:
     """Settled and outside transients, obstacle neighbourhoods and out-of-range requests (n,) bool."""
 
 
+Schedule = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""Times [s] (M,) → a nominal target's pose [m; NED, rad] (M, 6) and its rate (M, 6)."""
+
+
 def _switch_mask(
     t: np.ndarray,
-    along: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    along: Schedule,
     breakpoints: Iterable[float],
     metrics: MetricsSpec,
+    speed_margin_m_s: Callable[[float], float],
 ) -> np.ndarray:
-    """True within ``transient_s`` of each switch of the schedule ``along`` (values, rates and
-    segment indices at given times, ``Mission.reference_along``) sampled at ``t`` (n,).
+    """True within the transient of each switch of the schedule ``along`` sampled at ``t`` (n,).
 
     A switch is a breakpoint (a segment's start or end) where the schedule jumps: its value
     (pose [m, rad]) by more than ``switch_jump_m`` or its rate [m/s, rad/s] by more than
     ``switch_rate_jump_m_s``, left against right of it. Joints of continuous pieces are none. The
-    transient starts at the first step where the new piece is in force: from the breakpoint on
-    where a piece covers its own start (the first one), else just after it (a segment covers
-    (start, end])."""
+    transient starts at the first step where the new piece is in force (at the breakpoint where
+    the schedule already has its new value there, else just after it) and lasts
+    ``transient_s`` plus the catch-up time: the position jump J [m] over the speed the vehicle
+    can gain on its moving target, ``speed_margin_m_s(τ)``. No controller within the speed bound
+    reaches a target that jumped J sooner than J over that margin, so before then the error is
+    the catch-up, not a tracking error."""
     inside = np.zeros(len(t), dtype=bool)
     if not len(t):
         return inside
@@ -207,19 +213,35 @@ def _switch_mask(
         if tau <= t[0]:
             continue  # nothing was flown before: the schedule's start is no switch
         eps = 1e-6 * max(1.0, abs(tau))
-        values, rates, index = along(np.array([tau - eps, tau, tau + eps]))
+        values, rates = along(np.array([tau - eps, tau, tau + eps]))
         jump = np.max(np.abs(values[2] - values[0])) > metrics.switch_jump_m
         jump |= np.max(np.abs(rates[2] - rates[0])) > metrics.switch_rate_jump_m_s
         if not jump:
             continue
-        in_force = t >= tau if index[1] != index[0] else t > tau
+        new_at_tau = np.allclose(values[1], values[2], atol=1e-9)
+        new_at_tau &= np.allclose(rates[1], rates[2], atol=1e-9)
+        in_force = t >= tau if new_at_tau else t > tau
         if not in_force.any():
             continue
         start = t[np.argmax(in_force)]
-        # The tolerance keeps a step at exactly t_switch + transient_s out of the transient
-        # despite rounding in t.
-        inside |= (t >= start) & (t < start + metrics.transient_s - 1e-9)
+        position_jump = float(np.linalg.norm(values[2, :3] - values[0, :3]))
+        # (below switch_jump_m, what is seen across the 2·eps is the motion, not a jump)
+        catch_up_s = position_jump / speed_margin_m_s(tau) if position_jump > metrics.switch_jump_m else 0.0
+        # The tolerance keeps a step at exactly the transient's end out of it despite rounding in t.
+        inside |= (t >= start) & (t < start + metrics.transient_s + catch_up_s - 1e-9)
     return inside
+
+
+def _after(mask: np.ndarray, t: np.ndarray, seconds: float) -> np.ndarray:
+    """``mask`` (n,) widened forward in time: also true up to ``seconds`` after each true step."""
+    out = mask.copy()
+    last: float | None = None
+    for i in range(len(t)):
+        if mask[i]:
+            last = float(t[i])
+        elif last is not None and t[i] < last + seconds - 1e-9:
+            out[i] = True
+    return out
 
 
 def _breakpoints(segments: Iterable[Segment]) -> list[float]:
@@ -227,39 +249,79 @@ def _breakpoints(segments: Iterable[Segment]) -> list[float]:
     return [time for segment in segments for time in (segment.start_s, segment.end_s)]
 
 
+MIN_SPEED_MARGIN_FRACTION = 0.1
+"""The catch-up speed is taken as at least this fraction of the vehicle's speed bound, so that a
+reference at the speed bound does not make every later step a transient."""
+
+
 def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str, TrackingSeries]:
     """Agent id → truth tracking error. The head is judged against η_r,pos(t); a follower
-    against p_L(t) + A_i,pos(t), with p_L its leader's TRUE position at the same step."""
+    against p_L(t) + A_i,pos(t), with p_L its leader's TRUE position at the same step.
+
+    Steady windows (``TrackingSeries.steady``) leave out, besides t < ``settle_s``:
+    - the transient of every switch of the agent's nominal target, η_r + Σ A_j over the chain
+      from the head down to it (``_switch_mask``: ``transient_s`` plus the catch-up time). A
+      switch of a formation vector above a follower moves the follower's target as much as one
+      of its own;
+    - the times its target lies within r_ob + r_rb + ``obstacle_margin_m`` of an obstacle, and
+      for a follower the times any vehicle above it in the chain was so (its target is that
+      leader's true position, pushed off the path by the avoidance), widened by ``transient_s``
+      after each;
+    - for a follower, times its formation vector asks for more than d_c."""
     geometry = team_geometry(run) if geometry is None else geometry
     mission = run.mission
     metrics = mission.metrics
     t = geometry.t
     poses, _, _ = mission.reference_along(t)
     reference = poses[:, :3]
-    reference_switch = _switch_mask(t, mission.reference_along, _breakpoints(mission.reference), metrics)
     settled = t >= metrics.settle_s
     reach = geometry.obstacle_radii + mission.controller.safety_radius_m + metrics.obstacle_margin_m
+    speed_bound = mission.controller.linear_speed_limit_m_s
+
+    def nominal(chain: tuple[str, ...]) -> Schedule:
+        def along(times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            values, rates, _ = mission.reference_along(times)
+            for agent_id in chain:
+                vectors, vector_rates, _ = mission.formation_along(agent_id, times)
+                values, rates = values + vectors, rates + vector_rates
+            return values, rates
+
+        return along
+
+    def speed_margin(along: Schedule) -> Callable[[float], float]:
+        def margin(tau: float) -> float:
+            _, rates = along(np.array([tau + 1e-6 * max(1.0, abs(tau))]))
+            target_speed = float(np.linalg.norm(rates[0, :3]))
+            return max(speed_bound - target_speed, MIN_SPEED_MARGIN_FRACTION * speed_bound)
+
+        return margin
 
     out: dict[str, TrackingSeries] = {}
+    chain: tuple[str, ...] = ()
+    near_above = np.zeros(len(t), dtype=bool)
+    """Whether some vehicle above this one in the chain had its target near an obstacle (n,)."""
+    breakpoints = _breakpoints(mission.reference)
     for agent_id in mission.chain_order():
         leader = mission.vehicle(agent_id).leader
         if leader is None:
             target = reference
-            excluded = reference_switch.copy()
+            excluded = np.zeros(len(t), dtype=bool)
         else:
+            chain = (*chain, agent_id)
+            breakpoints += _breakpoints(s for s in mission.formation if agent_id in s.vectors)
             vectors, _, _ = mission.formation_along(agent_id, t)
             offset = vectors[:, :3]
             target = geometry.positions[leader] + offset
-            # The head's path switching moves every follower's target too.
-            segments = [segment for segment in mission.formation if agent_id in segment.vectors]
-            formation_switch = _switch_mask(
-                t, partial(mission.formation_along, agent_id), _breakpoints(segments), metrics
-            )
-            excluded = reference_switch | formation_switch
-            excluded |= np.linalg.norm(offset, axis=1) > mission.communication_range_m
+            excluded = np.linalg.norm(offset, axis=1) > mission.communication_range_m
+            excluded |= _after(near_above, t, metrics.transient_s)
+        along = nominal(chain)
+        excluded |= _switch_mask(t, along, breakpoints, metrics, speed_margin(along))
+        near = np.zeros(len(t), dtype=bool)
         if reach.shape[1]:
-            near = np.linalg.norm(target[:, None, :] - geometry.obstacle_centres, axis=2) <= reach
-            excluded |= near.any(axis=1)
+            distances = np.linalg.norm(target[:, None, :] - geometry.obstacle_centres, axis=2)
+            near = (distances <= reach).any(axis=1)
+        excluded |= near
+        near_above = near_above | near
         error = np.linalg.norm(geometry.positions[agent_id] - target, axis=1)
         out[agent_id] = TrackingSeries(t, error, target, settled, settled & ~excluded)
     return out

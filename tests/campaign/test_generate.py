@@ -62,6 +62,9 @@ def test_every_mission_respects_the_spec(spec: GeneratorSpec, missions: list[Mis
         assert len(mission.formation) - 1 <= spec.formation.switches[1]
         starts = [segment.start_s for segment in mission.formation]
         assert all(b - a >= spec.formation.min_gap_s - 0.1 for a, b in zip(starts, starts[1:], strict=False))
+        # ... and the last one leaves the chain settle_after_last_s to settle before the end.
+        tail = max(spec.formation.min_gap_s, spec.formation.settle_after_last_s)
+        assert len(starts) == 1 or mission.duration_s - starts[-1] >= tail - 0.1
         for segment in mission.formation:
             for vector in segment.vectors.values():
                 length = float(np.linalg.norm(vector.a[:3]))

@@ -327,11 +327,13 @@ def test_tracking_errors_rms_and_steady_windows(tiny_run: Path) -> None:
         math.sqrt((63 * 0.16 + 8 * 1.96) / 71), abs=1e-12
     )
     assert follower["max_tracking_error_m"] == pytest.approx(1.4, abs=1e-12)
-    # Excluded from its 71 settled steps: the 7 steps t = 10.5 … 13.5 when p1 + A is within
-    # 2.5 m of the obstacle, the 20 steps with ‖A‖ = 25 m > d_c, and the 8 steps of the
-    # transient after the switch at 30 s. The large errors all fall in that transient.
+    # Excluded from its 71 settled steps: the 15 steps t = 6.5 … 13.5 when the head's target
+    # (6.5 … 9.5, then transient_s = 4 s after) or its own p1 + A (10.5 … 13.5) is within
+    # 2.5 m of the obstacle, and the 40 steps from 20.5 on: the switch at 20 s moves A by 21 m,
+    # which at the 1 m/s the follower can gain on its target (2 m/s bound, 1 m/s reference)
+    # takes 21 s to catch up, plus transient_s. The large errors all fall in that transient.
     assert follower["steady_rms_tracking_error_m"] == pytest.approx(0.4, abs=1e-12)
-    assert follower["steady_fraction"] == pytest.approx(36 / 81, abs=1e-15)
+    assert follower["steady_fraction"] == pytest.approx(16 / 81, abs=1e-15)
 
 
 def test_steady_window_masks_step_by_step(tiny_run: Path) -> None:
@@ -339,9 +341,8 @@ def test_steady_window_masks_step_by_step(tiny_run: Path) -> None:
     t = series["auv2"].t
     excluded = t[series["auv2"].settled & ~series["auv2"].steady].tolist()
     expected = (
-        [10.5 + 0.5 * k for k in range(7)]  # obstacle neighbourhood
-        + [20.5 + 0.5 * k for k in range(20)]  # A beyond d_c (contains the first transient)
-        + [30.5 + 0.5 * k for k in range(8)]  # transient after the switch at 30 s
+        [6.5 + 0.5 * k for k in range(15)]  # the head's obstacle neighbourhood (+4 s), then its own
+        + [20.5 + 0.5 * k for k in range(40)]  # A beyond d_c, within the switches' catch-up
     )
     assert excluded == expected
     # The reference the follower is judged against is built from the leader's truth.
@@ -349,11 +350,14 @@ def test_steady_window_masks_step_by_step(tiny_run: Path) -> None:
 
 
 def test_transient_after_formation_switch_alone(tmp_path: Path) -> None:
-    # Without the out-of-range segment and the obstacle, only the two 4 s transients remain:
-    # after the switches at 20 s and at 30 s (8 steps each).
+    # Without the out-of-range segment and the obstacle, only the two transients remain: after
+    # the switch at 20 s (A moves 21 m: 1 s of catch-up at the 21 m/s a 22 m/s speed bound
+    # gains on the 1 m/s reference, plus transient_s = 4 s: 10 steps) and after the one at 30 s
+    # (19 m: 0.9 s + 4 s, 10 steps).
     mission = mission_dict()
     mission["formation"][1]["vectors"]["auv2"]["a"] = [-25, 0, 0, 0, 0, 0]
     mission["communication_range_m"] = 30.0
+    mission["controller"]["linear_speed_limit_m_s"] = 22.0
     mission["metrics"]["obstacle_margin_m"] = 0.0
     mission["obstacles"][0]["position"] = [8.0, 0.3, 100.0]
     run_dir = tmp_path / "run"
@@ -363,10 +367,10 @@ def test_transient_after_formation_switch_alone(tmp_path: Path) -> None:
     path.write_text(path.read_text().replace(",1.8,", ",100.0,"))
     run = load_run(run_dir)
     follower = compute_summary(run)["agents"]["auv2"]
-    assert follower["steady_fraction"] == pytest.approx((71 - 16) / 81, abs=1e-15)
+    assert follower["steady_fraction"] == pytest.approx((71 - 20) / 81, abs=1e-15)
     series = tracking_series(run)["auv2"]
     excluded = series.t[series.settled & ~series.steady].tolist()
-    assert excluded == [20.5 + 0.5 * k for k in range(8)] + [30.5 + 0.5 * k for k in range(8)]
+    assert excluded == [20.5 + 0.5 * k for k in range(10)] + [30.5 + 0.5 * k for k in range(10)]
     assert follower["steady_rms_tracking_error_m"] == pytest.approx(0.4, abs=1e-12)
     assert compute_summary(run)["team"]["connectivity_fraction"] == 1.0
 
@@ -396,7 +400,8 @@ def test_a_path_of_many_continuous_pieces_has_no_switch(tmp_path: Path) -> None:
     """The tiny run's η_r = [t, 0, 0] as one piece, as 40 pieces of 1 s, and with a gentle
     corner (0.05 m/s sideways from t = 25 s, below ``switch_rate_jump_m_s``): the same steady
     window, the obstacle's neighbourhood alone left out. A change of speed (0.5 m/s) or a jump
-    of 2 cm in position at 25 s is a switch: its 4 s transient is left out too."""
+    of 2 cm in position at 25 s is a switch: its 4 s transient is left out too, and after the
+    jump also its 0.02 s of catch-up at the 1 m/s margin, which takes in the step at 29.5 s."""
     obstacle = [6.5 + 0.5 * k for k in range(7)]
     transient = [25.5 + 0.5 * k for k in range(8)]
     one_piece = _pieces([(0.0, [0, 0, 0], [1, 0, 0])], 40.0)
@@ -408,7 +413,7 @@ def test_a_path_of_many_continuous_pieces_has_no_switch(tmp_path: Path) -> None:
     assert _steady_exclusions(tmp_path, many) == obstacle
     assert _steady_exclusions(tmp_path, corner) == obstacle
     assert _steady_exclusions(tmp_path, faster) == obstacle + transient
-    assert _steady_exclusions(tmp_path, shifted) == obstacle + transient
+    assert _steady_exclusions(tmp_path, shifted) == obstacle + transient + [29.5]
 
 
 def test_the_end_of_the_path_is_a_switch_when_the_pose_is_then_held(tmp_path: Path) -> None:
@@ -588,3 +593,46 @@ def test_plot_workers_started_early_draw_while_the_caller_goes_on(tiny_run: Path
         drawn = workers.draw(run, early)
     assert [p.name for p in drawn] == list(FIGURES)
     assert all(p.stat().st_size > 10_000 for p in drawn)
+
+
+def test_a_switch_above_a_follower_is_its_transient_too(tmp_path: Path) -> None:
+    """auv3 follows auv2 with a fixed A_3; at 20 s auv2's own A_2 moves 3 m sideways. auv3's
+    target, auv2's true position plus A_3, moves as far: its steady window leaves out the 4 s
+    transient plus the 3 s of catch-up at the 1 m/s margin (2 m/s bound, 1 m/s reference),
+    t = 20.5 … 27; so does auv2's. The head's has no switch."""
+    mission = mission_dict()
+    mission["team"].append({"id": "auv3", "leader": "auv2", "initial_pose": [-8, 0.3, 0.8, 0, 0, 0]})
+    mission["formation"] = [
+        {
+            "start_s": 0,
+            "end_s": 20,
+            "vectors": {"auv2": {"a": [-4, 0, 0, 0, 0, 0]}, "auv3": {"a": [-4, 0, 0, 0, 0, 0]}},
+        },
+        {
+            "start_s": 20,
+            "end_s": 40,
+            "vectors": {"auv2": {"a": [-4, 3, 0, 0, 0, 0]}, "auv3": {"a": [-4, 0, 0, 0, 0, 0]}},
+        },
+    ]
+    mission["metrics"]["obstacle_margin_m"] = 0.0
+    mission["obstacles"][0]["position"] = [8.0, 0.3, 100.0]
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "mission.yaml").write_text(yaml.safe_dump(mission, sort_keys=False))
+    with TimeSeriesWriter(run_dir, ["auv1", "auv2", "auv3"], n_obstacles=1) as writer:
+        for step in range(N_STEPS):
+            t = step * DT
+            sideways = 3.0 if t > 20 else 0.0
+            for agent_id, position in (
+                ("auv1", [t, 0.0, 0.0]),
+                ("auv2", [t - 4.0, sideways, 0.0]),
+                ("auv3", [t - 8.0, sideways, 0.0]),
+            ):
+                writer.add_agent_row(agent_id, agent_row(step, t, np.array(position)))
+            writer.add_obstacle_row(step, t, [(np.array([8.0, 0.3, 100.0]), OBSTACLE_RADIUS)])
+    series = tracking_series(load_run(run_dir))
+    transient = [20.5 + 0.5 * k for k in range(14)]
+    for agent_id, expected in (("auv1", []), ("auv2", transient), ("auv3", transient)):
+        s = series[agent_id]
+        assert s.t[s.settled & ~s.steady].tolist() == expected, agent_id
+    np.testing.assert_allclose(series["auv3"].error, 0.0, atol=1e-12)
