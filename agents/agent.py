@@ -339,14 +339,14 @@ class AuvAgent:
         (``track``, or ``hold`` with no command, no usable leader message or detached); the age
         of the leader message used [s] (NaN for the head or when none was heard)."""
         times = t + self.dt * np.arange(self.horizon + 1)
-        reach = self.spec.target_reach_m
+        spec = self.spec
         if self.is_head:
             command = self.knowledge.command
             if command is None:
                 return self._hold_target(xi_fb), None, "hold", float("nan")
             self.knowledge.hold_pose = None
-            target = governed_target(reference_target(command, times, xi_fb[5], self.spec), xi_fb[:3], reach)
-            return target, None, "track", float("nan")
+            target = reference_target(command, times, xi_fb[5], spec)
+            return self._governed(target, xi_fb), None, "track", float("nan")
 
         leader_msg = self.knowledge.leader
         age = float("nan") if leader_msg is None else t - leader_msg.t
@@ -355,7 +355,12 @@ class AuvAgent:
             return self._hold_target(xi_fb), None, "hold", age
         self.knowledge.hold_pose = None
         target, leader_positions = leader_target(leader_msg, entry, times, xi_fb[5], self.spec)
-        return governed_target(target, xi_fb[:3], reach), leader_positions, "track", age
+        return self._governed(target, xi_fb), leader_positions, "track", age
+
+    def _governed(self, target: np.ndarray, xi_fb: np.ndarray) -> np.ndarray:
+        """``target`` (N+1, 12) through the reference governor (``target_reach_m``)."""
+        spec = self.spec
+        return governed_target(target, xi_fb[:3], spec.target_reach_m, spec.target_closing_speed_m_s, self.dt)
 
     def _hold_target(self, xi_fb: np.ndarray) -> np.ndarray:
         """The hold failsafe: the level pose the vehicle had when tracking stopped, (N+1, 12)."""

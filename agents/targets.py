@@ -56,19 +56,42 @@ def hold_target(hold_pose: np.ndarray, vehicle_yaw: float, horizon: int) -> np.n
     return np.tile(row, (horizon + 1, 1))
 
 
-def governed_target(target: np.ndarray, position: np.ndarray, reach_m: float | None) -> np.ndarray:
-    """A reference governor: ``target`` (N+1, 12) moved, every stage by one vector, so that its
-    first stage's position lies at most ``reach_m`` [m] from the vehicle's ``position``
-    [m; NED] (3,); unchanged when it already does, or when ``reach_m`` is None. The velocities
-    and attitudes stay: the governed target moves as the real one does, ``reach_m`` ahead."""
+def governed_target(
+    target: np.ndarray,
+    position: np.ndarray,
+    reach_m: float | None,
+    closing_speed_m_s: float = 0.0,
+    dt: float = 0.1,
+) -> np.ndarray:
+    """A reference governor: ``target`` (N+1, 12), stages ``dt`` [s] apart, brought within
+    ``reach_m`` [m] of the vehicle's ``position`` [m; NED] (3,) at its first stage. Unchanged when
+    it already is, or when ``reach_m`` is None.
+
+    Along the horizon the governed target moves as the true one does, except toward the vehicle
+    (along the gap's direction at stage 0): that part of the true target's motion is left out,
+    so the governed target never comes to the vehicle by itself while the true one is still out
+    of reach (a leader heading for a follower whose formation vector points the other way would
+    otherwise never draw the follower out). On top, it closes on the true target at
+    ``closing_speed_m_s`` [m/s]. Where it meets the true target, it is the true target.
+    Attitudes stay; velocities [m/s; body of the target] are the governed motion's."""
     if reach_m is None:
         return target
     gap = target[0, :3] - position
     distance = float(np.linalg.norm(gap))
     if distance <= reach_m:
         return target
+    direction = gap / distance
+    along = (target[:, :3] - target[0, :3]) @ direction
+    """How far the true target has moved away from the vehicle by each stage [m] (N+1,)."""
+    short = distance - reach_m + np.minimum(along, 0.0) - closing_speed_m_s * dt * np.arange(len(target))
+    """How far each stage of the governed target is short of the true one [m] (N+1,)."""
     moved = target.copy()
-    moved[:, :3] -= gap * (1.0 - reach_m / distance)
+    moved[:, :3] -= np.maximum(short, 0.0)[:, None] * direction
+    rotations = body_to_ned_all(target[:, 3:6])
+    velocity_ned = np.einsum("mij,mj->mi", rotations, target[:, 6:9])
+    approach = np.minimum(velocity_ned @ direction, 0.0)
+    governed = np.where(short > 0.0, closing_speed_m_s - approach, 0.0)
+    moved[:, 6:9] = np.einsum("mji,mj->mi", rotations, velocity_ned + governed[:, None] * direction)
     return moved
 
 

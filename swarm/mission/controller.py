@@ -165,14 +165,21 @@ class ControllerSpec(Strict):
     range_margin_m: NonNegativeFloat = 0.5
     """The OCP keeps followers within d_c − this of their predicted leader: the leader's motion
     that a prediction misses within a step must not break the link."""
-    target_reach_m: PositiveFloat | None = 4.0
+    target_reach_m: PositiveFloat | None = 1.5
     """A reference governor: a target farther than this [m] from the vehicle (at the horizon's
-    first stage) is moved toward it, every stage by the same vector. The default is what the
-    vehicle covers in one horizon at its speed bound (2 m/s × 2 s): a target beyond it asks for
-    a CLF decrease no input can give, and for a plan far from the last linearization (a
-    follower entering range 20 m from its target had most of its plans refused and drifted).
-    The vehicle closes the rest at its own pace, and the range constraint still acts on the
-    true leader. ``null``: off (the paper's target as it is)."""
+    first stage) is brought within it, and moves along the horizon as the true target does
+    except toward the vehicle (``agents.targets.governed_target``). The CLF
+    asks V ∝ |e|² to fall by α each step, so |e| by about α/2: a decrease the vehicle can give only while
+    |e| ≤ 2·Δv·dt/α, Δv the speed it can gain on a moving target (1.5 m at Δv = 0.75 m/s,
+    dt = 0.1 s, α = 0.1). Farther, every step saturates thrust and torque on the way, and the
+    vehicle's coupled dynamics at full thrust rolled and spun followers beyond their rate bound
+    (docs/controller.md: 1.5 m against 2 and 4 m on generated missions). The range constraint
+    still acts on the true leader. ``null``: off (the paper's target as it is)."""
+    target_closing_speed_m_s: NonNegativeFloat = 0.0
+    """With ``target_reach_m``: the governed target also closes on the true one at this speed
+    [m/s] along the horizon. Without it (the default) the vehicle closes the gap at the pace the
+    1.5 m error sets; 0.25–1 m/s on generated missions saturated more steps, and more vehicles
+    spun past their rate bound (docs/controller.md)."""
     leader_timeout_s: PositiveFloat = 10.0
     """A follower predicts its leader from the last message for this long, then holds position."""
     vehicle_prediction_limit_s: PositiveFloat = 5.0

@@ -32,21 +32,54 @@ def test_the_governor_moves_every_stage_by_one_vector_and_only_beyond_its_reach(
     assert governed_target(target, position, None) is target
 
 
+def test_the_governed_target_does_not_come_to_the_vehicle_by_itself() -> None:
+    # The true target 10 m ahead along x and coming toward the vehicle at 0.5 m/s. Kept 4 m
+    # ahead with its own motion, it would reach the vehicle by itself and draw it nowhere: the
+    # governed one leaves that approach out, and closes only at the closing speed.
+    n, dt = 21, 0.1
+    k = np.arange(n)
+    target = np.zeros((n, 12))
+    target[:, 0] = 10.0 - 0.5 * dt * k
+    target[:, 6] = -0.5  # body = NED here (level, yaw 0)
+    held = governed_target(target, np.zeros(3), 4.0, dt=dt)
+    np.testing.assert_allclose(held[:, 0], 4.0, atol=1e-12)
+    np.testing.assert_allclose(held[:, 6], 0.0, atol=1e-12)
+    closing = governed_target(target, np.zeros(3), 4.0, closing_speed_m_s=1.0, dt=dt)
+    np.testing.assert_allclose(closing[:, 0], 4.0 + 1.0 * dt * k, atol=1e-12)
+    np.testing.assert_allclose(closing[:, 6], 1.0, atol=1e-12)
+    np.testing.assert_array_equal(closing[:, 1:3], 0.0)
+    # Where it meets the true target it is the true target: 4.5 m short at stage 0, 1.05 m less
+    # a stage (10 m/s closing, the target's own 0.5 m/s approach), met from stage 5 on.
+    target[:, 0] = 8.5 - 0.5 * dt * k
+    met = governed_target(target, np.zeros(3), 4.0, closing_speed_m_s=10.0, dt=dt)
+    np.testing.assert_allclose(met[5:], target[5:], atol=1e-12)
+    np.testing.assert_allclose(met[:5, 0], 8.5 - 0.5 * dt * k[:5] - (4.5 - 1.05 * k[:5]), atol=1e-12)
+    np.testing.assert_allclose(met[:5, 6], 10.0, atol=1e-12)
+    # A target moving away, or sideways, keeps its motion in full.
+    target[:, 0] = 10.0 + 0.5 * dt * k
+    target[:, 6] = 0.5
+    away = governed_target(target, np.zeros(3), 4.0, dt=dt)
+    np.testing.assert_allclose(away[:, 0], 4.0 + 0.5 * dt * k, atol=1e-12)
+    np.testing.assert_allclose(away[:, 6], 0.5, atol=1e-12)
+
+
 def _entering_range(offset_x: float) -> dict:
     """The leader heads at 0.5 m/s towards a follower 30 m away, out of range (d_c = 20 m) for
-    the first 20 s; its formation vector puts the follower ``offset_x`` ahead of it along x."""
+    the first 20 s; its formation vector puts the follower ``offset_x`` ahead of it along x (25 m:
+    55 m from the follower, on the far side of the leader, which the governor's 1.5 m reach has
+    it close at about 1.5 m/s: 60 s leave it time to settle)."""
     return {
         "version": 1,
         "name": "entering_range",
-        "duration_s": 45.0,
+        "duration_s": 60.0,
         "team": [
             {"id": "auv1", "initial_pose": [0, 0, 2, 0, 0, 0]},
             {"id": "auv2", "leader": "auv1", "initial_pose": [-30, 0, 2, 0, 0, 0]},
         ],
         "reference": [
-            {"start_s": 0, "end_s": 45, "pose": {"a": [0, 0, 2, 0, 0, 0], "b": [-0.5, 0, 0, 0, 0, 0]}}
+            {"start_s": 0, "end_s": 60, "pose": {"a": [0, 0, 2, 0, 0, 0], "b": [-0.5, 0, 0, 0, 0, 0]}}
         ],
-        "formation": [{"start_s": 0, "end_s": 45, "vectors": {"auv2": {"a": [offset_x, 0, 0, 0, 0, 0]}}}],
+        "formation": [{"start_s": 0, "end_s": 60, "vectors": {"auv2": {"a": [offset_x, 0, 0, 0, 0, 0]}}}],
         "communication_range_m": 20,
         "link": {"preset": "propagation"},
     }
