@@ -10,17 +10,26 @@ global symbol scope: the same QP solutions, from faster kernels (``swarm bench``
 BLASFEO a run had).
 
 That wheel also carries a slimmed CasADi in a ``casadi/`` folder of its own, which would replace
-CasADi's if it were installed into the environment. So it is installed aside, with ``--target``
-into ``<prefix>/opt/acados``, off ``sys.path``, and only its ``libblasfeo.so`` is ever loaded:
-``python -m agents.compiled.blasfeo install`` (``make`` and the Dockerfile call it). Without it, or on a
-CPU without AVX2 and FMA, the fast path runs on CasADi's generic build, as before.
+CasADi's if it were installed into the environment. So it is never a run-time dependency. Where
+the optimized library is looked for, first to last:
 
-``SWARM_BLASFEO``: the path of a ``libblasfeo.so`` to load instead, or ``generic`` for CasADi's.
+1. ``SWARM_BLASFEO``: the path of a ``libblasfeo.so`` to load instead, or ``generic`` for CasADi's.
+2. The package's own copy, ``agents/compiled/lib/libblasfeo.so`` (``PACKAGED_LIBRARY``): the wheel
+   is a build requirement (``pyproject.toml``), and the build hook (``setup.py``) copies its
+   library and BLASFEO's licence there, so a plain ``pip install .`` or ``pip install -e .``
+   has it.
+3. The side install, ``<prefix>/opt/acados`` (``LIBRARY``): the wheel installed with ``--target``,
+   off ``sys.path``, by ``python -m agents.compiled.blasfeo install``; acados' own solver
+   (the bench's peer, ``agents.control.acados_rti``) runs from there too.
+
+Only ``libblasfeo.so`` is ever loaded from either. Without one, or on a CPU without AVX2 and FMA,
+the fast path runs on CasADi's generic build, and says so once per process (a log warning).
 """
 
 from __future__ import annotations
 
 import ctypes
+import logging
 import os
 import shutil
 import subprocess
@@ -37,6 +46,9 @@ ACADOS_DIR = INSTALL_DIR / "acados"
 (BLASFEO's among them), headers and template renderer."""
 ACADOS_LIBRARIES = ACADOS_DIR / "install" / "lib"
 LIBRARY = ACADOS_LIBRARIES / "libblasfeo.so"
+"""The side install's library."""
+PACKAGED_LIBRARY = Path(__file__).resolve().parent / "lib" / "libblasfeo.so"
+"""The package's own copy, put there by the build hook (``setup.py``)."""
 ENVIRONMENT_VARIABLE = "SWARM_BLASFEO"
 GENERIC = "generic"
 REQUIRED_CPU_FLAGS = frozenset({"avx2", "fma"})
@@ -56,6 +68,13 @@ class BlasfeoChoice:
 
 
 _choice: BlasfeoChoice | None = None
+_log = logging.getLogger(__name__)
+
+
+def candidates() -> list[Path]:
+    """Where the optimized library is looked for without ``SWARM_BLASFEO``: the package's own
+    copy, then the side install."""
+    return [PACKAGED_LIBRARY, LIBRARY]
 
 
 def cpu_flags() -> frozenset[str]:
@@ -88,10 +107,16 @@ def load() -> BlasfeoChoice:
     if requested == GENERIC:
         _choice = BlasfeoChoice(None, f"{ENVIRONMENT_VARIABLE}={GENERIC}")
         return _choice
-    library = Path(requested) if requested else LIBRARY
+    if requested:
+        library = Path(requested)
+    else:
+        library = next((path for path in candidates() if path.exists()), PACKAGED_LIBRARY)
     missing = REQUIRED_CPU_FLAGS - cpu_flags()
     if not library.exists():
-        _choice = BlasfeoChoice(None, f"{library} not installed: python -m agents.compiled.blasfeo install")
+        where = str(library) if requested else " nor ".join(str(path) for path in candidates())
+        _choice = BlasfeoChoice(
+            None, f"neither {where} exists" if not requested else f"{where} does not exist"
+        )
     elif missing:
         _choice = BlasfeoChoice(None, f"the CPU lacks {', '.join(sorted(missing))}")
     else:
@@ -100,6 +125,16 @@ def load() -> BlasfeoChoice:
             _choice = BlasfeoChoice(library, "loaded")
         except OSError as error:
             _choice = BlasfeoChoice(None, f"cannot load {library}: {error}")
+    if _choice.library is None:
+        # Once per process (the choice is kept): a run goes on, only its QPs are slower.
+        _log.warning(
+            "the fast path's QP runs on CasADi's generic BLASFEO (%s): its steps are slower. "
+            "Fix: reinstall the package with `pip install .` (its build copies the optimized "
+            "library into agents/compiled/lib/), or run `python -m agents.compiled.blasfeo install`, "
+            "or point %s at a libblasfeo.so built for this CPU.",
+            _choice.reason,
+            ENVIRONMENT_VARIABLE,
+        )
     return _choice
 
 
