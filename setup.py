@@ -61,7 +61,7 @@ class BuildPyWithBlasfeo(build_py):
         super().run()
         install = _acados_install()
         if install is None:
-            print("blasfeo: comma-deps-acados is not in the build environment; building without the optimized BLASFEO")
+            print("blasfeo: no comma-deps-acados in the build environment: no optimized BLASFEO")
             return
         target = PACKAGE_LIB if getattr(self, "editable_mode", False) else Path(self.build_lib) / PACKAGE_LIB
         target.mkdir(parents=True, exist_ok=True)
