@@ -70,8 +70,11 @@ def path_figures(run_dir: Path) -> dict[str, Any]:
     failures = sum(agent["solver"]["failures"] for agent in agents.values())
     rms = {agent_id: agents[agent_id]["rms_tracking_error_m"] for agent_id in agents}
     squares = [value**2 for value in rms.values() if value is not None]
+    percentiles = _percentiles(np.concatenate(step_ms))
+    median, p99 = percentiles["median"], percentiles["p99"]
     return {
-        "step_ms": _percentiles(np.concatenate(step_ms)),
+        "step_ms": percentiles,
+        "p99_over_median": p99 / median if median and p99 is not None else None,
         "steps": int(sum(len(columns["solve_ms"]) for columns in run.agents.values())),
         "failures": failures,
         "steps_without_command": missing,
@@ -249,12 +252,17 @@ def tick_log_times(recording: Path) -> list[int]:
 
 
 def paper_run(
-    mission_path: Path, out_dir: Path, solver: str = "rti", cache: Path | None = None
+    mission_path: Path,
+    out_dir: Path,
+    solver: str = "rti",
+    cache: Path | None = None,
+    subcommand: str = "run",
 ) -> dict[str, Any]:
     """``swarm run MISSION --set controller.solver=SOLVER --out OUT_DIR`` as a user types it: a
     fresh interpreter, with the recorder and the plots, timed from the command's start to its
     exit. Its phases come from run.mcap's ticks: start-up (to the first tick), the mission loop
-    (to the stop tick) and the end (to the exit). ``cache``: the solver cache it uses
+    (to the stop tick) and the end (to the exit). ``subcommand="simulate"``: ``swarm simulate``
+    the same way (one process, no recorder: no run.mcap, so no phases). ``cache``: the solver cache it uses
     ($SWARM_CACHE_DIR; an empty folder measures a first run, compilation included; default: the
     usual one). ``cache`` in the result says what the folder held before the run: ``empty`` (no
     compiled solver) or ``warm``."""
@@ -272,7 +280,7 @@ def paper_run(
     command = [str(console_script)] if console_script.is_file() else [sys.executable, "-m", "swarm.cli"]
     argv = [
         *command,
-        "run",
+        subcommand,
         str(mission_path),
         "--set",
         f"controller.solver={solver}",
@@ -296,6 +304,7 @@ def paper_run(
         }
     return {
         "command": " ".join(["swarm", *argv[len(command) :]]),
+        "subcommand": subcommand,
         "solver": solver,
         "cache": held,
         "first_solves_cached": _first_solves_cached(out_dir),
@@ -321,44 +330,107 @@ def _first_solves_cached(run_dir: Path) -> str | None:
     return f"{sum(bool(v.get('first_solve_cached')) for v in vehicles)}/{len(vehicles)}"
 
 
+def interleaved_paper_runs(
+    mission_path: Path,
+    root: Path,
+    solver: str,
+    pairs: int,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """``pairs`` pairs of ``swarm simulate`` and ``swarm run`` of the mission (``paper_run``),
+    interleaved, the order swapped every pair (simulate first in the first), so that a drift in
+    the host's load falls on both alike: the runs and the simulations, in the order run."""
+    runs: list[dict[str, Any]] = []
+    simulations: list[dict[str, Any]] = []
+    for i in range(pairs):
+        order = ("simulate", "run") if i % 2 == 0 else ("run", "simulate")
+        for subcommand in order:
+            if progress is not None:
+                progress(f"paper {subcommand} {i + 1}", 0, 1)
+            out = root / (f"paper{i + 1}" if subcommand == "run" else f"paper-simulate{i + 1}")
+            figures = paper_run(mission_path, out, solver, subcommand=subcommand)
+            (runs if subcommand == "run" else simulations).append(figures)
+    return runs, simulations
+
+
+def run_against_simulate(runs: list[dict[str, Any]], simulations: list[dict[str, Any]]) -> dict[str, Any]:
+    """The medians of the whole commands' wall times [s] of the interleaved pairs that both
+    exited 0, and ``ratio`` = run / simulate (below 1: the multi-process runtime gains from the
+    cores)."""
+    pairs = [(r, s) for r, s in zip(runs, simulations, strict=False) if r["exit_code"] == s["exit_code"] == 0]
+    if not pairs:
+        return {"pairs": 0, "run_wall_s": None, "simulate_wall_s": None, "ratio": None}
+    run_wall = float(np.median([r["wall_s"] for r, _ in pairs]))
+    simulate_wall = float(np.median([s["wall_s"] for _, s in pairs]))
+    return {
+        "pairs": len(pairs),
+        "run_wall_s": run_wall,
+        "simulate_wall_s": simulate_wall,
+        "ratio": run_wall / simulate_wall,
+    }
+
+
+DEFAULT_SCALE = (3, 5, 10, 20, 50)
+
+
 def bench(
     mission_path: Path = DEFAULT_MISSION,
     duration_s: float = 45.0,
     solvers: Sequence[str] | None = None,
-    scale: Sequence[int] = (3, 5, 10, 20),
+    scale: Sequence[int] = DEFAULT_SCALE,
     scale_duration_s: float = 10.0,
     out_dir: Path | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     paper_runs: int = 1,
     cold_paper_run: bool = False,
+    profile: bool = True,
+    paper_simulate: bool = True,
 ) -> dict[str, Any]:
     """``paper_runs`` whole runs of ``mission_path`` on the fast path (``paper_run``) after the
-    solver comparison has filled the solver cache, and with ``cold_paper_run`` one more on an
-    empty cache. ``solvers``: by default ``default_solvers()``. The result's ``host`` is taken
-    first, on the machine as the bench finds it."""
+    solver comparison has filled the solver cache, each paired with a ``swarm simulate`` of the
+    same mission (``interleaved_paper_runs``; not with ``paper_simulate=False``), and with
+    ``cold_paper_run`` one more run on an empty cache. ``profile``: the rti path's closed loop
+    once more, profiled (``swarm.bench.profile``), where rti is among ``solvers``.
+    ``solvers``: by default ``default_solvers()``. The result's ``host`` is taken first, on the
+    machine as the bench finds it."""
     solvers = default_solvers() if solvers is None else solvers
     host = host_info()
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as scratch:
         root = out_dir or Path(scratch)
         mission = excerpt(load_mission(mission_path), duration_s, n_agents=2)
         result = {"host": host, **compare_solvers(mission, root / "solvers", solvers, progress)}
-        fast = [s for s in solvers if s != "baseline" and s not in OWN_PROCESS_SOLVERS]
-        result["paper_runs"] = []
-        runs = [(f"paper run {i + 1}", False) for i in range(paper_runs if fast else 0)]
-        if fast and cold_paper_run:
-            runs.append(("paper run, empty solver cache", True))
-        for i, (label, cold) in enumerate(runs):
+        if profile and "rti" in solvers:
+            from swarm.bench.profile import profile_rti
+
             if progress is not None:
-                progress(label, 0, 1)
-            cache = None
-            if cold:  # a new folder each time: one left in an --out used before is filled
-                root.mkdir(parents=True, exist_ok=True)
-                cache = Path(tempfile.mkdtemp(prefix="empty-cache-", dir=root))
-            result["paper_runs"].append(paper_run(mission_path, root / f"paper{i + 1}", fast[0], cache))
+                progress("rti profile", 0, 1)
+            result["rti_profile"] = profile_rti(mission, root / "profile")
+        fast = [s for s in solvers if s != "baseline" and s not in OWN_PROCESS_SOLVERS]
+        count = paper_runs if fast else 0
+        if paper_simulate:
+            result["paper_runs"], result["paper_simulate_runs"] = interleaved_paper_runs(
+                mission_path, root, fast[0] if fast else "rti", count, progress
+            )
+            result["paper_run_vs_simulate"] = run_against_simulate(
+                result["paper_runs"], result["paper_simulate_runs"]
+            )
+        else:
+            result["paper_runs"] = []
+            for i in range(count):
+                if progress is not None:
+                    progress(f"paper run {i + 1}", 0, 1)
+                result["paper_runs"].append(paper_run(mission_path, root / f"paper{i + 1}", fast[0]))
+        if fast and cold_paper_run:
+            if progress is not None:
+                progress("paper run, empty solver cache", 0, 1)
+            # A new folder each time: one left in an --out used before is filled.
+            root.mkdir(parents=True, exist_ok=True)
+            cache = Path(tempfile.mkdtemp(prefix="empty-cache-", dir=root))
+            index = len(result["paper_runs"]) + 1
+            result["paper_runs"].append(paper_run(mission_path, root / f"paper{index}", fast[0], cache))
         result["scale"] = []
         for n in scale:
             if progress is not None:
                 progress(f"scale n={n}", 0, 1)
             result["scale"].append(scale_run(n, scale_duration_s, root / f"scale{n}"))
     return result
-

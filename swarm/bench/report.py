@@ -49,6 +49,7 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
         ("step median [ms]", lambda f: _fixed(f["step_ms"]["median"])),
         ("step p95 [ms]", lambda f: _fixed(f["step_ms"]["p95"])),
         ("step p99 [ms]", lambda f: _fixed(f["step_ms"]["p99"])),
+        ("step p99 / median", lambda f: _fixed(f.get("p99_over_median"))),
         ("step max [ms]", lambda f: _fixed(f["step_ms"]["max"])),
         ("solve at t = 0 [ms]", lambda f: _fixed(f["initial_solve_ms"])),
         ("steps", lambda f: str(f["steps"])),
@@ -79,10 +80,15 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
     if result.get("blasfeo"):
         solvers.notes.append((f"HPIPM's BLASFEO: {result['blasfeo']}", True))
     tables = [solvers]
-    if result.get("paper_runs"):
+    profile = result.get("rti_profile")
+    if profile and profile.get("steps"):
+        tables += _profile_tables(profile)
+    runs_and_simulations = [*result.get("paper_runs", []), *result.get("paper_simulate_runs", [])]
+    if runs_and_simulations:
         runs = FigureTable(
-            f"paper run: {result['paper_runs'][0]['command']}",
+            f"paper mission, whole commands: {runs_and_simulations[0]['command']}",
             [
+                "command",
                 "solver cache",
                 "first solves cached",
                 "whole run [s]",
@@ -92,15 +98,26 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
                 "exit",
             ],
         )
-        for row in result["paper_runs"]:
+        for row in runs_and_simulations:
             runs.rows.append(
                 [
+                    f"swarm {row.get('subcommand', 'run')}",
                     row["cache"],
                     row.get("first_solves_cached") or "—",
                     f"{row['wall_s']:.1f}",
                     *(_fixed(row[phase]) for phase in ("start_s", "loop_s", "end_s")),
                     str(row["exit_code"]),
                 ]
+            )
+        versus = result.get("paper_run_vs_simulate")
+        if versus and versus.get("ratio") is not None:
+            runs.notes.append(
+                (
+                    f"swarm run / swarm simulate, whole commands (medians of {versus['pairs']} interleaved "
+                    f"pairs): {versus['run_wall_s']:.1f} s / {versus['simulate_wall_s']:.1f} s = "
+                    f"{versus['ratio']:.2f}",
+                    True,
+                )
             )
         tables.append(runs)
     if result.get("scale"):
@@ -121,7 +138,55 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
                 ]
             )
         tables.append(scale)
+    if result.get("host"):
+        for table in tables:  # every absolute figure beside the machine it comes from
+            table.notes.append((host_line(result["host"]), False))
     return tables
+
+
+def _profile_tables(profile: dict[str, Any]) -> list[FigureTable]:
+    """The rti path's profiled steps (``swarm.bench.profile``): the Python share, and the tail."""
+    share = FigureTable(
+        f"rti step profiled: {profile['mission']}, {profile['duration_s']:g} s, leader + follower "
+        "(step = controller step + safety filter)",
+        ["figure", "rti"],
+        labelled=True,
+    )
+    share.rows = [
+        ["steps", str(profile["steps"])],
+        ["Python share of the step time", f"{100 * profile['python_share']:.1f} %"],
+        ["step median [ms]", _fixed(profile["step_ms"]["median"])],
+        ["step p99 [ms]", _fixed(profile["step_ms"]["p99"])],
+        ["step p99 / median", _fixed(profile["p99_over_median"])],
+        ["in compiled calls, median step [ms]", _fixed(profile["compiled_ms_median"])],
+        ["in Python, median step [ms]", _fixed(profile["python_ms_median"])],
+        [
+            "QPs in a step: usual / most",
+            f"{profile['qps_per_step']['usual']} / {profile['qps_per_step']['max']}",
+        ],
+        ["HPIPM iterations, median step", f"{profile['qp_iterations_median']:g}"],
+        ["steps with a GC pass", str(profile["steps_with_gc"])],
+        ["resets", str(profile["resets"])],
+    ]
+    share.notes.append(
+        (
+            "compiled calls: the CasADi map call of the stage derivatives, HPIPM's solve, the safety "
+            "filter's barrier function and QP (swarm/bench/profile.py)",
+            False,
+        )
+    )
+    tail = profile["tail"]
+    causes = FigureTable(
+        f"rti tail: the {tail['steps']} profiled steps at or above the p99 ({tail['threshold_ms']:.2f} ms), "
+        "by first matching cause",
+        ["cause", "steps", "median [ms]"],
+        labelled=True,
+    )
+    causes.rows = [
+        [name, str(count), _fixed(tail["median_ms_by_class"][name])]
+        for name, count in tail["by_class"].items()
+    ]
+    return [share, causes]
 
 
 def print_bench(result: dict[str, Any], console: Any) -> None:
@@ -184,4 +249,3 @@ def bench_markdown(result: dict[str, Any]) -> str:
         if figures.notes:
             lines += ["", *(f"- {_markdown_cell(note)}" for note, _ in figures.notes)]
     return "\n".join(lines) + "\n"
-

@@ -26,27 +26,45 @@ def bench(
     mission_file: Path = typer.Option(
         Path("mission_files/paper.yaml"), "--mission", help="Mission the solver comparison is cut from."
     ),
-    duration: float = typer.Option(
-        45.0, help="Seconds of the mission (leader + first follower) per solver path."
+    duration: float | None = typer.Option(
+        None, help="Seconds of the mission (leader + first follower) per path [default: 45; --quick: 5]."
     ),
     solver: list[str] | None = typer.Option(
-        None, "--solver", help="Solver paths to compare (default: baseline rti, and acados where installed)."
+        None,
+        "--solver",
+        help="Solver paths to compare (default: baseline rti, and acados where installed; --quick: rti).",
     ),
-    scale: str = typer.Option(
-        "3,5,10,20", help="Chain sizes of the scale run, comma-separated; '' for none."
+    scale: str | None = typer.Option(
+        None,
+        help="Chain sizes of the scale run, comma-separated; '' for none [default: 3,5,10,20,50; --quick: 3]",
     ),
-    scale_duration: float = typer.Option(10.0, help="Mission length of each scale run [s]."),
+    scale_duration: float | None = typer.Option(
+        None, help="Mission length of each scale run [s] [default: 10; --quick: 3]."
+    ),
     out: Path | None = typer.Option(
         None, "--out", "-o", help="Keep the runs here (default: a temporary directory)."
     ),
-    paper_runs: int = typer.Option(
-        1,
+    paper_runs: int | None = typer.Option(
+        None,
         "--paper-runs",
         min=0,
-        help="Whole `swarm run` runs of the mission on the fast path, timed (0: none).",
+        help="Whole `swarm run` runs of the mission on the fast path, timed, each in an interleaved pair "
+        "with a `swarm simulate` of it (0: none) [default: 1; --quick: 0].",
+    ),
+    paper_simulate: bool = typer.Option(
+        True, help="Pair each paper run with a `swarm simulate` of the same mission (run / simulate)."
+    ),
+    profile: bool = typer.Option(
+        True, help="Profile the rti path's steps once more (the Python share, the tail's causes)."
     ),
     cold_paper_run: bool = typer.Option(
         False, "--cold-paper-run", help="One more whole run on an empty solver cache (compilation included)."
+    ),
+    quick: bool = typer.Option(
+        False,
+        "--quick",
+        help="A short bench (seconds, not many minutes): the defaults in brackets marked --quick; "
+        "options given still apply.",
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),
     markdown: Path | None = typer.Option(
@@ -57,12 +75,16 @@ def bench(
     the runtime at scale."""
     import json
 
+    from swarm.bench import DEFAULT_SCALE, bench_markdown, default_solvers, print_bench
     from swarm.bench import bench as run_bench
-    from swarm.bench import bench_markdown, default_solvers, print_bench
     from swarm.mission import ControllerSpec
 
     allowed = ControllerSpec.model_fields["solver"].annotation.__args__
-    solvers = solver or list(default_solvers())
+    duration = duration if duration is not None else (5.0 if quick else 45.0)
+    scale = scale if scale is not None else ("3" if quick else ",".join(map(str, DEFAULT_SCALE)))
+    scale_duration = scale_duration if scale_duration is not None else (3.0 if quick else 10.0)
+    paper_runs = paper_runs if paper_runs is not None else (0 if quick else 1)
+    solvers = solver or (["rti"] if quick else list(default_solvers()))
     unknown = [s for s in solvers if s not in allowed]
     if unknown:
         _error(f"unknown solver(s) {unknown}; choose from {list(allowed)}")
@@ -79,7 +101,17 @@ def bench(
             console.print(f"bench: {label} {step}/{total}", highlight=False)
 
     result = run_bench(
-        mission_file, duration, solvers, sizes, scale_duration, out, progress, paper_runs, cold_paper_run
+        mission_file,
+        duration,
+        solvers,
+        sizes,
+        scale_duration,
+        out,
+        progress,
+        paper_runs,
+        cold_paper_run,
+        profile=profile,
+        paper_simulate=paper_simulate,
     )
     print_bench(result, console)
     if markdown is not None:
