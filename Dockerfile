@@ -35,7 +35,7 @@ WORKDIR /opt/dnmpc-swarm
 # What the install needs, the shipped missions (so `docker run dnmpc-swarm simulate
 # mission_files/paper.yaml` works without a mount; docker-compose.yml mounts the host's
 # ./mission_files at /missions), and the build's extra CA certificates, if any.
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY swarm ./swarm
 COPY agents ./agents
 COPY link_emulator ./link_emulator
@@ -47,8 +47,10 @@ COPY docker/ca-certificates /tmp/extra-ca
 # - Python: the base's own, or Debian's python3 and python3-venv; a venv either way.
 # - The package only (every dependency has a manylinux wheel for CPython 3.11: casadi bundles
 #   IPOPT, MUMPS and its BLAS; eclipse-zenoh is a Rust wheel), so the install compiles nothing.
-#   No dev extras (pytest, ruff, hypothesis, pandas stay out of the image).
-# - The optimized BLASFEO under the fast path's QP, installed aside (see agents/compiled/blasfeo.py).
+#   No dev extras (pytest, ruff, hypothesis, pandas stay out of the image). Its build copies the
+#   optimized BLASFEO under the fast path's QP into the package (setup.py).
+# - comma-deps-acados installed aside, for the optional acados solver path
+#   (see agents/compiled/blasfeo.py).
 # - The fast solver path's stage functions, and the plant's, estimator's and safety filter's,
 #   compiled now for the shipped missions into a cache in the image (SWARM_CACHE_DIR), so that a
 #   container never compiles at start-up. Then the compiler is purged: a mission with other

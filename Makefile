@@ -4,7 +4,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# The optimized BLASFEO under the fast path's QP (agents/compiled/blasfeo.py): optional, installed aside.
+# The optimized BLASFEO under the fast path's QP comes with the package (setup.py copies it from a
+# build requirement); comma-deps-acados is also installed aside, for the optional acados solver
+# path (agents/compiled/blasfeo.py).
 BLASFEO := $(VENV)/.blasfeo
 
 .PHONY: run run-current test acceptance bench campaign lint clean
@@ -12,7 +14,7 @@ BLASFEO := $(VENV)/.blasfeo
 # compileall: an editable install leaves the project's bytecode to its first import, which never
 # writes it where PYTHONDONTWRITEBYTECODE is set (as on this machine), so every process of a run
 # would compile the project again (about 0.1 s of CPU each).
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
@@ -57,4 +59,4 @@ lint: $(STAMP)
 	$(BIN)/lint-imports
 
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) runs agents/compiled/lib

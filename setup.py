@@ -76,4 +76,5 @@ class BuildPyWithBlasfeo(build_py):
         return outputs
 
 
-setup(cmdclass={"build_py": BuildPyWithBlasfeo})
+if __name__ == "__main__":  # setuptools runs this file as __main__; tests import its functions
+    setup(cmdclass={"build_py": BuildPyWithBlasfeo})

@@ -20,7 +20,7 @@ each is driven from Python) rather than in compiled solver code. The wrappers ad
 ``perf_counter`` calls and a Python call per timed call (a few per step, about a microsecond
 each), which the Python share includes.
 
-The tail: the steps at or above the run's p99 of the step time, each put in the first class it
+The tail: the steps above the run's p99 of the step time, each put in the first class it
 fits, in this order: ``first steps`` (the first ``FIRST_STEPS`` of a vehicle: caches and branch
 predictors still cold), ``reset`` (a QP failed and was solved again from a fresh rollout),
 ``on change`` (more QPs than the usual step: the target jumped or a CBF sphere came on), ``GC``
@@ -181,13 +181,13 @@ def _timed_calls(recorder: _Recorder) -> Iterator[None]:
 
 
 def tail_breakdown(steps: list[_StepRecord], median_iterations: float, usual_qps: int) -> dict[str, Any]:
-    """The steps at or above the p99 of the step time, by class (the module docstring)."""
+    """The steps above the p99 of the step time, by class (the module docstring)."""
     totals = np.array([step.total_s for step in steps])
     threshold = float(np.percentile(totals, 99))
     counts = dict.fromkeys(TAIL_CLASSES, 0)
     tail_ms: dict[str, list[float]] = {name: [] for name in TAIL_CLASSES}
     for step in steps:
-        if step.total_s < threshold:
+        if step.total_s <= threshold:
             continue
         if step.index < FIRST_STEPS:
             kind = "first steps"

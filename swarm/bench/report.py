@@ -177,7 +177,7 @@ def _profile_tables(profile: dict[str, Any]) -> list[FigureTable]:
     )
     tail = profile["tail"]
     causes = FigureTable(
-        f"rti tail: the {tail['steps']} profiled steps at or above the p99 ({tail['threshold_ms']:.2f} ms), "
+        f"rti tail: the {tail['steps']} profiled steps above the p99 ({tail['threshold_ms']:.2f} ms), "
         "by first matching cause",
         ["cause", "steps", "median [ms]"],
         labelled=True,

@@ -155,6 +155,7 @@ def test_the_benchmarks_page_shows_the_host_and_the_figures_of_a_real_bench(tmp_
     page_path = tmp_path / "benchmarks.md"
     options = ["--mission", str(DEFAULT_MISSION), "--duration", "1", "--solver", "rti", "--scale", ""]
     options += ["--paper-runs", "0", "--out", str(tmp_path / "runs"), "--json", "--markdown", str(page_path)]
+    options += ["--no-profile"]
     runner = CliRunner()
     done = runner.invoke(app, ["bench", *options])
 
@@ -163,7 +164,12 @@ def test_the_benchmarks_page_shows_the_host_and_the_figures_of_a_real_bench(tmp_
     # the runner captures ahead of the JSON; a `swarm bench --json` process prints the JSON alone.
     printed_json = done.stdout[re.search(r"^\{$", done.stdout, re.MULTILINE).start() :]
     result = json.loads(printed_json)
-    assert set(result) == {"host", "mission", "duration_s", "blasfeo", "paths", "paper_runs", "scale"}
+    assert set(result) == {
+        *("host", "mission", "duration_s", "blasfeo", "paths", "paper_runs", "scale"),
+        *("paper_simulate_runs", "paper_run_vs_simulate"),  # no pairs: none measured, no ratio
+    }
+    assert result["paper_runs"] == result["paper_simulate_runs"] == []
+    assert result["paper_run_vs_simulate"]["ratio"] is None
     host = result["host"]
     assert host["cpu"] and host["cores"] >= 1 and host["calibration_ms"] > 0
     assert host["python"] == f"{platform.python_implementation()} {platform.python_version()}"
@@ -177,6 +183,14 @@ def test_the_benchmarks_page_shows_the_host_and_the_figures_of_a_real_bench(tmp_
     rti = result["paths"]["rti"]
     median_at = lines.index(f"| step median [ms] | {rti['step_ms']['median']:.2f} |")
     assert host_at < median_at  # the host line, then the figures
+    # ... and again under every table, before the next one starts.
+    sections = [i for i, line in enumerate(lines) if line.startswith("## ")] + [len(lines)]
+    assert len(sections) >= 2
+    for start, end in zip(sections, sections[1:], strict=False):
+        assert f"- {host_line(host)}" in lines[start:end], lines[start:end]
+    p99_over_median = rti["step_ms"]["p99"] / rti["step_ms"]["median"]
+    assert rti["p99_over_median"] == pytest.approx(p99_over_median) and p99_over_median >= 1
+    assert f"| step p99 / median | {p99_over_median:.2f} |" in lines
     assert f"| steps | {rti['steps']} |" in lines and rti["steps"] == 2 * 10
 
     bench_json = tmp_path / "bench.json"
@@ -191,3 +205,98 @@ def test_the_benchmarks_page_shows_the_host_and_the_figures_of_a_real_bench(tmp_
     (tmp_path / "other.json").write_text('{"paths": 1}', encoding="utf-8")
     other = runner.invoke(app, ["bench-report", str(tmp_path / "other.json")])
     assert other.exit_code == 2 and "not the JSON of swarm bench --json" in " ".join(other.output.split())
+
+
+def test_the_rti_profile_times_the_compiled_calls_inside_every_step_of_a_real_run(tmp_path: Path) -> None:
+    """Two seconds of the leader and its follower on the rti path, profiled: every step of both
+    vehicles is recorded, each step's compiled calls are part of it (so the Python share lies
+    strictly between 0 and 1), the profiled step encloses what the controller's own clock
+    measures, and the classes' wrappers are gone afterwards."""
+    from agents.compiled.inplace import InPlaceCall
+    from agents.control.hpipm import OcpQpSolver
+    from agents.control.rti import RtiController
+    from agents.control.safety_filter import SafetyFilter
+    from swarm.bench import path_figures, profile_rti
+
+    before = (InPlaceCall.__call__, OcpQpSolver.solve, RtiController.make_step, SafetyFilter.filter)
+    mission = excerpt(load_mission(DEFAULT_MISSION), duration_s=2.0, n_agents=2)
+
+    profile = profile_rti(mission, tmp_path / "profile")
+
+    assert (InPlaceCall.__call__, OcpQpSolver.solve, RtiController.make_step, SafetyFilter.filter) == before
+    assert profile["steps"] == 2 * mission.n_steps
+    assert 0.0 < profile["python_share"] < 1.0
+    assert profile["compiled_ms_median"] > 0 and profile["python_ms_median"] > 0
+    assert profile["qps_per_step"]["usual"] >= 1 and profile["qp_iterations_median"] >= 1
+    step = profile["step_ms"]
+    assert 0 < step["median"] <= step["p99"] <= step["max"]
+    assert profile["p99_over_median"] == pytest.approx(step["p99"] / step["median"])
+    # The profiled step is the controller's step and the filter: never shorter than solve_ms.
+    assert step["median"] >= path_figures(tmp_path / "profile")["step_ms"]["median"]
+    tail = profile["tail"]
+    assert tail["threshold_ms"] == pytest.approx(step["p99"])
+    assert tail["steps"] == sum(tail["by_class"].values()) >= 1
+
+
+def test_the_tail_is_classed_by_the_first_cause_that_fits() -> None:
+    """Each step above the p99 goes to one class, tried in the documented order; steps below it
+    are not counted."""
+    from swarm.bench.profile import FIRST_STEPS, TAIL_CLASSES, _StepRecord, tail_breakdown
+
+    usual = [
+        _StepRecord(0, FIRST_STEPS + i, total_s=0.001 + i * 1e-7, qps=1, qp_iterations=8) for i in range(594)
+    ]
+    slow = 0.010
+    tail = [
+        _StepRecord(1, 0, total_s=slow, qps=3, reset=True),  # first steps beat everything else
+        _StepRecord(1, 10, total_s=slow, qps=3, reset=True, gc_s=0.001),  # reset beats on change
+        _StepRecord(1, 11, total_s=slow, qps=3, gc_s=0.001),  # on change beats GC
+        _StepRecord(1, 12, total_s=slow, qps=1, gc_s=0.001, qp_iterations=20),  # GC beats iterations
+        _StepRecord(1, 13, total_s=slow, qps=1, qp_iterations=20),
+        _StepRecord(1, 14, total_s=slow, qps=1, qp_iterations=8),
+    ]
+
+    breakdown = tail_breakdown(usual + tail, median_iterations=8, usual_qps=1)
+
+    assert breakdown["steps"] == len(tail)
+    assert breakdown["by_class"] == dict.fromkeys(TAIL_CLASSES, 1)
+    assert breakdown["median_ms_by_class"]["other"] == pytest.approx(slow * 1e3)
+
+
+def test_simulate_and_run_of_the_mission_in_interleaved_pairs(tmp_path: Path) -> None:
+    """Two pairs of whole commands of a one-second mission, the order swapped in the second: both
+    kinds complete, and the ratio is the run's median wall time over the simulation's."""
+    from swarm.bench import interleaved_paper_runs, run_against_simulate
+
+    mission = excerpt(load_mission(DEFAULT_MISSION), duration_s=1.0, n_agents=2)
+    mission_path = tmp_path / "short.yaml"
+    dump_mission(mission, mission_path)
+
+    runs, simulations = interleaved_paper_runs(mission_path, tmp_path, "rti", pairs=2)
+
+    assert [r["subcommand"] for r in runs] == ["run", "run"]
+    assert [s["subcommand"] for s in simulations] == ["simulate", "simulate"]
+    for figures in runs + simulations:
+        assert figures["exit_code"] == 0, Path(figures["log"]).read_text()
+        assert figures["wall_s"] > 0
+    assert simulations[0]["command"] == f"swarm simulate {mission_path} --set controller.solver=rti"
+    assert runs[0]["ticks"] == mission.n_steps + 1 and simulations[0]["ticks"] == 0  # no recorder
+    # The order swapped: the first pair's simulation ended before its run, the second's after.
+    logs = [Path(f["log"]).stat().st_mtime for f in (simulations[0], runs[0], runs[1], simulations[1])]
+    assert logs == sorted(logs)
+    versus = run_against_simulate(runs, simulations)
+    assert versus["pairs"] == 2
+    assert versus["ratio"] == pytest.approx(
+        np.median([r["wall_s"] for r in runs]) / np.median([s["wall_s"] for s in simulations])
+    )
+    failed = [{**runs[0], "exit_code": 1}, runs[1]]
+    assert run_against_simulate(failed, simulations)["pairs"] == 1  # a failed command's pair is left out
+
+
+def test_the_scale_runs_go_to_fifty_vehicles_by_default() -> None:
+    import inspect
+
+    from swarm.bench import DEFAULT_SCALE
+
+    assert inspect.signature(bench).parameters["scale"].default == DEFAULT_SCALE
+    assert DEFAULT_SCALE == (3, 5, 10, 20, 50)
