@@ -1,6 +1,6 @@
 """``swarm bench``: the solver paths measured side by side, and the runtime at scale.
 
-Three measurements, printed as tables and returned as one JSON-ready dict:
+Four measurements, printed as tables and returned as one JSON-ready dict:
 
 - **solvers**: the same closed loop (the paper mission's leader and first follower, its first
   ``duration_s`` seconds: the start transient, the formation change at 30 s and the obstacle on
@@ -9,23 +9,35 @@ Three measurements, printed as tables and returned as one JSON-ready dict:
   share one). For each path: the controller step time (parameter packing, solve and
   extraction, from the controller's own clock, every step; the converged solve before the
   mission clock starts is reported apart; acados' own solve time beside it), fallbacks, steps
-  without a command, tracking RMS and obstacle clearance; and ``ratio_median`` = baseline
-  median / fast median.
+  without a command, tracking RMS and obstacle clearance, and ``p99_over_median`` of the step
+  time; and ``ratio_median`` = baseline median / fast median.
+- **rti profile**: the rti path's closed loop once more, in this process, with its compiled calls
+  timed (``swarm.bench.profile``): ``python_share``, the share of the step (controller step and
+  safety filter) spent outside the CasADi map call, HPIPM and the filter's barrier function and
+  QP; the step's p99 / median; and the steps above the p99 by cause (first steps, resets,
+  on-change iterations, GC, more QP iterations, other).
 - **paper run**: ``swarm run`` of the whole mission on the fast path, as a user types it, in a
   fresh interpreter: its wall time from the command's start to its exit, split into start-up,
   mission loop and end by the ticks in its run.mcap; after the solver comparison (a warm solver
-  cache) and, on request, once more on an empty cache (compilation included).
-- **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs;
-  for each n, the real-time factor (simulated seconds per wall-clock second of the mission loop,
-  from the first step every agent reported to the last) and the whole run's wall time.
+  cache) and, on request, once more on an empty cache (compilation included). Each run is paired
+  with a ``swarm simulate`` of the same mission, the pairs interleaved (the order swapped every
+  pair): ``paper_run_vs_simulate`` is the ratio of their median wall times, run / simulate.
+- **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs
+  (3, 5, 10, 20 and 50 by default); for each n, the real-time factor (simulated seconds per
+  wall-clock second of the mission loop, from the first step every agent reported to the last)
+  and the whole run's wall time.
 
 Every result also says which machine it comes from (``host``: CPU model, cores, Python, and the
-time of a fixed pure-Python calibration loop), so that figures from two machines, or from one
-machine under two loads, can be told apart. ``bench_markdown`` renders a result as the
-generated page ``docs/benchmarks.md`` (``swarm bench-report``), with the same tables as
-``print_bench``.
+time of a fixed pure-Python calibration loop), printed under every table, so that figures from
+two machines, or from one machine under two loads, can be told apart. ``bench_markdown``
+renders a result as the generated page ``docs/benchmarks.md`` (``swarm bench-report``), with
+the same tables as ``print_bench``.
 
-Modules: ``host`` (the machine), ``measure`` (the runs), ``report`` (tables and the page).
+``swarm bench --quick`` is a short bench (seconds of the fast path alone, one small scale run,
+no whole runs); each of its parts has an option of its own.
+
+Modules: ``host`` (the machine), ``measure`` (the runs), ``profile`` (the rti step profiled),
+``report`` (tables and the page).
 """
 
 from swarm.bench.host import (
