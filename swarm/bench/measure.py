@@ -239,6 +239,11 @@ def scale_run(n: int, duration_s: float, out_dir: Path, solver: str = "rti") -> 
         "failures": sum(a["solver"]["failures"] for a in summary["agents"].values()) if summary else None,
         "min_inter_agent_distance_m": summary["team"]["min_inter_agent_distance_m"] if summary else None,
         "exit_codes": outcome.exit_codes,
+        # Which vehicles did not fly every step (a vehicle the coordinator declared lost, one that
+        # exited early), with the steps each recorded.
+        "incomplete_vehicles": {
+            agent_id: steps for agent_id, steps in outcome.steps_recorded.items() if steps < mission.n_steps
+        },
     }
 
 
@@ -392,21 +397,27 @@ def bench(
     ``cold_paper_run`` one more run on an empty cache. ``profile``: the rti path's closed loop
     once more, profiled (``swarm.bench.profile``), where rti is among ``solvers``.
     ``solvers``: by default ``default_solvers()``. The result's ``host`` is taken first, on the
-    machine as the bench finds it."""
+    machine as the bench finds it; ``part_hosts`` has it again before each part (``solvers``,
+    ``rti_profile``, ``paper``, ``scale``), its calibration loop timed anew."""
     solvers = default_solvers() if solvers is None else solvers
     host = host_info()
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as scratch:
         root = out_dir or Path(scratch)
         mission = excerpt(load_mission(mission_path), duration_s, n_agents=2)
         result = {"host": host, **compare_solvers(mission, root / "solvers", solvers, progress)}
+        # The host again before each later part: the load of a shared machine drifts over a bench.
+        result["part_hosts"] = {"solvers": host}
         if profile and "rti" in solvers:
             from swarm.bench.profile import profile_rti
 
             if progress is not None:
                 progress("rti profile", 0, 1)
+            result["part_hosts"]["rti_profile"] = host_info()
             result["rti_profile"] = profile_rti(mission, root / "profile")
         fast = [s for s in solvers if s != "baseline" and s not in OWN_PROCESS_SOLVERS]
         count = paper_runs if fast else 0
+        if count or (fast and cold_paper_run):
+            result["part_hosts"]["paper"] = host_info()
         if paper_simulate:
             result["paper_runs"], result["paper_simulate_runs"] = interleaved_paper_runs(
                 mission_path, root, fast[0] if fast else "rti", count, progress
@@ -429,6 +440,8 @@ def bench(
             index = len(result["paper_runs"]) + 1
             result["paper_runs"].append(paper_run(mission_path, root / f"paper{index}", fast[0], cache))
         result["scale"] = []
+        if scale:
+            result["part_hosts"]["scale"] = host_info()
         for n in scale:
             if progress is not None:
                 progress(f"scale n={n}", 0, 1)

@@ -80,9 +80,11 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
     if result.get("blasfeo"):
         solvers.notes.append((f"HPIPM's BLASFEO: {result['blasfeo']}", True))
     tables = [solvers]
+    parts = ["solvers"]  # which part of the bench each table shows (``part_hosts``' keys)
     profile = result.get("rti_profile")
     if profile and profile.get("steps"):
         tables += _profile_tables(profile)
+        parts += ["rti_profile", "rti_profile"]
     runs_and_simulations = [*result.get("paper_runs", []), *result.get("paper_simulate_runs", [])]
     if runs_and_simulations:
         runs = FigureTable(
@@ -97,6 +99,7 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
                 "end [s]",
                 "exit",
             ],
+            labelled=True,
         )
         for row in runs_and_simulations:
             runs.rows.append(
@@ -120,6 +123,7 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
                 )
             )
         tables.append(runs)
+        parts.append("paper")
     if result.get("scale"):
         scale = FigureTable(
             "scale: swarm run, lockstep, chain of n AUVs",
@@ -127,20 +131,29 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
         )
         for row in result["scale"]:
             rtf = row["real_time_factor"]
+            loop = row["loop_wall_s"]
             scale.rows.append(
                 [
                     str(row["n"]),
                     f"{row['simulated_s']:.1f}",
-                    f"{row['loop_wall_s']:.1f}",
+                    "—" if loop is None or loop != loop else f"{loop:.1f}",  # NaN: no last step
                     "incomplete" if rtf is None else f"{rtf:.2f}",
                     f"{row['run_wall_s']:.1f}",
-                    str(row["failures"]),
+                    "—" if row["failures"] is None else str(row["failures"]),
                 ]
             )
+            if row.get("incomplete_vehicles"):
+                steps = ", ".join(f"{k} {v}" for k, v in row["incomplete_vehicles"].items())
+                scale.notes.append(
+                    (f"n = {row['n']}: vehicles short of their steps (steps flown): {steps}", False)
+                )
         tables.append(scale)
-    if result.get("host"):
-        for table in tables:  # every absolute figure beside the machine it comes from
-            table.notes.append((host_line(result["host"]), False))
+        parts.append("scale")
+    hosts = result.get("part_hosts") or {}
+    for table, part in zip(tables, parts, strict=True):
+        host = hosts.get(part) or result.get("host")
+        if host:  # every absolute figure beside the machine it comes from, as the part found it
+            table.notes.append((host_line(host), False))
     return tables
 
 

@@ -167,7 +167,9 @@ def test_the_benchmarks_page_shows_the_host_and_the_figures_of_a_real_bench(tmp_
     assert set(result) == {
         *("host", "mission", "duration_s", "blasfeo", "paths", "paper_runs", "scale"),
         *("paper_simulate_runs", "paper_run_vs_simulate"),  # no pairs: none measured, no ratio
+        "part_hosts",
     }
+    assert result["part_hosts"] == {"solvers": result["host"]}  # no other part was run
     assert result["paper_runs"] == result["paper_simulate_runs"] == []
     assert result["paper_run_vs_simulate"]["ratio"] is None
     host = result["host"]
@@ -300,3 +302,32 @@ def test_the_scale_runs_go_to_fifty_vehicles_by_default() -> None:
 
     assert inspect.signature(bench).parameters["scale"].default == DEFAULT_SCALE
     assert DEFAULT_SCALE == (3, 5, 10, 20, 50)
+
+
+def test_a_scale_run_names_the_vehicles_short_of_their_steps(tmp_path: Path) -> None:
+    """A real two-vehicle lockstep run flies every step (none named); a row with a vehicle short
+    of its steps is shown without a real-time factor, and the vehicle is named under the table,
+    with the host of the scale part (taken anew) beside it."""
+    from swarm.bench import bench_tables, host_info, host_line, scale_run
+
+    row = scale_run(2, 1.0, tmp_path / "scale2")
+
+    assert row["complete"] and row["incomplete_vehicles"] == {} and row["real_time_factor"] > 0
+    short = {**row, "n": 50, "complete": False, "real_time_factor": None, "loop_wall_s": float("nan")}
+    short |= {"failures": None, "incomplete_vehicles": {"auv7": 26}}
+    scale_host = host_info() | {"calibration_ms": 123.4}
+    result = {"mission": "m", "duration_s": 1.0, "paths": {}, "scale": [row, short]}
+    result |= {"host": host_info(), "part_hosts": {"scale": scale_host}}
+
+    (table,) = [t for t in bench_tables(result) if t.title.startswith("scale")]
+
+    assert table.rows[1][1:] == [
+        f"{short['simulated_s']:.1f}",
+        "—",
+        "incomplete",
+        f"{short['run_wall_s']:.1f}",
+        "—",
+    ]
+    notes = [note for note, _ in table.notes]
+    assert "n = 50: vehicles short of their steps (steps flown): auv7 26" in notes
+    assert notes[-1] == host_line(scale_host) != host_line(result["host"])
