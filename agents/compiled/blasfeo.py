@@ -127,13 +127,16 @@ def load() -> BlasfeoChoice:
             _choice = BlasfeoChoice(None, f"cannot load {library}: {error}")
     if _choice.library is None:
         # Once per process (the choice is kept): a run goes on, only its QPs are slower.
+        fix = (
+            f"point {ENVIRONMENT_VARIABLE} at a libblasfeo.so that exists and suits this CPU, or unset it"
+            if requested
+            else "reinstall the package with `pip install .` (its build copies the optimized library "
+            "into agents/compiled/lib/), or run `python -m agents.compiled.blasfeo install`"
+        )
         _log.warning(
-            "the fast path's QP runs on CasADi's generic BLASFEO (%s): its steps are slower. "
-            "Fix: reinstall the package with `pip install .` (its build copies the optimized "
-            "library into agents/compiled/lib/), or run `python -m agents.compiled.blasfeo install`, "
-            "or point %s at a libblasfeo.so built for this CPU.",
+            "the fast path's QP runs on CasADi's generic BLASFEO (%s): its steps are slower. Fix: %s.",
             _choice.reason,
-            ENVIRONMENT_VARIABLE,
+            fix,
         )
     return _choice
 

@@ -56,7 +56,33 @@ def test_a_missing_library_is_said_once_with_its_consequence_and_the_fix(tmp_pat
     assert figures["name"] == f"generic ({tmp_path / 'libblasfeo.so'} does not exist)"
     warnings = [line for line in stderr.splitlines() if line.startswith("WARNING agents.compiled.blasfeo")]
     assert len(warnings) == 1, stderr  # two load() calls, one warning
-    assert "generic BLASFEO" in warnings[0] and "slower" in warnings[0] and "pip install ." in warnings[0]
+    assert "generic BLASFEO" in warnings[0] and "slower" in warnings[0]
+    assert f"Fix: point {blasfeo.ENVIRONMENT_VARIABLE} at a libblasfeo.so" in warnings[0]
+
+
+def test_without_any_optimized_library_the_warning_names_the_install(tmp_path: Path) -> None:
+    """No SWARM_BLASFEO, no packaged copy and no side install (both pointed at missing files)."""
+    probe = PROBE.replace(
+        "first, again =", f"blasfeo.LIBRARY = Path({str(tmp_path / 'aside.so')!r})\nfirst, again ="
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe, str(tmp_path / "packaged.so")],
+        env={**os.environ, blasfeo.ENVIRONMENT_VARIABLE: ""},
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=REPO_ROOT,
+    )
+    figures = json.loads(done.stdout.strip().splitlines()[-1])
+
+    assert figures["library"] is None
+    assert (
+        figures["name"] == f"generic (neither {tmp_path / 'packaged.so'} nor {tmp_path / 'aside.so'} exists)"
+    )
+    warnings = [
+        line for line in done.stderr.splitlines() if line.startswith("WARNING agents.compiled.blasfeo")
+    ]
+    assert len(warnings) == 1 and "`pip install .`" in warnings[0], done.stderr
 
 
 def test_the_generic_build_on_request_is_not_warned_about() -> None:
