@@ -27,7 +27,7 @@ def bench(
         Path("mission_files/paper.yaml"), "--mission", help="Mission the solver comparison is cut from."
     ),
     duration: float | None = typer.Option(
-        None, help="Seconds of the mission (leader + first follower) per path [default: 45; --quick: 5]."
+        None, help="Seconds of the mission (leader + first follower) per path (default 45; --quick: 5)."
     ),
     solver: list[str] | None = typer.Option(
         None,
@@ -36,10 +36,10 @@ def bench(
     ),
     scale: str | None = typer.Option(
         None,
-        help="Chain sizes of the scale run, comma-separated; '' for none [default: 3,5,10,20,50; --quick: 3]",
+        help="Chain sizes of the scale run, comma-separated; '' for none (default 3,5,10,20,50; --quick: 3)",
     ),
     scale_duration: float | None = typer.Option(
-        None, help="Mission length of each scale run [s] [default: 10; --quick: 3]."
+        None, help="Mission length of each scale run, in s (default 10; --quick: 3)."
     ),
     out: Path | None = typer.Option(
         None, "--out", "-o", help="Keep the runs here (default: a temporary directory)."
@@ -49,7 +49,7 @@ def bench(
         "--paper-runs",
         min=0,
         help="Whole `swarm run` runs of the mission on the fast path, timed, each in an interleaved pair "
-        "with a `swarm simulate` of it (0: none) [default: 1; --quick: 0].",
+        "with a `swarm simulate` of it (0: none; default 1; --quick: 0).",
     ),
     paper_simulate: bool = typer.Option(
         True, help="Pair each paper run with a `swarm simulate` of the same mission (run / simulate)."
@@ -63,7 +63,7 @@ def bench(
     quick: bool = typer.Option(
         False,
         "--quick",
-        help="A short bench (seconds, not many minutes): the defaults in brackets marked --quick; "
+        help="A short bench (seconds, not many minutes): the defaults marked --quick; "
         "options given still apply.",
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object on stdout."),

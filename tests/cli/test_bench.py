@@ -331,3 +331,26 @@ def test_a_scale_run_names_the_vehicles_short_of_their_steps(tmp_path: Path) -> 
     notes = [note for note, _ in table.notes]
     assert "n = 50: vehicles short of their steps (steps flown): auv7 26" in notes
     assert notes[-1] == host_line(scale_host) != host_line(result["host"])
+
+
+def test_quick_bench_through_the_command_line(tmp_path: Path) -> None:
+    """``swarm bench --quick``: five seconds of the fast path alone, profiled, and one small
+    scale run; an option given still applies (``--scale-duration``)."""
+    import json
+    import re
+
+    from typer.testing import CliRunner
+
+    from swarm.cli import app
+
+    options = ["--mission", str(DEFAULT_MISSION), "--quick", "--scale-duration", "2", "--json"]
+    done = CliRunner().invoke(app, ["bench", *options, "--out", str(tmp_path / "runs")])
+
+    assert done.exit_code == 0, done.output
+    result = json.loads(done.stdout[re.search(r"^\{$", done.stdout, re.MULTILINE).start() :])
+    assert list(result["paths"]) == ["rti"] and result["duration_s"] == 5.0
+    assert result["paper_runs"] == [] and "ratio_median" not in result
+    assert result["rti_profile"]["steps"] == result["paths"]["rti"]["steps"] == 2 * 50
+    (scale,) = result["scale"]
+    assert scale["n"] == 3 and scale["complete"] and scale["simulated_s"] == pytest.approx(1.9)
+    assert set(result["part_hosts"]) == {"solvers", "rti_profile", "scale"}
