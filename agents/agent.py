@@ -38,14 +38,16 @@ from agents.control.factory import make_controller
 from agents.control.injection import InjectedSolverFailures
 from agents.control.ocp import OcpParameters
 from agents.control.safety_filter import SafetyFilter
-from agents.knowledge import Knowledge, composed_entry, in_reach, nearest_live_above
+from agents.knowledge import FormationSchedule, Knowledge, composed_entry, in_reach, nearest_live_above
 from agents.spheres import SensedObstacle, Spheres, cbf_slots, cbf_spheres, sense_obstacles
 from agents.targets import governed_target, hold_pose_of, hold_target, leader_target, reference_target
 from agents.vehicle.model import VehicleModel, wrap_angle
 from agents.vehicle.thrusters import ThrusterAllocation
 from link_emulator.mac import mac_schedule
 from swarm.mission import Mission
-from swarm.wire import Broadcast, Command, Message, pack_plan
+from swarm.wire import Broadcast, Command, FormationEntry, Message, pack_plan
+from swarm.wire.acoustic import state_gap_cycles
+from swarm.wire.schedule import briefed_entries
 
 __all__ = ["AuvAgent", "Decision", "Knowledge", "SensedObstacle", "Spheres", "cbf_slots", "sense_obstacles"]
 
@@ -104,16 +106,24 @@ class AuvAgent:
         self.below = mission.followers_below(agent_id)
         self.dt = mission.timing.control_dt_s
         link = mission.link.resolve()
+        self.formation_ahead = link.formation_ahead
+        """Upcoming formation segments relayed per follower ahead of their start (``link``)."""
         self.mac = mac_schedule(link, mission.chain_order(), mission.communication_range_m, mission.seed)
         """The medium-access schedule (``link_emulator.mac``) the channel also follows; None: no MAC."""
         self.age_bound_s = (
             None
             if self.mac is None
-            else self.mac.cycle_s + self.mac.slot_s + link.fixed_latency_s + link.jitter_s + self.dt
+            else self.mac.cycle_s * state_gap_cycles(mission, link)
+            + self.mac.slot_s
+            + link.fixed_latency_s
+            + link.jitter_s
+            + self.dt
         )
-        """Under a MAC, the oldest a leader state can be when the next one arrives [s]: a cycle
-        between a sender's slots, then a slot's air time and guard, the modem's latency and
-        jitter, and the lockstep step that rounds the arrival up. None without a MAC."""
+        """Under a MAC, the oldest a leader state can be when the next one arrives [s]: the
+        cycles between two of a sender's transmissions that carry its state (two where a
+        formation entry takes the state's place, ``swarm.wire.acoustic``), then a slot's air time
+        and guard, the modem's latency and jitter, and the lockstep step that rounds the arrival
+        up. None without a MAC."""
         self.leader_timeout_s = (
             self.spec.leader_timeout_s
             if self.age_bound_s is None
@@ -129,6 +139,11 @@ class AuvAgent:
         self._estimator: CurrentEstimator | None = None
         self.allocation = ThrusterAllocation()
         self.knowledge = Knowledge()
+        # The surface briefing (``link.formation_briefing``): the first entries of the schedule
+        # of this follower and of those it relays for, known before the dive.
+        for briefed in () if self.is_head else (agent_id, *self.below):
+            for entry in briefed_entries(mission, briefed, link.formation_briefing):
+                self.knowledge.schedules.setdefault(briefed, FormationSchedule()).add(entry)
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         """(ξ_fb (12,), τ the thrusters produced [N, N·m; body] (6,)) of the last step."""
         self._last_plan: tuple[float, np.ndarray] | None = None
@@ -194,7 +209,8 @@ class AuvAgent:
         heard = self.knowledge.heard.get(candidate) if candidate is not None else None
         if in_reach(heard, t, state[:3], self.leader_timeout_s, self.mission.communication_range_m):
             self.leader_id, self.offset_chain, self.detached = candidate, tuple(chain), False
-            self.knowledge.leader = heard
+            self.knowledge.follow(heard)
+            self.knowledge.default_offset = None
             event = {"t": t, "agent": self.id, "event": "reattached", "leader": candidate, "lost": chain[:-1]}
         else:
             if self.detached and self.leader_id == candidate:
@@ -237,8 +253,10 @@ class AuvAgent:
             points = positions[start::stride][: self.spec.plan_points]
             if len(points) >= 2:
                 plan, plan_dt = pack_plan(points, np.asarray(state[:3])), stride * self.dt
-        relayed = self.knowledge.relayed(self.is_head, self.below, t)
-        return Broadcast(self.id, step, t, tuple(float(v) for v in state), relayed, plan, plan_dt)
+        relayed, upcoming = self.knowledge.relayed(
+            self.is_head, self.below, t, step, self.formation_ahead, self.dt
+        )
+        return Broadcast(self.id, step, t, tuple(float(v) for v in state), relayed, plan, plan_dt, upcoming)
 
     def receive(self, messages: Iterable[Message]) -> None:
         """Take what the link delivered. Stale or out-of-order messages are ignored; formation
@@ -350,12 +368,33 @@ class AuvAgent:
 
         leader_msg = self.knowledge.leader
         age = float("nan") if leader_msg is None else t - leader_msg.t
-        entry = None if leader_msg is None or self.detached else composed_entry(leader_msg, self.offset_chain)
-        if entry is None or age > self.leader_timeout_s:
+        if leader_msg is None or self.detached or age > self.leader_timeout_s:
             return self._hold_target(xi_fb), None, "hold", age
+        entry = composed_entry(self.knowledge, self.offset_chain, t)
+        if entry is None:
+            entry = self._default_entry(leader_msg, xi_fb, t)
         self.knowledge.hold_pose = None
         target, leader_positions = leader_target(leader_msg, entry, times, xi_fb[5], self.spec)
         return governed_target(target, xi_fb[:3], reach), leader_positions, "track", age
+
+    def _default_entry(self, leader_msg: Broadcast, xi_fb: np.ndarray, t: float) -> FormationEntry:
+        """The formation vector of a follower that hears its leader but has not yet heard a vector
+        for itself (on a slow modem the first may take a relay hop or two, 10-30 s): the position
+        offset [m; NED] it had from the leader when it first needed one, at the leader's attitude,
+        with the offset's length clipped to d_c minus the range margins (so that keeping it keeps
+        the link). Holding its pose instead would let the leader fly out of range."""
+        kept = self.knowledge.default_offset
+        if kept is None or kept[0] != leader_msg.sender:
+            offset = xi_fb[:3] - np.asarray(leader_msg.state[:3])
+            limit = max(
+                0.0, self.mission.communication_range_m - self.spec.range_margin_m - self._age_margin_m()
+            )
+            length = float(np.linalg.norm(offset))
+            if length > limit:
+                offset = offset * (limit / length)
+            kept = (leader_msg.sender, offset)
+            self.knowledge.default_offset = kept
+        return FormationEntry((*kept[1].tolist(), 0.0, 0.0, 0.0), (0.0,) * 6, t)
 
     def _hold_target(self, xi_fb: np.ndarray) -> np.ndarray:
         """The hold failsafe: the level pose the vehicle had when tracking stopped, (N+1, 12)."""
@@ -388,11 +427,34 @@ class AuvAgent:
             if leader_positions is None
             else leader_positions,
             range_active=1.0 if (leader_positions is not None and mode == "track") else 0.0,
-            range_m=self.mission.communication_range_m - self._age_margin_m(),
+            range_m=self._range_m(xi_fb, leader_positions),
             sphere_centres=spheres.centres,
             sphere_radii=spheres.radii,
             sphere_active=spheres.active,
         )
+
+    def _range_m(self, xi_fb: np.ndarray, leader_positions: np.ndarray | None) -> float:
+        """The range constraint's radius [m] (the OCP keeps ``range_margin_m`` more off it): d_c
+        less what the leader can move in the age of information (``_age_margin_m``), but never
+        tighter than the follower's distance now to its leader's predicted position, plus
+        ``range_margin_m`` and what the leader covers in one horizon (and never beyond d_c).
+        The age margin alone would ask a follower that a late message finds farther out to
+        close the gap within the horizon, which no input gives: the range slack, an exact
+        penalty, then dominates the problem and the solver's plans are refused step after step.
+        As it is, the radius ratchets: a follower is kept from falling farther behind the
+        predicted leader, its tracking closes the gap, and the radius follows it down to d_c
+        less the age margin."""
+        d_c = self.mission.communication_range_m
+        wanted = d_c - self._age_margin_m()
+        leader_msg = self.knowledge.leader
+        if leader_positions is None or leader_msg is None:
+            return wanted
+        # Over the horizon the predicted leader may draw away at its speed while the follower is
+        # still speeding up: the floor allows for that much more.
+        horizon_s = self.horizon * self.dt
+        leader_speed = float(np.linalg.norm(leader_msg.state[6:9]))
+        now = float(np.linalg.norm(xi_fb[:3] - leader_positions[0]))
+        return min(d_c, max(wanted, now + self.spec.range_margin_m + leader_speed * horizon_s))
 
     def _age_margin_m(self) -> float:
         """Under a MAC, what the leader can move in the age of information [m]: its reported speed

@@ -68,9 +68,12 @@ _PERFECT_MEDIUM: dict[str, Any] = {
     "slot_frames": 1,
     "mac": "none",
     "shared_medium": False,
+    "formation_ahead": 0,
+    "formation_briefing": 0,
 }
 """The medium of the presets from before the modem presets: the runtime's msgpack broadcast as one
-packet of its own length, no MAC, no collisions, no half-duplex blanking."""
+packet of its own length, no MAC, no collisions, no half-duplex blanking; formation vectors
+relayed as they apply (a leader state every step makes them early enough)."""
 
 
 def _modem_preset(bit_rate_bps: float, frame_bytes: int, slot_frames: int) -> dict[str, Any]:
@@ -92,6 +95,12 @@ def _modem_preset(bit_rate_bps: float, frame_bytes: int, slot_frames: int) -> di
         "slot_frames": slot_frames,
         "mac": "tdma",
         "shared_medium": True,
+        # A relay hop takes a TDMA cycle (1-10 s): the formation schedule's next two segments per
+        # follower are relayed ahead of their start, so that a switch is on time down the chain.
+        "formation_ahead": 2,
+        # The vector each follower starts with, told at the surface: the first relayed one would
+        # arrive a hop or two (10-30 s) into the mission.
+        "formation_briefing": 1,
     }
 
 
@@ -224,6 +233,10 @@ class ResolvedLink:
     guard_s: float | None = None
     """TDMA guard time [s]; None: d_c / sound speed (``link_emulator.mac``)."""
     formation_repeats: int = 3
+    formation_ahead: int = 0
+    """Upcoming formation segments relayed per follower ahead of their start (``agents.knowledge``)."""
+    formation_briefing: int = 0
+    """Formation entries per follower told to every vehicle before the mission clock starts."""
 
     @property
     def transmission_bytes(self) -> int | None:
@@ -378,6 +391,17 @@ class LinkSettings(Strict):
     formation_repeats: Annotated[int, Field(ge=1, le=15)] = 3
     """With the acoustic codec: how many consecutive transmissions carry a changed formation
     entry (repetition against loss) [transmissions]."""
+    formation_ahead: Annotated[int, Field(ge=0, le=4)] | None = None
+    """How many upcoming formation segments per follower the chain relays ahead of their start
+    (each applies from its own start time, as the receiver's clock reaches it; at most
+    ``swarm.wire.acoustic.FORMATION_LEAD_STEPS`` steps ahead) [segments]. 0: each vector is
+    relayed only once it applies, and a switch reaches a follower a relay latency late per
+    hop. None → preset's: modem presets 2, the others 0."""
+    formation_briefing: Annotated[int, Field(ge=0, le=16)] | None = None
+    """A surface briefing: every vehicle is told, before the mission clock starts, the first this
+    many entries of each follower's formation schedule (the vector in force at t = 0, then the
+    next segments), as the head is told its reference; the rest comes down the chain
+    [entries]. None → preset's: modem presets 1 (the starting vector), the others 0."""
 
     @model_validator(mode="after")
     def _medium_is_consistent(self) -> LinkSettings:
@@ -441,4 +465,6 @@ class LinkSettings(Strict):
             shared_medium=bool(self._value("shared_medium")),
             guard_s=self.guard_s,
             formation_repeats=self.formation_repeats,
+            formation_ahead=int(self._value("formation_ahead")),
+            formation_briefing=int(self._value("formation_briefing")),
         )

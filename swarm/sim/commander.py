@@ -8,6 +8,7 @@ from __future__ import annotations
 from swarm import wire
 from swarm.mission import Mission
 from swarm.wire.keys import COORDINATOR_ID
+from swarm.wire.messages import FORMATION_LEAD_STEPS
 
 
 class Commander:
@@ -39,16 +40,28 @@ class Commander:
 
 def command_for(mission: Mission, step: int, t: float, horizon_s: float | None = None) -> wire.Command:
     """AUV1's reference and the formation schedule from t on: all of it, or (``horizon_s``) the
-    segments of [t, t + horizon_s] with the last clipped there."""
+    segments of [t, t + horizon_s] with the last clipped there. Where the chain relays the
+    formation schedule ahead (``link.formation_ahead``), the formation segments cover at least
+    the relay's lead (``FORMATION_LEAD_STEPS``) and a command period more: the head can relay
+    a segment only as early as it knows it."""
     if horizon_s is None:
         return wire.Command(COORDINATOR_ID, step, t, tuple(mission.reference), tuple(mission.formation))
-    end = t + horizon_s
+    formation_horizon_s = horizon_s
+    if mission.link.resolve().formation_ahead > 0:
+        dt = mission.timing.control_dt_s
+        lead_s = FORMATION_LEAD_STEPS * dt + mission.network.command_period_s
+        formation_horizon_s = max(horizon_s, lead_s)
 
-    def window(segments: list) -> tuple:
+    def window(segments: list, end: float) -> tuple:
         kept = [s for s in segments if s.end_s >= t - 1e-9 and s.start_s < end]
         if not kept and segments:
             kept = [segments[-1]]  # past the schedule: its last segment (its end value is held)
         return tuple(s.model_copy(update={"end_s": min(s.end_s, end)}) for s in kept)
 
-    return wire.Command(COORDINATOR_ID, step, t, window(mission.reference), window(mission.formation))
-
+    return wire.Command(
+        COORDINATOR_ID,
+        step,
+        t,
+        window(mission.reference, t + horizon_s),
+        window(mission.formation, t + formation_horizon_s),
+    )

@@ -14,17 +14,21 @@ Messages (a 2-bit kind first):
   latest step ≤ its own with that remainder), position over the mission's bounds, attitude,
   body velocities and rates (bounds from the controller's limits).
 - ``formation`` (per relayed entry, only when it changes): the entry's agent, a sequence number
-  modulo 8, its evaluation step, A (6) at that step and dA/dt (6). A changed entry is sent in
-  ``formation_repeats`` consecutive transmissions (repetition against loss); the receiver keeps
-  per (sender, agent) the newest by sequence number.
+  modulo 8, its start step (modulo ``STEP_PERIOD``; the receiver takes the step nearest its own,
+  within −512 … +511), A (6) at that step and dA/dt (6). The entry applies from its start step
+  until the agent's next entry starts: the one in force at the sender's step, or one relayed
+  ahead (``Broadcast.upcoming``). A changed entry is sent in ``formation_repeats``
+  transmissions (repetition against loss); the receiver keeps per (sender, agent) a small
+  schedule by start step (a newer sequence number replaces an entry of the same start).
 - ``plan`` (``leader_prediction: plan``, when it fits): the point spacing in steps, the number
   of points, and each point as a quantized offset from the previous decoded one (so the error
   does not accumulate along the plan).
 
-A transmission carries the state, then the pending formation entries that fit (in turn, round
-robin over the transmissions), then the plan if it fits, within
-``ResolvedLink.transmission_bytes``. When the pending entries do not all fit beside the state,
-every second transmission carries entries in the state's place.
+A transmission carries the state, then the pending formation entries that fit (those sent the
+fewest times first, then the earliest to start, then the agent farthest down the chain), then
+the plan if it fits,
+within ``ResolvedLink.transmission_bytes``. When the pending entries do not all fit beside the
+state, every second transmission carries entries in the state's place.
 
 Quantization seen by the controllers: a decoded position is within half its resolution (the
 finest of ``POSITION_RESOLUTIONS_M`` that lets the state fit 16 B: 1 cm for the paper mission,
@@ -51,7 +55,16 @@ import numpy as np
 from link_emulator.settings import ResolvedLink
 from swarm.mission import Mission, reference_along
 from swarm.wire.fields import Counted, Quantity, Reader, Writer, whole_bytes
-from swarm.wire.messages import Broadcast, FormationEntry, WireError, decode, encode, pack_plan
+from swarm.wire.messages import (
+    FORMATION_LEAD_STEPS,
+    Broadcast,
+    FormationEntry,
+    WireError,
+    decode,
+    encode,
+    pack_plan,
+)
+from swarm.wire.schedule import briefed_entries
 
 STEP_PERIOD = 1024
 """The state's and the formation entries' step stamps are sent modulo this [steps]."""
@@ -146,16 +159,21 @@ def layout_for(mission: Mission) -> AcousticLayout:
         for vector in segment.vectors.values():
             rate_bound = np.maximum(rate_bound, np.abs(np.asarray(vector.b, dtype=float)))
     d_c = mission.communication_range_m
+
+    def symmetric(name: str, bound: float, resolution: float) -> Quantity:
+        # ±bound widened to a whole number of resolutions: 0 is then a code. A formation entry
+        # lives for a whole segment, and a rate that cannot be sent as 0 would carry its offset
+        # off by the rate's error times the segment's length.
+        edge = resolution * math.ceil(bound / resolution - 1e-9)
+        return Quantity(name, -edge, edge, resolution)
+
     formation = (
-        *(Quantity(f"a_{axis}", -d_c, d_c, 0.02) for axis in "xyz"),
-        *(Quantity(f"a_{angle}", -math.pi, math.pi, 0.02) for angle in ("roll", "pitch")),
+        *(symmetric(f"a_{axis}", d_c, 0.02) for axis in "xyz"),
+        *(symmetric(f"a_{angle}", math.pi, 0.02) for angle in ("roll", "pitch")),
         Quantity("a_yaw", -math.pi, math.pi, 0.02, wrap=True),
+        *(symmetric(f"rate_{axis}", float(b), 0.001) for axis, b in zip("xyz", rate_bound[:3], strict=True)),
         *(
-            Quantity(f"rate_{axis}", -float(b), float(b), 0.001)
-            for axis, b in zip("xyz", rate_bound[:3], strict=True)
-        ),
-        *(
-            Quantity(f"rate_{angle}", -float(b), float(b), 0.004)
+            symmetric(f"rate_{angle}", float(b), 0.004)
             for angle, b in zip(("roll", "pitch", "yaw"), rate_bound[3:], strict=True)
         ),
     )
@@ -177,9 +195,27 @@ def layout_for(mission: Mission) -> AcousticLayout:
     raise ValueError(f"the mission's bounds {low}..{high} m do not fit a {STATE_MAX_BYTES}-B state message")
 
 
+def state_gap_cycles(mission: Mission, link: ResolvedLink) -> int:
+    """Transmissions from one that carries a sender's state to the next that does: 2 where a
+    formation entry does not fit beside the state (it then takes the state's place, in at most
+    every second transmission: the M64), else 1 (and 1 for msgpack)."""
+    if link.codec != "acoustic" or link.transmission_bytes is None:
+        return 1
+    layout = layout_for(mission)
+    return 2 if layout.state_bytes + layout.formation_bytes > link.transmission_bytes else 1
+
+
 def _unwrap_step(stamp: int, now_step: int) -> int:
     """The latest step ≤ ``now_step`` congruent to ``stamp`` modulo ``STEP_PERIOD``."""
     return now_step - ((now_step - stamp) % STEP_PERIOD)
+
+
+def _unwrap_near(stamp: int, now_step: int) -> int:
+    """The step in [now_step − 512, now_step + 511] congruent to ``stamp`` modulo
+    ``STEP_PERIOD``: a formation entry's start, in the past or (relayed ahead) the future. The
+    sender keeps it within ``FORMATION_LEAD_STEPS`` of its own step either way."""
+    half = STEP_PERIOD // 2
+    return now_step + ((stamp - now_step + half) % STEP_PERIOD) - half
 
 
 @dataclass
@@ -203,10 +239,14 @@ class CodecCounters:
 
 @dataclass
 class _Pending:
+    agent: str
+    start: int
+    """The control step the entry applies from."""
     entry: FormationEntry
-    """The entry as the receivers will decode it (quantized)."""
+    """The entry as the receivers will decode it (quantized, t_eval at ``start``)."""
     sequence: int
     repeats_left: int
+    sends: int = 0
 
 
 class AcousticCodec:
@@ -219,12 +259,24 @@ class AcousticCodec:
         self.capacity = link.transmission_bytes
         self.repeats = link.formation_repeats
         self.counters = CodecCounters()
-        self._sent: dict[str, dict[str, _Pending]] = {}
-        self._transmissions: dict[str, int] = {}
-        self._entry_turns: dict[str, int] = {}
+        self._sent: dict[str, dict[str, list[_Pending]]] = {}
+        """Per sender and agent, the entries the receivers hold (or will), by start step."""
+        self._sequence: dict[tuple[str, str], int] = {}
         self._carried_state: dict[str, bool] = {}
         """Per sender, whether its last transmission carried its state."""
-        self._held: dict[tuple[str, str], dict[str, tuple[int, FormationEntry]]] = {}
+        self._held: dict[tuple[str, str], dict[str, dict[int, tuple[int, FormationEntry]]]] = {}
+        """Per (receiver, sender) and agent: start step → (sequence, entry)."""
+        # The surface briefing: what every vehicle was told before the dive, each relaying
+        # sender counts as held by its receivers (sent, its repeats done), and sends no more.
+        for sender in self.layout.team:
+            for agent in mission.followers_below(sender):
+                for entry in briefed_entries(mission, agent, link.formation_briefing):
+                    start = round(entry.t_eval / self.layout.dt)
+                    quantized, _ = self._quantized_entry(entry, start)
+                    schedule = self._sent.setdefault(sender, {}).setdefault(agent, [])
+                    sequence = len(schedule)
+                    schedule.append(_Pending(agent, start, quantized, sequence, 0, self.repeats))
+                    self._sequence[(sender, agent)] = sequence
         if self.capacity is not None and self.capacity < self.layout.state_bytes:
             raise ValueError(
                 f"a {self.capacity}-B transmission cannot hold a {self.layout.state_bytes}-B state"
@@ -237,23 +289,18 @@ class AcousticCodec:
         entries = self._formation_frames(message)
         plan = self._plan_bytes(message)
         capacity = self.capacity if self.capacity is not None else 1 << 30
-        self._transmissions[message.sender] = self._transmissions.get(message.sender, 0) + 1
-        if entries:
-            # Round robin: when not every pending entry fits, each gets its turn first (a head
-            # relaying for a long chain would otherwise send the farthest follower's last). The
-            # turns count the transmissions that carried an entry, not all of them: on the M64
-            # entries ride every second one, and a count of all would give the same entry first
-            # every time.
-            turn = self._entry_turns.get(message.sender, 0) % len(entries)
-            entries = entries[turn:] + entries[:turn]
         parts: list[bytes] = []
         room = capacity
-        pending = sum(len(frame) for _, frame in entries)
-        # Entries that do not all fit beside the state take its place every second transmission:
-        # a follower cannot track without its formation vector, while a state a cycle older only
-        # ages (on the M64 an entry never fits beside the state; on the FSK frame two do not).
+        # An entry's first copy that does not fit beside the state takes the state's place, in at
+        # most every second transmission: a follower cannot keep formation without its vector,
+        # while a state a cycle older only ages. Repeats ride only where they fit: on the 32-B
+        # FSK frame one entry rides beside every state; on the M64, whose 16 B hold a state or an
+        # entry, never (a repeat there would cost the followers a leader state each).
         replace = (
-            pending > 0 and len(state) + pending > capacity and self._carried_state.get(message.sender, False)
+            bool(entries)
+            and entries[0][0].sends == 0
+            and len(state) + len(entries[0][1]) > capacity
+            and self._carried_state.get(message.sender, False)
         )
         self._carried_state[message.sender] = not replace
         if not replace:
@@ -261,17 +308,12 @@ class AcousticCodec:
             room -= len(state)
         else:
             self.counters.state_replaced += 1
-        carried = []
-        for agent, frame in entries:
+        for pending_entry, frame in entries:
             if len(frame) <= room:
                 parts.append(frame)
                 room -= len(frame)
-                carried.append(agent)
-        for agent in carried:
-            pending_entry = self._sent[message.sender][agent]
-            pending_entry.repeats_left -= 1
-        if carried:
-            self._entry_turns[message.sender] = self._entry_turns.get(message.sender, 0) + 1
+                pending_entry.repeats_left -= 1
+                pending_entry.sends += 1
         if plan and len(plan) <= room and not replace:
             parts.append(plan)
         self.counters.frames_encoded += 1
@@ -300,32 +342,56 @@ class AcousticCodec:
         decoded = [q.value(c) for q, c in zip(self.layout.formation, codes, strict=True)]
         return FormationEntry(tuple(decoded[:6]), tuple(decoded[6:]), t), codes
 
-    def _formation_frames(self, message: Broadcast) -> list[tuple[str, bytes]]:
-        """The frames of the entries still to send: the changed ones and those repeating."""
+    def _formation_frames(self, message: Broadcast) -> list[tuple[_Pending, bytes]]:
+        """The frames of the entries still to send (the changed ones and those repeating), in
+        the order they take the room: the fewest sends first (a first copy before a repeat), then
+        the earliest start (the entry in force before one relayed ahead), then the agent farthest
+        down the chain."""
         sent = self._sent.setdefault(message.sender, {})
-        t = message.t
-        for agent, entry in message.formation.items():
-            last = sent.get(agent)
-            if last is not None and _same(last.entry, entry, t, self.layout.formation):
+        step = message.step
+        offered: list[tuple[str, int, FormationEntry]] = [
+            (agent, step, entry) for agent, entry in message.formation.items()
+        ]
+        for agent, entries in message.upcoming.items():
+            offered += [(agent, round(entry.t_eval / self.layout.dt), entry) for entry in entries]
+        for agent, start, entry in offered:
+            schedule = sent.setdefault(agent, [])
+            held = _in_force(schedule, start)
+            if held is not None and _same(held.entry, entry, start * self.layout.dt, self.layout.formation):
                 continue
-            quantized, _ = self._quantized_entry(entry, message.step)
-            sequence = 0 if last is None else (last.sequence + 1) % SEQUENCE_PERIOD
-            sent[agent] = _Pending(quantized, sequence, self.repeats)
+            quantized, _ = self._quantized_entry(entry, start)
+            key = (message.sender, agent)
+            sequence = self._sequence.get(key, -1) + 1
+            self._sequence[key] = sequence
+            schedule[:] = [p for p in schedule if p.start != start]
+            schedule.append(_Pending(agent, start, quantized, sequence % SEQUENCE_PERIOD, self.repeats))
+            schedule.sort(key=lambda p: p.start)
         frames = []
-        for agent in sorted(sent, key=self.layout.team.index):
-            pending = sent[agent]
-            if pending.repeats_left <= 0 or agent not in message.formation:
+        relayed = set(message.formation) | set(message.upcoming)
+        for agent, schedule in sent.items():
+            current = _in_force(schedule, step)
+            # What no receiver's clock at or after this step uses any more is forgotten.
+            if current is not None:
+                schedule[:] = schedule[schedule.index(current) :]
+            if agent not in relayed:
                 continue
-            step = round(pending.entry.t_eval / self.layout.dt)
-            _, codes = self._quantized_entry(pending.entry, step)
-            writer = Writer()
-            writer.put(KIND_FORMATION, KIND_BITS)
-            writer.put(self.layout.team.index(agent), self.layout.sender.bits)
-            writer.put(pending.sequence, 3)
-            writer.put(step % STEP_PERIOD, self.layout.stamp.bits)
-            for quantity, code in zip(self.layout.formation, codes, strict=True):
-                writer.put(code, quantity.bits)
-            frames.append((agent, writer.bytes()))
+            for pending in schedule:
+                if pending.repeats_left <= 0:
+                    continue
+                # A stamp stays within FORMATION_LEAD_STEPS of the sender's step (the receiver
+                # resolves it near its own): an entry in force for longer is re-stamped, on its line.
+                stamp = max(pending.start, step - FORMATION_LEAD_STEPS)
+                _, codes = self._quantized_entry(pending.entry, stamp)
+                writer = Writer()
+                writer.put(KIND_FORMATION, KIND_BITS)
+                writer.put(self.layout.team.index(agent), self.layout.sender.bits)
+                writer.put(pending.sequence, 3)
+                writer.put(stamp % STEP_PERIOD, self.layout.stamp.bits)
+                for quantity, code in zip(self.layout.formation, codes, strict=True):
+                    writer.put(code, quantity.bits)
+                frames.append((pending, writer.bytes()))
+        # Among equals, the agent farthest down the chain first: its entry has the most hops to go.
+        frames.sort(key=lambda item: (item[0].sends, item[0].start, -self.layout.team.index(item[0].agent)))
         return frames
 
     def _plan_bytes(self, message: Broadcast) -> bytes:
@@ -385,13 +451,13 @@ class AcousticCodec:
                     if index >= len(layout.team):
                         raise WireError("formation entry for an unknown agent")
                     sequence = reader.get(3)
-                    entry_step = _unwrap_step(reader.get(layout.stamp.bits), now_step)
+                    entry_step = _unwrap_near(reader.get(layout.stamp.bits), now_step)
                     values = [q.value(reader.get(q.bits)) for q in layout.formation]
-                    agent = layout.team[index]
-                    last = held.get(agent)
+                    schedule = held.setdefault(layout.team[index], {})
+                    last = schedule.get(entry_step)
                     if last is None or 0 < (sequence - last[0]) % SEQUENCE_PERIOD < SEQUENCE_PERIOD // 2:
                         entry = FormationEntry(tuple(values[:6]), tuple(values[6:]), entry_step * layout.dt)
-                        held[agent] = (sequence, entry)
+                        schedule[entry_step] = (sequence, entry)
                 elif kind == KIND_PLAN:
                     if state is None:
                         raise WireError("plan before state")
@@ -413,10 +479,34 @@ class AcousticCodec:
         except WireError as exc:
             self.counters.refused[str(exc)] += 1
             return None
+        for schedule in held.values():
+            # Keep the entry in force now and those to come.
+            past = [start for start in schedule if start <= now_step]
+            for start in past:
+                if start != max(past):
+                    del schedule[start]
         if state is None or step is None:
             return None
-        formation = {agent: entry for agent, (_, entry) in held.items()}
-        return Broadcast(sender, step, step * layout.dt, state, formation, plan, plan_dt)
+        formation, upcoming = {}, {}
+        for agent, schedule in held.items():
+            starts = sorted(schedule)
+            now = [start for start in starts if start <= step]
+            if now:
+                formation[agent] = schedule[now[-1]][1]
+            ahead = tuple(schedule[start][1] for start in starts if start > step)
+            if ahead:
+                upcoming[agent] = ahead
+        return Broadcast(sender, step, step * layout.dt, state, formation, plan, plan_dt, upcoming)
+
+
+def _in_force(schedule: list[_Pending], step: int) -> _Pending | None:
+    """The entry of ``schedule`` (sorted by start) in force at ``step``: the latest started."""
+    current = None
+    for pending in schedule:
+        if pending.start > step:
+            break
+        current = pending
+    return current
 
 
 def _same(sent: FormationEntry, entry: FormationEntry, t: float, quantities: Sequence[Quantity]) -> bool:

@@ -28,7 +28,21 @@ class Quantity:
 
     @property
     def levels(self) -> int:
+        """Codes the field takes: the range's points at ``resolution`` (both bounds included), or
+        for an angle the turn cut into ``step``-wide codes (the maximum is the minimum)."""
+        if self.wrap:
+            # An even count: the turn's middle (0 for an angle in [−π, π)) is a code.
+            return 2 * math.ceil((self.maximum - self.minimum) / (2 * self.resolution) - 1e-9)
         return int(round((self.maximum - self.minimum) / self.resolution)) + 1
+
+    @property
+    def step(self) -> float:
+        """The spacing of the codes: ``resolution``; for an angle the turn divided evenly into
+        ``levels``, at most ``resolution`` (2π is no multiple of 0.01 rad: a code spacing of exactly
+        ``resolution`` would leave a wider gap where the turn closes)."""
+        if self.wrap:
+            return (self.maximum - self.minimum) / self.levels
+        return self.resolution
 
     @property
     def bits(self) -> int:
@@ -41,13 +55,13 @@ class Quantity:
         if self.wrap:
             span = self.maximum - self.minimum
             value = self.minimum + (value - self.minimum) % span
-            return int(round((value - self.minimum) / self.resolution)) % (self.levels - 1), False
+            return int(round((value - self.minimum) / self.step)) % self.levels, False
         clamped = value < self.minimum or value > self.maximum
         value = min(max(value, self.minimum), self.maximum)
         return int(round((value - self.minimum) / self.resolution)), clamped
 
     def value(self, code: int) -> float:
-        return self.minimum + code * self.resolution
+        return self.minimum + code * self.step
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,10 @@ Kinds:
 - ``broadcast`` (agent → acoustic channel): the sender's state ξ (12 floats; position [m; NED],
   Euler angles [rad], velocities [m/s, rad/s; body]) and the formation vectors it relays down the
   chain: ``formation[agent] = [a (6), rate (6), t_eval]`` meaning A(t) = a + rate·(t − t_eval)
-  [m; NED, rad; m/s, rad/s].
+  [m; NED, rad; m/s, rad/s], the vector in effect at the sender's time; and, when the link relays
+  the schedule ahead (``link.formation_ahead``), ``upcoming[agent] = [[a, rate, t_eval], ...]``,
+  the segments still to come, each applying from its ``t_eval`` on (until a later one starts).
+  Absent when empty.
 - ``command`` (coordinator → chain head): AUV1's reference and the formation schedule, as the
   mission's own segment types (validated by the same pydantic models as the mission file).
 
@@ -43,6 +46,12 @@ from swarm.mission import AGENT_ID_PATTERN, FormationSegment, ReferenceSegment
 SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_FORMATION_ENTRIES = 64
+MAX_UPCOMING = 8
+"""Upcoming formation segments a broadcast may carry per agent."""
+FORMATION_LEAD_STEPS = 400
+"""An upcoming formation segment is relayed at most this many control steps before it starts
+(and the acoustic codec re-stamps an entry in force at most this many steps after its start):
+the codec's 10-bit time stamps then resolve for any relay latency up to 112 steps."""
 MAX_PLAN_POINTS = 64
 MAX_SEGMENTS = 256
 ID_MAX_LENGTH = 32
@@ -60,7 +69,8 @@ class FormationEntry:
     rate: tuple[float, ...]
     """dA/dt [m/s; NED, rad/s], 6 values."""
     t_eval: float
-    """Mission time at which ``a`` holds [s]."""
+    """Mission time at which ``a`` holds [s]; also the time from which the entry applies, until
+    the next entry of the agent's schedule starts (``agents.knowledge.FormationSchedule``)."""
 
     def value(self, t: float) -> list[float]:
         return self.values(np.array([t]))[0].tolist()
@@ -82,6 +92,9 @@ class Broadcast:
     """The sender's predicted positions, compactly: float32 offsets [m; NED] from ``state``'s
     position, 3 per point, the points ``plan_dt`` seconds apart starting at ``t``. Empty: no plan."""
     plan_dt: float = 0.0
+    upcoming: dict[str, tuple[FormationEntry, ...]] = field(default_factory=dict)
+    """Per agent, the formation segments still to come, by start time ``t_eval`` [s] (later than
+    ``t``), relayed ahead of when they apply. Empty unless ``link.formation_ahead`` > 0."""
     kind: str = "broadcast"
 
     def plan_positions(self) -> np.ndarray:
@@ -199,6 +212,11 @@ def encode(message: RuntimeMessage) -> bytes:
         }
         if message.plan:
             body["plan"] = [message.plan, message.plan_dt]
+        if message.upcoming:
+            body["upcoming"] = {
+                k: [[list(e.a), list(e.rate), e.t_eval] for e in entries]
+                for k, entries in message.upcoming.items()
+            }
     elif isinstance(message, Command):
         body = {
             "reference": [s.model_dump() for s in message.reference],
@@ -294,8 +312,10 @@ def decode(payload: bytes) -> RuntimeMessage:
     t = _float(data.get("t"), "t")
     if kind == "broadcast":
         expected = {"v", "kind", "sender", "step", "t", "state", "formation"}
-        if set(data) - {"plan"} != expected:
-            raise WireError(f"broadcast fields {sorted(data)}, expected {sorted(expected)} (+ plan)")
+        if set(data) - {"plan", "upcoming"} != expected:
+            raise WireError(
+                f"broadcast fields {sorted(data)}, expected {sorted(expected)} (+ plan, upcoming)"
+            )
         plan, plan_dt = b"", 0.0
         if "plan" in data:
             raw = data["plan"]
@@ -310,7 +330,10 @@ def decode(payload: bytes) -> RuntimeMessage:
         if not isinstance(formation_raw, dict) or len(formation_raw) > MAX_FORMATION_ENTRIES:
             raise WireError("formation: expected a map of at most 64 entries")
         formation = _formation(formation_raw)
-        return Broadcast(sender, step, t, _floats(data["state"], 12, "state"), formation, plan, plan_dt)
+        upcoming = _upcoming(data.get("upcoming", {}))
+        return Broadcast(
+            sender, step, t, _floats(data["state"], 12, "state"), formation, plan, plan_dt, upcoming
+        )
     if kind == "command":
         expected = {"v", "kind", "sender", "step", "t", "reference", "formation"}
         if set(data) != expected:
@@ -416,6 +439,20 @@ def _formation(raw: dict) -> dict[str, FormationEntry]:
             _floats(a, 6, "a", key), _floats(rate, 6, "rate", key), _float(t_eval, "t", key)
         )
     return formation
+
+
+def _upcoming(raw: Any) -> dict[str, tuple[FormationEntry, ...]]:
+    """The segments relayed ahead, ``{agent: [[a (6), rate (6), t_eval], ...]}``: at most
+    ``MAX_FORMATION_ENTRIES`` agents and ``MAX_UPCOMING`` segments each."""
+    if not isinstance(raw, dict) or len(raw) > MAX_FORMATION_ENTRIES:
+        raise WireError("upcoming: expected a map of at most 64 entries")
+    upcoming = {}
+    for key, entries in raw.items():
+        _identifier(key, "upcoming key")
+        if not isinstance(entries, list) or not 0 < len(entries) <= MAX_UPCOMING:
+            raise WireError(f"upcoming[{key}]: expected a list of 1-{MAX_UPCOMING} entries")
+        upcoming[key] = tuple(_formation({key: entry})[key] for entry in entries)
+    return upcoming
 
 
 def _stats_tree(value: Any, depth: int) -> dict[str, Any]:

@@ -83,7 +83,8 @@ def test_state_message_is_16_bytes_and_the_layout_is_the_papers() -> None:
 
 @pytest.mark.parametrize("preset", MODEM_PRESETS)
 def test_every_transmission_fits_the_presets_slot(preset: str) -> None:
-    mission = paper(preset, "controller.leader_prediction=plan")
+    # Not briefed: the paper's first entries are then relayed, as every later segment is.
+    mission = paper(preset, "controller.leader_prediction=plan", "link.formation_briefing=0")
     link = mission.link.resolve()
     codec = AcousticCodec(mission, link)
     formation = {
@@ -101,9 +102,11 @@ def test_every_transmission_fits_the_presets_slot(preset: str) -> None:
     if preset == "micromodem_psk":
         assert sizes[0] == 16 + 2 * codec.layout.formation_bytes + codec.layout.plan_bytes(4, 6)
     if preset == "m64":
-        # Two 8-B packets: the state, and every second time an entry in its place (pending still).
-        assert sizes == [16, codec.layout.formation_bytes] * 4
-        assert codec.counters.state_replaced == 4
+        # Two 8-B packets: the state, and every second time an entry's first copy in its place;
+        # the repeats do not take the state's place.
+        entry = codec.layout.formation_bytes
+        assert sizes == [16, entry, 16, entry, 16, 16, 16, 16]
+        assert codec.counters.state_replaced == 2
 
 
 def _states(mission: Mission) -> st.SearchStrategy:
@@ -221,10 +224,10 @@ def test_payload_codec_keeps_msgpack_for_the_shipped_presets() -> None:
 
 @pytest.mark.parametrize("preset", ["micromodem_fsk", "m64"])
 def test_pending_entries_that_do_not_all_fit_take_turns(preset: str) -> None:
-    # The 32-B FSK frame holds the state and one 15-B entry, or two entries: as they do not all
-    # fit beside the state, every second frame carries entries alone. The M64's 16 B hold the
-    # state or one entry: an entry every second transmission, auv2's and auv3's in turn.
-    mission = paper(preset)
+    # The 32-B FSK frame holds the state and one 15-B entry: one entry rides beside every state,
+    # the first copies before the repeats. The M64's 16 B hold the state or one entry: an
+    # entry's first copy every second transmission, auv3's and auv2's in turn.
+    mission = paper(preset, "link.formation_briefing=0")
     codec = AcousticCodec(mission, mission.link.resolve())
     formation = {
         "auv2": FormationEntry((0.0, 1.0, 4.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0),
@@ -236,9 +239,11 @@ def test_pending_entries_that_do_not_all_fit_take_turns(preset: str) -> None:
         decoded = codec.decode("auv2", "auv1", payload, step)
         held.append(None if decoded is None else sorted(decoded.formation))
     # Entries alone decode to nothing; they are held, and come with the next state.
-    if preset == "micromodem_fsk":  # state + auv2's entry; both entries in the state's place; ...
-        assert held == [["auv2"], None, ["auv2", "auv3"], ["auv2", "auv3"]]
-    else:  # state; auv2's entry; state (with auv2's held); auv3's entry
-        assert held == [[], None, ["auv2"], None]
+    # The farthest down the chain first: auv3's entry has two hops to go.
+    if preset == "micromodem_fsk":  # one entry beside every state: auv3's, auv2's, then repeats
+        assert held == [["auv3"], ["auv2", "auv3"], ["auv2", "auv3"], ["auv2", "auv3"]]
+        assert codec.counters.state_replaced == 0
+    else:  # state; auv3's entry; state (with auv3's held); auv2's entry
+        assert held == [[], None, ["auv3"], None]
         payload = codec.encode(Broadcast("auv1", 4, 0.4, state_at(mission), formation))
         assert sorted(codec.decode("auv2", "auv1", payload, 4).formation) == ["auv2", "auv3"]
