@@ -52,6 +52,12 @@ from swarm.wire.schedule import briefed_entries
 __all__ = ["AuvAgent", "Decision", "Knowledge", "SensedObstacle", "Spheres", "cbf_slots", "sense_obstacles"]
 
 
+RANGE_CLOSING_SPEED_M_S = 0.5
+"""How fast the range radius closes in on a follower that a late leader message finds beyond d_c
+less the age margin [m/s]: a quarter of the paper vehicle's 2 m/s bound, so that closing the gap
+is within reach while the leader moves on (``AuvAgent._range_m``)."""
+
+
 @dataclass
 class Decision:
     """What the agent decided at one step, with the telemetry the recorder keeps."""
@@ -149,6 +155,8 @@ class AuvAgent:
         self._last_plan: tuple[float, np.ndarray] | None = None
         """(time [s], planned positions [m; NED] (N+1, 3)) of the last controller step."""
         self.messages_ignored = 0
+        self._range_floor: tuple[tuple[str, int], float, float] | None = None
+        """(leader message (sender, step), radius floor [m], mission time [s]) of ``_range_m``."""
         self.briefing_ms = float("nan")
         """Wall time of the converged solve before the mission clock started (``brief``) [ms]."""
 
@@ -284,7 +292,7 @@ class AuvAgent:
             xi_fb, current = np.asarray(state, dtype=float), self.estimator.estimate_ned.copy()
             target, leader_positions, mode, _ = self._commands(0.0, xi_fb)
             spheres = self._sensors(0.0, xi_fb, obstacles)
-            parameters = self._assemble(xi_fb, current, target, leader_positions, mode, spheres)
+            parameters = self._assemble(0.0, xi_fb, current, target, leader_positions, mode, spheres)
             started = time.perf_counter()
             self.controller.prepare(parameters)
             self.briefing_ms = (time.perf_counter() - started) * 1e3
@@ -310,7 +318,7 @@ class AuvAgent:
         spheres = self._sensors(t, xi_fb, obstacles)
 
         # assemble: P_i, the OCP's parameters.
-        parameters = self._assemble(xi_fb, current, target, leader_positions, mode, spheres)
+        parameters = self._assemble(t, xi_fb, current, target, leader_positions, mode, spheres)
 
         # solve: τ*_iN ← NMPC(P_i, Ξ^m), τ*(k) its first input (the fallback plan if it failed).
         # (a mission's solver-fail windows wrap the controller: InjectedSolverFailures)
@@ -409,6 +417,7 @@ class AuvAgent:
 
     def _assemble(
         self,
+        t: float,
         xi_fb: np.ndarray,
         current: np.ndarray,
         target: np.ndarray,
@@ -427,34 +436,44 @@ class AuvAgent:
             if leader_positions is None
             else leader_positions,
             range_active=1.0 if (leader_positions is not None and mode == "track") else 0.0,
-            range_m=self._range_m(xi_fb, leader_positions),
+            range_m=self._range_m(t, xi_fb, leader_positions),
             sphere_centres=spheres.centres,
             sphere_radii=spheres.radii,
             sphere_active=spheres.active,
         )
 
-    def _range_m(self, xi_fb: np.ndarray, leader_positions: np.ndarray | None) -> float:
-        """The range constraint's radius [m] (the OCP keeps ``range_margin_m`` more off it): d_c
-        less what the leader can move in the age of information (``_age_margin_m``), but never
-        tighter than the follower's distance now to its leader's predicted position, plus
-        ``range_margin_m`` and what the leader covers in one horizon (and never beyond d_c).
-        The age margin alone would ask a follower that a late message finds farther out to
-        close the gap within the horizon, which no input gives: the range slack, an exact
-        penalty, then dominates the problem and the solver's plans are refused step after step.
-        As it is, the radius ratchets: a follower is kept from falling farther behind the
-        predicted leader, its tracking closes the gap, and the radius follows it down to d_c
-        less the age margin."""
+    def _range_m(self, t: float, xi_fb: np.ndarray, leader_positions: np.ndarray | None) -> float:
+        """The range constraint's radius at mission time ``t`` [s] (the OCP keeps
+        ``range_margin_m`` more off it) [m]: d_c less what the leader can move in the age of
+        information (``_age_margin_m``), eased in where a leader message finds the follower
+        farther out. A message that moves the predicted leader away by what it did in the age of
+        information would otherwise ask the follower to close the gap within the horizon, which
+        no input gives: the range slack, an exact penalty, then dominates the problem and the
+        solver's plans are refused step after step. So on each new leader message the radius
+        starts at the follower's distance to the predicted leader, plus ``range_margin_m`` and
+        what the leader covers in one horizon, and shrinks from there at
+        ``RANGE_CLOSING_SPEED_M_S`` (sooner if the follower closes faster) down to d_c less the
+        age margin; never beyond d_c. It never grows within one message: a follower cannot
+        creep outward on it."""
         d_c = self.mission.communication_range_m
         wanted = d_c - self._age_margin_m()
         leader_msg = self.knowledge.leader
-        if leader_positions is None or leader_msg is None:
-            return wanted
+        if leader_positions is None or leader_msg is None or wanted >= d_c:
+            self._range_floor = None
+            return min(d_c, wanted)
         # Over the horizon the predicted leader may draw away at its speed while the follower is
         # still speeding up: the floor allows for that much more.
         horizon_s = self.horizon * self.dt
         leader_speed = float(np.linalg.norm(leader_msg.state[6:9]))
         now = float(np.linalg.norm(xi_fb[:3] - leader_positions[0]))
-        return min(d_c, max(wanted, now + self.spec.range_margin_m + leader_speed * horizon_s))
+        reachable = now + self.spec.range_margin_m + leader_speed * horizon_s
+        kept = self._range_floor
+        if kept is None or kept[0] != (leader_msg.sender, leader_msg.step):
+            floor = reachable
+        else:
+            floor = min(kept[1] - RANGE_CLOSING_SPEED_M_S * (t - kept[2]), reachable)
+        self._range_floor = ((leader_msg.sender, leader_msg.step), floor, t)
+        return min(d_c, max(wanted, floor))
 
     def _age_margin_m(self) -> float:
         """Under a MAC, what the leader can move in the age of information [m]: its reported speed

@@ -479,14 +479,14 @@ class AcousticCodec:
         except WireError as exc:
             self.counters.refused[str(exc)] += 1
             return None
+        if state is None or step is None:
+            return None
         for schedule in held.values():
-            # Keep the entry in force now and those to come.
-            past = [start for start in schedule if start <= now_step]
+            # Keep the entry in force at the state's step and those to come.
+            past = [start for start in schedule if start <= step]
             for start in past:
                 if start != max(past):
                     del schedule[start]
-        if state is None or step is None:
-            return None
         formation, upcoming = {}, {}
         for agent, schedule in held.items():
             starts = sorted(schedule)

@@ -8,7 +8,11 @@
   formation entry, a plan) never exceeds the preset's slot of frames.
 - Formation entries: sent only when they change, in ``formation_repeats`` transmissions, held
   by the receiver and carried in every broadcast it decodes; a newer sequence number replaces.
-- Time stamps: the step modulo 1024 is recovered as the latest step not after the receiver's.
+- Formation schedules (hypothesis): an entry in force and entries relayed ahead of their start,
+  each stamped with its start step, decode to the same schedule (starts exact, values within
+  half a resolution), whatever the relay latency up to 112 steps; zero rates are sent as zero.
+- Time stamps: the state's step modulo 1024 is recovered as the latest step not after the
+  receiver's; a formation entry's start as the step nearest it (past or future).
 - Refused frames: another sender's state, an unknown kind, truncation: None, counted.
 """
 
@@ -28,10 +32,12 @@ from swarm.wire.acoustic import (
     STEP_PERIOD,
     AcousticCodec,
     PayloadCodec,
+    _unwrap_near,
     _unwrap_step,
     layout_for,
 )
 from swarm.wire.fields import Quantity
+from swarm.wire.messages import FORMATION_LEAD_STEPS
 from tests.support.repo import PAPER
 
 MODEM_PRESETS = ("m64", "micromodem_fsk", "micromodem_psk")
@@ -247,3 +253,103 @@ def test_pending_entries_that_do_not_all_fit_take_turns(preset: str) -> None:
         assert held == [[], None, ["auv3"], None]
         payload = codec.encode(Broadcast("auv1", 4, 0.4, state_at(mission), formation))
         assert sorted(codec.decode("auv2", "auv1", payload, 4).formation) == ["auv2", "auv3"]
+
+
+def test_formation_starts_unwrap_to_the_nearest_step_past_or_future() -> None:
+    assert _unwrap_near(5, 5) == 5
+    assert _unwrap_near((1000 + 300) % STEP_PERIOD, 1000) == 1300  # relayed ahead
+    assert _unwrap_near((1000 - 400) % STEP_PERIOD, 1000) == 600  # in force since
+    assert _unwrap_near((1000 + 511) % STEP_PERIOD, 1000) == 1511
+    assert _unwrap_near((1000 - 512) % STEP_PERIOD, 1000) == 488
+    # The sender stays within FORMATION_LEAD_STEPS either side: 112 steps of latency resolve.
+    assert FORMATION_LEAD_STEPS + 112 <= STEP_PERIOD // 2
+
+
+_SCHEDULE_MISSION = paper("micromodem_psk", "link.formation_briefing=0")
+
+
+def _entry_strategy() -> st.SearchStrategy:
+    layout = layout_for(_SCHEDULE_MISSION)
+    a = [st.floats(q.minimum, q.maximum, allow_nan=False) for q in layout.formation[:6]]
+    rate = [st.floats(q.minimum, q.maximum, allow_nan=False) for q in layout.formation[6:]]
+    return st.tuples(st.tuples(*a), st.tuples(*rate))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    step=st.integers(0, 5000),
+    lag=st.integers(0, 112),
+    current=_entry_strategy(),
+    ahead=st.lists(st.tuples(st.integers(1, FORMATION_LEAD_STEPS), _entry_strategy()), max_size=2),
+    agent=st.sampled_from(["auv2", "auv3"]),
+)
+def test_formation_schedule_round_trip(step: int, lag: int, current: tuple, ahead: list, agent: str) -> None:
+    mission = _SCHEDULE_MISSION
+    codec = AcousticCodec(mission, mission.link.resolve())
+    dt = codec.layout.dt
+    starts = sorted({offset for offset, _ in ahead})
+    values = dict(ahead)
+    upcoming = tuple(FormationEntry(*values[o], (step + o) * dt) for o in starts)
+    now = FormationEntry(*current, step * dt)
+    message = Broadcast("auv1", step, step * dt, state_at(mission), {agent: now}, upcoming={agent: upcoming})
+    payload = codec.encode(message)
+    assert len(payload) <= mission.link.resolve().transmission_bytes
+    decoded = codec.decode("auv2", "auv1", payload, step + lag)
+    assert decoded is not None
+    sent = [(step, now), *((step + o, e) for o, e in zip(starts, upcoming, strict=True))]
+    got = [decoded.formation[agent], *decoded.upcoming.get(agent, ())]
+    # An entry that says what the one before it already says at its start is not sent again.
+    kept = [sent[0]]
+    for start, entry in sent[1:]:
+        previous = kept[-1][1]
+        same = np.allclose(previous.value(start * dt), entry.value(start * dt), atol=0.02) and np.allclose(
+            previous.rate, entry.rate, atol=0.004
+        )
+        if not same:
+            kept.append((start, entry))
+    assert [round(e.t_eval / dt) for e in got] == [start for start, _ in kept]
+    for (start, entry), decoded_entry in zip(kept, got, strict=True):
+        t = start * dt
+        error = np.array(decoded_entry.value(t)) - np.array(entry.value(t))
+        error[5] = (error[5] + math.pi) % (2 * math.pi) - math.pi
+        assert np.all(np.abs(error[:3]) <= 0.01 + 1e-9) and np.all(np.abs(error[3:]) <= 0.01 + 1e-9)
+        assert np.all(np.abs(np.array(decoded_entry.rate[:3]) - entry.rate[:3]) <= 0.0005 + 1e-9)
+        assert np.all(np.abs(np.array(decoded_entry.rate[3:]) - entry.rate[3:]) <= 0.002 + 1e-9)
+
+
+def test_zero_rates_and_zero_offsets_are_sent_exactly() -> None:
+    # An entry is in force for a whole segment: a rate sent as 2 mrad/s instead of 0 would turn
+    # the formation by 0.06 rad over a 30-s segment.
+    mission = _SCHEDULE_MISSION
+    codec = AcousticCodec(mission, mission.link.resolve())
+    entry = FormationEntry((0.0, -2.0, 0.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0)
+    decoded = codec.decode(
+        "auv2", "auv1", codec.encode(Broadcast("auv1", 0, 0.0, state_at(mission), {"auv3": entry})), 0
+    )
+    held = decoded.formation["auv3"]
+    assert held.rate == (0.0,) * 6
+    np.testing.assert_allclose(held.value(100.0), entry.value(100.0), atol=1e-12)
+
+
+@pytest.mark.parametrize("preset", MODEM_PRESETS)
+def test_transmissions_with_segments_ahead_fit_the_presets_slot(preset: str) -> None:
+    mission = paper(preset, "controller.leader_prediction=plan", "link.formation_briefing=0")
+    link = mission.link.resolve()
+    codec = AcousticCodec(mission, link)
+    state = state_at(mission)
+    plan = pack_plan(np.array(state[:3]) + np.outer(np.arange(6), [0.28, 0.0, 0.0]), np.array(state[:3]))
+    for step in range(12):
+        t = step * 0.1
+        current = {
+            a: FormationEntry((float(i), 1.0, 4.0, 0.0, 0.0, 0.0), (0.0,) * 6, t)
+            for i, a in enumerate(("auv2", "auv3"))
+        }
+        upcoming = {
+            a: (
+                FormationEntry((-5.0, float(i), 0.0, 0.0, 0.0, 0.0), (0.0,) * 6, 30.1),
+                FormationEntry((0.4, -0.1, 0.0, 0.0, 0.0, 0.0), (-0.56, 0.07, 0.0, 0.0, 0.0, -0.08), 70.1),
+            )
+            for i, a in enumerate(("auv2", "auv3"))
+        }
+        payload = codec.encode(Broadcast("auv1", step, t, state, current, plan, 0.4, upcoming))
+        assert len(payload) <= link.transmission_bytes, (preset, step, len(payload))

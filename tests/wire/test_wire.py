@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from typing import Any
 
 import msgpack
@@ -419,3 +420,50 @@ def test_runtime_messages_rejected(payload: dict) -> None:
     data = {"v": 1, "sender": "auv2", "step": 1, "t": 0.1, **payload}
     with pytest.raises(WireError):
         decode(msgpack.packb(data, use_bin_type=True))
+
+
+_FLOATS = st.floats(allow_nan=False, allow_infinity=False)
+_ENTRY = st.tuples(st.tuples(*[_FLOATS] * 6), st.tuples(*[_FLOATS] * 6), _FLOATS)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    upcoming=st.dictionaries(
+        st.from_regex(r"\A[a-z][a-z0-9_]{0,31}\Z"), st.lists(_ENTRY, min_size=1, max_size=8), max_size=4
+    )
+)
+def test_any_broadcast_with_upcoming_segments_round_trips(upcoming: dict[str, list]) -> None:
+    # The formation segments relayed ahead of their start: per agent, the entries in order.
+    message = Broadcast(
+        "auv1",
+        5,
+        0.5,
+        STATE,
+        {},
+        upcoming={k: tuple(FormationEntry(*e) for e in entries) for k, entries in upcoming.items()},
+    )
+    decoded = decode(encode(message))
+    assert decoded == message
+
+
+def test_a_broadcast_without_upcoming_segments_has_no_upcoming_field() -> None:
+    # The runtime's broadcast on the older presets stays byte for byte what it was.
+    assert "upcoming" not in raw_broadcast()
+
+
+@pytest.mark.parametrize(
+    ("upcoming", "fragment"),
+    [
+        ([], "upcoming: expected a map"),
+        ({"auv2": []}, "upcoming[auv2]: expected a list of 1-8 entries"),
+        ({"auv2": [[[0.0] * 6, [0.0] * 6, 1.0]] * 9}, "upcoming[auv2]: expected a list of 1-8 entries"),
+        ({"auv2": [[[0.0] * 5, [0.0] * 6, 1.0]]}, "formation[auv2].a: expected 6 numbers"),
+        ({"auv2": [[[0.0] * 6, [0.0] * 6, float("nan")]]}, "formation[auv2].t: not finite"),
+        ({"Bad id": [[[0.0] * 6, [0.0] * 6, 1.0]]}, "upcoming key"),
+    ],
+)
+def test_bad_upcoming_segments_are_refused(upcoming: Any, fragment: str) -> None:
+    raw = raw_broadcast()
+    raw["upcoming"] = upcoming
+    with pytest.raises(WireError, match=re.escape(fragment)):
+        decode(pack(raw))
