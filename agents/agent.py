@@ -58,6 +58,20 @@ less the age margin [m/s]: a quarter of the paper vehicle's 2 m/s bound, so that
 is within reach while the leader moves on (``AuvAgent._range_m``)."""
 
 
+@dataclass(frozen=True)
+class _RangeFloor:
+    """What ``AuvAgent._range_m`` keeps from one step to the next."""
+
+    message: tuple[str, int]
+    """The leader message (sender, step) the floor was set under."""
+    floor: float
+    """The range radius's floor [m]."""
+    t: float
+    """Mission time [s]."""
+    distance: float
+    """The follower's distance to the predicted leader then [m]."""
+
+
 @dataclass
 class Decision:
     """What the agent decided at one step, with the telemetry the recorder keeps."""
@@ -155,8 +169,7 @@ class AuvAgent:
         self._last_plan: tuple[float, np.ndarray] | None = None
         """(time [s], planned positions [m; NED] (N+1, 3)) of the last controller step."""
         self.messages_ignored = 0
-        self._range_floor: tuple[tuple[str, int], float, float] | None = None
-        """(leader message (sender, step), radius floor [m], mission time [s]) of ``_range_m``."""
+        self._range_floor: _RangeFloor | None = None
         self.briefing_ms = float("nan")
         """Wall time of the converged solve before the mission clock started (``brief``) [ms]."""
 
@@ -449,31 +462,36 @@ class AuvAgent:
         farther out. A message that moves the predicted leader away by what it did in the age of
         information would otherwise ask the follower to close the gap within the horizon, which
         no input gives: the range slack, an exact penalty, then dominates the problem and the
-        solver's plans are refused step after step. So on each new leader message the radius
-        starts at the follower's distance to the predicted leader, plus ``range_margin_m`` and
-        what the leader covers in one horizon, and shrinks from there at
-        ``RANGE_CLOSING_SPEED_M_S`` (sooner if the follower closes faster) down to d_c less the
-        age margin; never beyond d_c. It never grows within one message: a follower cannot
-        creep outward on it."""
+        solver's plans are refused step after step. So the radius never lies below a floor that
+        starts, at the first leader message, at the follower's distance to the predicted leader
+        plus ``range_margin_m`` and what the leader covers in one horizon; that rises by what a
+        new message moves the predicted leader away from the follower; and that otherwise
+        shrinks at ``RANGE_CLOSING_SPEED_M_S`` (sooner if the follower closes faster) down to d_c
+        less the age margin. The radius never exceeds d_c, and a follower cannot creep outward
+        on it: it rises only with the leader's news."""
         d_c = self.mission.communication_range_m
         wanted = d_c - self._age_margin_m()
         leader_msg = self.knowledge.leader
         if leader_positions is None or leader_msg is None or wanted >= d_c:
             self._range_floor = None
             return min(d_c, wanted)
+        now = float(np.linalg.norm(xi_fb[:3] - leader_positions[0]))
         # Over the horizon the predicted leader may draw away at its speed while the follower is
         # still speeding up: the floor allows for that much more.
-        horizon_s = self.horizon * self.dt
         leader_speed = float(np.linalg.norm(leader_msg.state[6:9]))
-        now = float(np.linalg.norm(xi_fb[:3] - leader_positions[0]))
-        reachable = now + self.spec.range_margin_m + leader_speed * horizon_s
+        reachable = now + self.spec.range_margin_m + leader_speed * self.horizon * self.dt
+        key = (leader_msg.sender, leader_msg.step)
         kept = self._range_floor
-        if kept is None or kept[0] != (leader_msg.sender, leader_msg.step):
+        if kept is None:
             floor = reachable
         else:
-            floor = min(kept[1] - RANGE_CLOSING_SPEED_M_S * (t - kept[2]), reachable)
-        self._range_floor = ((leader_msg.sender, leader_msg.step), floor, t)
-        return min(d_c, max(wanted, floor))
+            floor = max(wanted, kept.floor - RANGE_CLOSING_SPEED_M_S * (t - kept.t))
+            if kept.message != key:
+                floor += max(0.0, now - kept.distance)  # the news moved the leader away
+            floor = min(floor, reachable)
+        floor = min(d_c, max(wanted, floor))
+        self._range_floor = _RangeFloor(key, floor, t, now)
+        return floor
 
     def _age_margin_m(self) -> float:
         """Under a MAC, what the leader can move in the age of information [m]: its reported speed
