@@ -393,8 +393,8 @@ class LinkSettings(Strict):
     entry (repetition against loss) [transmissions]."""
     formation_ahead: Annotated[int, Field(ge=0, le=4)] | None = None
     """How many upcoming formation segments per follower the chain relays ahead of their start
-    (each applies from its own start time, as the receiver's clock reaches it; at most
-    ``swarm.wire.acoustic.FORMATION_LEAD_STEPS`` steps ahead) [segments]. 0: each vector is
+    (each applies from its own start time, as the receiver's clock reaches it; at most 400
+    control steps ahead, 40 s at 10 Hz) [segments]. 0: each vector is
     relayed only once it applies, and a switch reaches a follower a relay latency late per
     hop. None → preset's: modem presets 2, the others 0."""
     formation_briefing: Annotated[int, Field(ge=0, le=16)] | None = None

@@ -35,3 +35,16 @@ def test_whole_schedule_command_is_the_mission(paper_mission: Mission) -> None:
     mission = paper_mission
     command = command_for(mission, 0, 0.0)
     assert list(command.reference) == mission.reference and list(command.formation) == mission.formation
+
+
+@pytest.mark.parametrize(("preset", "formation_end"), [("propagation", 10.0), ("m64", 41.0)])
+def test_formation_segments_cover_the_relays_lead_where_it_relays_ahead(
+    preset: str, formation_end: float
+) -> None:
+    # The head relays a segment only as early as it knows it: under the modem presets (formation
+    # relayed 40 s ahead) the formation window is the lead and a command period; the reference's
+    # stays network.command_horizon_s (what AUV1 flies on if the coordinator is lost).
+    mission = load_mission(PAPER, [f"link.preset={preset}"])
+    command = command_for(mission, 0, 0.0, horizon_s=mission.network.command_horizon_s)
+    assert max(s.end_s for s in command.reference) == pytest.approx(10.0)
+    assert max(s.end_s for s in command.formation) == pytest.approx(formation_end)
