@@ -80,16 +80,26 @@ def reference_target(
     return pose_target(poses, rates, vehicle_yaw, spec.reference_attitude_limit_rad)
 
 
-def follow_plan(msg: Broadcast, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def follow_plan(
+    msg: Broadcast, times: np.ndarray, beyond_velocity_ned: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Positions [m; NED] (n, 3) and velocities [m/s; NED] (n, 3) at ``times`` [s] (n,) along
-    the plan ``msg`` carries: linear between its points, and continued at its last segment's
-    velocity beyond its end."""
+    the plan ``msg`` carries: linear between its points, and beyond its end continued from its
+    last point at ``beyond_velocity_ned`` [m/s; NED] (3,), or without it at its last segment's
+    velocity. The velocity the leader measured is the better guess there: a plan's last
+    stages are its least converged, and on a slow modem (a message 3-13 s old against a 2-s
+    plan) the whole horizon may lie beyond the plan's end."""
     points = msg.plan_positions()
     plan_times = msg.t + msg.plan_dt * np.arange(len(points))
     segment_velocity = np.diff(points, axis=0) / msg.plan_dt
     index = np.clip(np.searchsorted(plan_times, times, side="right") - 1, 0, len(points) - 2)
     positions = points[index] + segment_velocity[index] * (times - plan_times[index])[:, None]
-    return positions, segment_velocity[index]
+    velocities = segment_velocity[index]
+    if beyond_velocity_ned is not None:
+        beyond = times > plan_times[-1]
+        positions[beyond] = points[-1] + np.outer(times[beyond] - plan_times[-1], beyond_velocity_ned)
+        velocities[beyond] = beyond_velocity_ned
+    return positions, velocities
 
 
 def leader_target(
@@ -118,7 +128,7 @@ def leader_target(
     elapsed = times - leader_msg.t
     leader_positions = leader_state[:3] + np.outer(elapsed, leader_velocity_ned)
     if spec.leader_prediction == "plan" and leader_msg.plan:
-        leader_positions, _ = follow_plan(leader_msg, times)
+        leader_positions, _ = follow_plan(leader_msg, times, leader_velocity_ned)
     leader_attitude = np.tile(leader_state[3:6], (n, 1))
     leader_attitude[:, 2] += elapsed * leader_state[11]
     poses = np.hstack([leader_positions, leader_attitude]) + entry.values(times)
