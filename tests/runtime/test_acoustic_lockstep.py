@@ -3,8 +3,10 @@
 The modem presets send the acoustic codec's frames over TDMA on a shared, half-duplex medium:
 the emulator encodes each sender's broadcast (its codec holds what each sender has sent), each
 agent process decodes its own deliveries (its codec holds what each sender's entries were), and
-the agents decide from the same MAC schedule when to transmit. The run must be the simulation's,
-state for state and frame for frame, counters of the shared medium included.
+the agents decide from the same MAC schedule when to transmit; agents and codecs take the same
+surface briefing from the mission file, and the head relays the formation schedule ahead. The
+run must be the simulation's, state for state and frame for frame, counters of the shared medium
+and of the codec included.
 """
 
 from __future__ import annotations
@@ -34,8 +36,10 @@ def test_modem_preset_lockstep_run_reproduces_simulate(
     preset: str, tmp_path: Path, mission_file: MissionFile
 ) -> None:
     data = paper_data()
-    # Long enough for two slots' frames to be delivered on the slowest preset.
-    data.update(duration_s=7.0, name=f"paper_{preset}")
+    # Long enough for two slots' frames to be delivered on the slowest preset, and on the M64
+    # for the head's first formation entry relayed ahead (in its second slot, at 6 s, in the
+    # state's place) to arrive.
+    data.update(duration_s=12.0, name=f"paper_{preset}")
     data["link"] = {"preset": preset}
     data.setdefault("controller", {}).update(solver="rti", leader_prediction="plan")
     path = mission_file(data, f"paper_{preset}.yaml")
@@ -53,4 +57,6 @@ def test_modem_preset_lockstep_run_reproduces_simulate(
         c["dropped_collision"] == 0 and c["dropped_half_duplex"] == 0 for c in simulated.links.values()
     )
     codec = outcome.stats["emulator/emulator"]["codec"]
-    assert codec["frames_encoded"] == simulated.codec["frames_encoded"]
+    assert codec == simulated.codec
+    if preset == "m64":
+        assert codec["state_replaced"] >= 1
