@@ -297,24 +297,20 @@ def test_formation_schedule_round_trip(step: int, lag: int, current: tuple, ahea
     decoded = codec.decode("auv2", "auv1", payload, step + lag)
     assert decoded is not None
     sent = [(step, now), *((step + o, e) for o, e in zip(starts, upcoming, strict=True))]
-    got = [decoded.formation[agent], *decoded.upcoming.get(agent, ())]
-    # An entry that says what the one before it already says at its start is not sent again.
-    kept = [sent[0]]
-    for start, entry in sent[1:]:
-        previous = kept[-1][1]
-        same = np.allclose(previous.value(start * dt), entry.value(start * dt), atol=0.02) and np.allclose(
-            previous.rate, entry.rate, atol=0.004
-        )
-        if not same:
-            kept.append((start, entry))
-    assert [round(e.t_eval / dt) for e in got] == [start for start, _ in kept]
-    for (start, entry), decoded_entry in zip(kept, got, strict=True):
+    got = {round(e.t_eval / dt): e for e in [decoded.formation[agent], *decoded.upcoming.get(agent, ())]}
+    # Every entry sent, or skipped as what the one before already says at its start (to within
+    # a resolution of each field), is what the decoded schedule says at its start.
+    assert set(got) <= {start for start, _ in sent} and step in got
+    for start, entry in sent:
+        in_force = got[max(s for s in got if s <= start)]
+        exact = start in got  # sent itself: within half a resolution
         t = start * dt
-        error = np.array(decoded_entry.value(t)) - np.array(entry.value(t))
+        error = np.array(in_force.value(t)) - np.array(entry.value(t))
         error[5] = (error[5] + math.pi) % (2 * math.pi) - math.pi
-        assert np.all(np.abs(error[:3]) <= 0.01 + 1e-9) and np.all(np.abs(error[3:]) <= 0.01 + 1e-9)
-        assert np.all(np.abs(np.array(decoded_entry.rate[:3]) - entry.rate[:3]) <= 0.0005 + 1e-9)
-        assert np.all(np.abs(np.array(decoded_entry.rate[3:]) - entry.rate[3:]) <= 0.002 + 1e-9)
+        rates = np.abs(np.array(in_force.rate) - np.array(entry.rate))
+        assert np.all(np.abs(error) <= (0.01 if exact else 0.03) + 1e-9), (start, exact)
+        assert np.all(rates[:3] <= (0.0005 if exact else 0.0015) + 1e-9)
+        assert np.all(rates[3:] <= (0.002 if exact else 0.006) + 1e-9)
 
 
 def test_zero_rates_and_zero_offsets_are_sent_exactly() -> None:
