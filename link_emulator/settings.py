@@ -389,8 +389,9 @@ class LinkSettings(Strict):
     """TDMA guard time after each slot [s]. None → d_c / sound speed: a frame sent at a slot's
     start has reached every vehicle within d_c before the next slot begins."""
     formation_repeats: Annotated[int, Field(ge=1, le=15)] = 3
-    """With the acoustic codec: how many consecutive transmissions carry a changed formation
-    entry (repetition against loss) [transmissions]."""
+    """With the acoustic codec: how many transmissions carry a changed formation entry
+    (repetition against loss; the repeats ride where they fit beside the state, so on the M64,
+    whose slot holds a state or an entry, an entry is sent once) [transmissions]."""
     formation_ahead: Annotated[int, Field(ge=0, le=4)] | None = None
     """How many upcoming formation segments per follower the chain relays ahead of their start
     (each applies from its own start time, as the receiver's clock reaches it; at most 400
