@@ -275,7 +275,7 @@ class AuvAgent:
             if len(points) >= 2:
                 plan, plan_dt = pack_plan(points, np.asarray(state[:3])), stride * self.dt
         relayed, upcoming = self.knowledge.relayed(
-            self.is_head, self.below, t, step, self.formation_ahead, self.dt
+            self.is_head, self.below, t, step=step, ahead=self.formation_ahead, dt=self.dt
         )
         return Broadcast(self.id, step, t, tuple(float(v) for v in state), relayed, plan, plan_dt, upcoming)
 

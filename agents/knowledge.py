@@ -133,13 +133,13 @@ class Knowledge:
         return None if schedule is None else schedule.at(t)
 
     def relayed(
-        self, is_head: bool, below: Collection[str], t: float, step: int = 0, ahead: int = 0, dt: float = 0.1
+        self, is_head: bool, below: Collection[str], t: float, *, step: int, ahead: int, dt: float
     ) -> tuple[dict[str, FormationEntry], dict[str, tuple[FormationEntry, ...]]]:
         """The formation vectors this agent passes on at control step ``step``, mission time ``t``
         [s], to the vehicles ``below`` it: those in force now, and per agent up to ``ahead``
-        upcoming ones within ``FORMATION_LEAD_STEPS`` of ``dt`` [s]. The head evaluates its command's
-        schedule; a follower forwards what it holds from its leader (in force now: the leader's
-        latest, one hop older)."""
+        upcoming ones within ``FORMATION_LEAD_STEPS`` control steps of ``dt`` [s]. The head
+        evaluates its command's schedule; a follower forwards what it holds from its leader (in
+        force now: the leader's latest, one hop older)."""
         current: dict[str, FormationEntry] = {}
         upcoming: dict[str, tuple[FormationEntry, ...]] = {}
         if is_head:
