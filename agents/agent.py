@@ -38,16 +38,38 @@ from agents.control.factory import make_controller
 from agents.control.injection import InjectedSolverFailures
 from agents.control.ocp import OcpParameters
 from agents.control.safety_filter import SafetyFilter
-from agents.knowledge import Knowledge, composed_entry, in_reach, nearest_live_above
+from agents.knowledge import FormationSchedule, Knowledge, composed_entry, in_reach, nearest_live_above
 from agents.spheres import SensedObstacle, Spheres, cbf_slots, cbf_spheres, sense_obstacles
 from agents.targets import governed_target, hold_pose_of, hold_target, leader_target, reference_target
 from agents.vehicle.model import VehicleModel, wrap_angle
 from agents.vehicle.thrusters import ThrusterAllocation
 from link_emulator.mac import mac_schedule
 from swarm.mission import Mission
-from swarm.wire import Broadcast, Command, Message, pack_plan
+from swarm.wire import Broadcast, Command, FormationEntry, Message, pack_plan
+from swarm.wire.acoustic import state_gap_cycles
+from swarm.wire.schedule import briefed_entries
 
 __all__ = ["AuvAgent", "Decision", "Knowledge", "SensedObstacle", "Spheres", "cbf_slots", "sense_obstacles"]
+
+
+RANGE_CLOSING_SPEED_M_S = 0.5
+"""How fast the range radius closes in on a follower that a late leader message finds beyond d_c
+less the age margin [m/s]: a quarter of the paper vehicle's 2 m/s bound, so that closing the gap
+is within reach while the leader moves on (``AuvAgent._range_m``)."""
+
+
+@dataclass(frozen=True)
+class _RangeFloor:
+    """What ``AuvAgent._range_m`` keeps from one step to the next."""
+
+    message: tuple[str, int]
+    """The leader message (sender, step) the floor was set under."""
+    floor: float
+    """The range radius's floor [m]."""
+    t: float
+    """Mission time [s]."""
+    distance: float
+    """The follower's distance to the predicted leader then [m]."""
 
 
 @dataclass
@@ -104,16 +126,24 @@ class AuvAgent:
         self.below = mission.followers_below(agent_id)
         self.dt = mission.timing.control_dt_s
         link = mission.link.resolve()
+        self.formation_ahead = link.formation_ahead
+        """Upcoming formation segments relayed per follower ahead of their start (``link``)."""
         self.mac = mac_schedule(link, mission.chain_order(), mission.communication_range_m, mission.seed)
         """The medium-access schedule (``link_emulator.mac``) the channel also follows; None: no MAC."""
         self.age_bound_s = (
             None
             if self.mac is None
-            else self.mac.cycle_s + self.mac.slot_s + link.fixed_latency_s + link.jitter_s + self.dt
+            else self.mac.cycle_s * state_gap_cycles(mission, link)
+            + self.mac.slot_s
+            + link.fixed_latency_s
+            + link.jitter_s
+            + self.dt
         )
-        """Under a MAC, the oldest a leader state can be when the next one arrives [s]: a cycle
-        between a sender's slots, then a slot's air time and guard, the modem's latency and
-        jitter, and the lockstep step that rounds the arrival up. None without a MAC."""
+        """Under a MAC, the oldest a leader state can be when the next one arrives [s]: the
+        cycles between two of a sender's transmissions that carry its state (two where a
+        formation entry takes the state's place, ``swarm.wire.acoustic``), then a slot's air time
+        and guard, the modem's latency and jitter, and the lockstep step that rounds the arrival
+        up. None without a MAC."""
         self.leader_timeout_s = (
             self.spec.leader_timeout_s
             if self.age_bound_s is None
@@ -129,11 +159,17 @@ class AuvAgent:
         self._estimator: CurrentEstimator | None = None
         self.allocation = ThrusterAllocation()
         self.knowledge = Knowledge()
+        # The surface briefing (``link.formation_briefing``): the first entries of the schedule
+        # of this follower and of those it relays for, known before the dive.
+        for briefed in () if self.is_head else (agent_id, *self.below):
+            for entry in briefed_entries(mission, briefed, link.formation_briefing):
+                self.knowledge.schedules.setdefault(briefed, FormationSchedule()).add(entry)
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         """(ξ_fb (12,), τ the thrusters produced [N, N·m; body] (6,)) of the last step."""
         self._last_plan: tuple[float, np.ndarray] | None = None
         """(time [s], planned positions [m; NED] (N+1, 3)) of the last controller step."""
         self.messages_ignored = 0
+        self._range_floor: _RangeFloor | None = None
         self.briefing_ms = float("nan")
         """Wall time of the converged solve before the mission clock started (``brief``) [ms]."""
 
@@ -194,7 +230,8 @@ class AuvAgent:
         heard = self.knowledge.heard.get(candidate) if candidate is not None else None
         if in_reach(heard, t, state[:3], self.leader_timeout_s, self.mission.communication_range_m):
             self.leader_id, self.offset_chain, self.detached = candidate, tuple(chain), False
-            self.knowledge.leader = heard
+            self.knowledge.follow(heard)
+            self.knowledge.default_offset = None
             event = {"t": t, "agent": self.id, "event": "reattached", "leader": candidate, "lost": chain[:-1]}
         else:
             if self.detached and self.leader_id == candidate:
@@ -237,8 +274,10 @@ class AuvAgent:
             points = positions[start::stride][: self.spec.plan_points]
             if len(points) >= 2:
                 plan, plan_dt = pack_plan(points, np.asarray(state[:3])), stride * self.dt
-        relayed = self.knowledge.relayed(self.is_head, self.below, t)
-        return Broadcast(self.id, step, t, tuple(float(v) for v in state), relayed, plan, plan_dt)
+        relayed, upcoming = self.knowledge.relayed(
+            self.is_head, self.below, t, step=step, ahead=self.formation_ahead, dt=self.dt
+        )
+        return Broadcast(self.id, step, t, tuple(float(v) for v in state), relayed, plan, plan_dt, upcoming)
 
     def receive(self, messages: Iterable[Message]) -> None:
         """Take what the link delivered. Stale or out-of-order messages are ignored; formation
@@ -266,7 +305,7 @@ class AuvAgent:
             xi_fb, current = np.asarray(state, dtype=float), self.estimator.estimate_ned.copy()
             target, leader_positions, mode, _ = self._commands(0.0, xi_fb)
             spheres = self._sensors(0.0, xi_fb, obstacles)
-            parameters = self._assemble(xi_fb, current, target, leader_positions, mode, spheres)
+            parameters = self._assemble(0.0, xi_fb, current, target, leader_positions, mode, spheres)
             started = time.perf_counter()
             self.controller.prepare(parameters)
             self.briefing_ms = (time.perf_counter() - started) * 1e3
@@ -292,7 +331,7 @@ class AuvAgent:
         spheres = self._sensors(t, xi_fb, obstacles)
 
         # assemble: P_i, the OCP's parameters.
-        parameters = self._assemble(xi_fb, current, target, leader_positions, mode, spheres)
+        parameters = self._assemble(t, xi_fb, current, target, leader_positions, mode, spheres)
 
         # solve: τ*_iN ← NMPC(P_i, Ξ^m), τ*(k) its first input (the fallback plan if it failed).
         # (a mission's solver-fail windows wrap the controller: InjectedSolverFailures)
@@ -350,9 +389,11 @@ class AuvAgent:
 
         leader_msg = self.knowledge.leader
         age = float("nan") if leader_msg is None else t - leader_msg.t
-        entry = None if leader_msg is None or self.detached else composed_entry(leader_msg, self.offset_chain)
-        if entry is None or age > self.leader_timeout_s:
+        if leader_msg is None or self.detached or age > self.leader_timeout_s:
             return self._hold_target(xi_fb), None, "hold", age
+        entry = composed_entry(self.knowledge, self.offset_chain, t)
+        if entry is None:
+            entry = self._default_entry(leader_msg, xi_fb, t)
         self.knowledge.hold_pose = None
         target, leader_positions = leader_target(leader_msg, entry, times, xi_fb[5], self.spec)
         return self._governed(target, xi_fb), leader_positions, "track", age
@@ -361,6 +402,25 @@ class AuvAgent:
         """``target`` (N+1, 12) through the reference governor (``target_reach_m``)."""
         spec = self.spec
         return governed_target(target, xi_fb[:3], spec.target_reach_m, spec.target_closing_speed_m_s, self.dt)
+
+    def _default_entry(self, leader_msg: Broadcast, xi_fb: np.ndarray, t: float) -> FormationEntry:
+        """The formation vector of a follower that hears its leader but has not yet heard a vector
+        for itself (on a slow modem the first may take a relay hop or two, 10-30 s): the position
+        offset [m; NED] it had from the leader when it first needed one, at the leader's attitude,
+        with the offset's length clipped to d_c minus the range margins (so that keeping it keeps
+        the link). Holding its pose instead would let the leader fly out of range."""
+        kept = self.knowledge.default_offset
+        if kept is None or kept[0] != leader_msg.sender:
+            offset = xi_fb[:3] - np.asarray(leader_msg.state[:3])
+            limit = max(
+                0.0, self.mission.communication_range_m - self.spec.range_margin_m - self._age_margin_m()
+            )
+            length = float(np.linalg.norm(offset))
+            if length > limit:
+                offset = offset * (limit / length)
+            kept = (leader_msg.sender, offset)
+            self.knowledge.default_offset = kept
+        return FormationEntry((*kept[1].tolist(), 0.0, 0.0, 0.0), (0.0,) * 6, t)
 
     def _hold_target(self, xi_fb: np.ndarray) -> np.ndarray:
         """The hold failsafe: the level pose the vehicle had when tracking stopped, (N+1, 12)."""
@@ -375,6 +435,7 @@ class AuvAgent:
 
     def _assemble(
         self,
+        t: float,
         xi_fb: np.ndarray,
         current: np.ndarray,
         target: np.ndarray,
@@ -393,11 +454,49 @@ class AuvAgent:
             if leader_positions is None
             else leader_positions,
             range_active=1.0 if (leader_positions is not None and mode == "track") else 0.0,
-            range_m=self.mission.communication_range_m - self._age_margin_m(),
+            range_m=self._range_m(t, xi_fb, leader_positions),
             sphere_centres=spheres.centres,
             sphere_radii=spheres.radii,
             sphere_active=spheres.active,
         )
+
+    def _range_m(self, t: float, xi_fb: np.ndarray, leader_positions: np.ndarray | None) -> float:
+        """The range constraint's radius at mission time ``t`` [s] (the OCP keeps
+        ``range_margin_m`` more off it) [m]: d_c less what the leader can move in the age of
+        information (``_age_margin_m``), eased in where a leader message finds the follower
+        farther out. A message that moves the predicted leader away by what it did in the age of
+        information would otherwise ask the follower to close the gap within the horizon, which
+        no input gives: the range slack, an exact penalty, then dominates the problem and the
+        solver's plans are refused step after step. So the radius never lies below a floor that
+        starts, at the first leader message, at the follower's distance to the predicted leader
+        plus ``range_margin_m`` and what the leader covers in one horizon; that rises by what a
+        new message moves the predicted leader away from the follower; and that otherwise
+        shrinks at ``RANGE_CLOSING_SPEED_M_S`` (sooner if the follower closes faster) down to d_c
+        less the age margin. The radius never exceeds d_c, and a follower cannot creep outward
+        on it: it rises only with the leader's news."""
+        d_c = self.mission.communication_range_m
+        wanted = d_c - self._age_margin_m()
+        leader_msg = self.knowledge.leader
+        if leader_positions is None or leader_msg is None or wanted >= d_c:
+            self._range_floor = None
+            return min(d_c, wanted)
+        now = float(np.linalg.norm(xi_fb[:3] - leader_positions[0]))
+        # Over the horizon the predicted leader may draw away at its speed while the follower is
+        # still speeding up: the floor allows for that much more.
+        leader_speed = float(np.linalg.norm(leader_msg.state[6:9]))
+        reachable = now + self.spec.range_margin_m + leader_speed * self.horizon * self.dt
+        key = (leader_msg.sender, leader_msg.step)
+        kept = self._range_floor
+        if kept is None:
+            floor = reachable
+        else:
+            floor = max(wanted, kept.floor - RANGE_CLOSING_SPEED_M_S * (t - kept.t))
+            if kept.message != key:
+                floor += max(0.0, now - kept.distance)  # the news moved the leader away
+            floor = min(floor, reachable)
+        floor = min(d_c, max(wanted, floor))
+        self._range_floor = _RangeFloor(key, floor, t, now)
+        return floor
 
     def _age_margin_m(self) -> float:
         """Under a MAC, what the leader can move in the age of information [m]: its reported speed

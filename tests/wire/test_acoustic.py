@@ -8,7 +8,11 @@
   formation entry, a plan) never exceeds the preset's slot of frames.
 - Formation entries: sent only when they change, in ``formation_repeats`` transmissions, held
   by the receiver and carried in every broadcast it decodes; a newer sequence number replaces.
-- Time stamps: the step modulo 1024 is recovered as the latest step not after the receiver's.
+- Formation schedules (hypothesis): an entry in force and entries relayed ahead of their start,
+  each stamped with its start step, decode to the same schedule (starts exact, values within
+  half a resolution), whatever the relay latency up to 112 steps; zero rates are sent as zero.
+- Time stamps: the state's step modulo 1024 is recovered as the latest step not after the
+  receiver's; a formation entry's start as the step nearest it (past or future).
 - Refused frames: another sender's state, an unknown kind, truncation: None, counted.
 """
 
@@ -28,10 +32,12 @@ from swarm.wire.acoustic import (
     STEP_PERIOD,
     AcousticCodec,
     PayloadCodec,
+    _unwrap_near,
     _unwrap_step,
     layout_for,
 )
 from swarm.wire.fields import Quantity
+from swarm.wire.messages import FORMATION_LEAD_STEPS
 from tests.support.repo import PAPER
 
 MODEM_PRESETS = ("m64", "micromodem_fsk", "micromodem_psk")
@@ -83,7 +89,8 @@ def test_state_message_is_16_bytes_and_the_layout_is_the_papers() -> None:
 
 @pytest.mark.parametrize("preset", MODEM_PRESETS)
 def test_every_transmission_fits_the_presets_slot(preset: str) -> None:
-    mission = paper(preset, "controller.leader_prediction=plan")
+    # Not briefed: the paper's first entries are then relayed, as every later segment is.
+    mission = paper(preset, "controller.leader_prediction=plan", "link.formation_briefing=0")
     link = mission.link.resolve()
     codec = AcousticCodec(mission, link)
     formation = {
@@ -101,9 +108,11 @@ def test_every_transmission_fits_the_presets_slot(preset: str) -> None:
     if preset == "micromodem_psk":
         assert sizes[0] == 16 + 2 * codec.layout.formation_bytes + codec.layout.plan_bytes(4, 6)
     if preset == "m64":
-        # Two 8-B packets: the state, and every second time an entry in its place (pending still).
-        assert sizes == [16, codec.layout.formation_bytes] * 4
-        assert codec.counters.state_replaced == 4
+        # Two 8-B packets: the state, and every second time an entry's first copy in its place;
+        # the repeats do not take the state's place.
+        entry = codec.layout.formation_bytes
+        assert sizes == [16, entry, 16, entry, 16, 16, 16, 16]
+        assert codec.counters.state_replaced == 2
 
 
 def _states(mission: Mission) -> st.SearchStrategy:
@@ -221,10 +230,10 @@ def test_payload_codec_keeps_msgpack_for_the_shipped_presets() -> None:
 
 @pytest.mark.parametrize("preset", ["micromodem_fsk", "m64"])
 def test_pending_entries_that_do_not_all_fit_take_turns(preset: str) -> None:
-    # The 32-B FSK frame holds the state and one 15-B entry, or two entries: as they do not all
-    # fit beside the state, every second frame carries entries alone. The M64's 16 B hold the
-    # state or one entry: an entry every second transmission, auv2's and auv3's in turn.
-    mission = paper(preset)
+    # The 32-B FSK frame holds the state and one 15-B entry: one entry rides beside every state,
+    # the first copies before the repeats. The M64's 16 B hold the state or one entry: an
+    # entry's first copy every second transmission, auv3's and auv2's in turn.
+    mission = paper(preset, "link.formation_briefing=0")
     codec = AcousticCodec(mission, mission.link.resolve())
     formation = {
         "auv2": FormationEntry((0.0, 1.0, 4.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0),
@@ -236,9 +245,107 @@ def test_pending_entries_that_do_not_all_fit_take_turns(preset: str) -> None:
         decoded = codec.decode("auv2", "auv1", payload, step)
         held.append(None if decoded is None else sorted(decoded.formation))
     # Entries alone decode to nothing; they are held, and come with the next state.
-    if preset == "micromodem_fsk":  # state + auv2's entry; both entries in the state's place; ...
-        assert held == [["auv2"], None, ["auv2", "auv3"], ["auv2", "auv3"]]
-    else:  # state; auv2's entry; state (with auv2's held); auv3's entry
-        assert held == [[], None, ["auv2"], None]
+    # The farthest down the chain first: auv3's entry has two hops to go.
+    if preset == "micromodem_fsk":  # one entry beside every state: auv3's, auv2's, then repeats
+        assert held == [["auv3"], ["auv2", "auv3"], ["auv2", "auv3"], ["auv2", "auv3"]]
+        assert codec.counters.state_replaced == 0
+    else:  # state; auv3's entry; state (with auv3's held); auv2's entry
+        assert held == [[], None, ["auv3"], None]
         payload = codec.encode(Broadcast("auv1", 4, 0.4, state_at(mission), formation))
         assert sorted(codec.decode("auv2", "auv1", payload, 4).formation) == ["auv2", "auv3"]
+
+
+def test_formation_starts_unwrap_to_the_nearest_step_past_or_future() -> None:
+    assert _unwrap_near(5, 5) == 5
+    assert _unwrap_near((1000 + 300) % STEP_PERIOD, 1000) == 1300  # relayed ahead
+    assert _unwrap_near((1000 - 400) % STEP_PERIOD, 1000) == 600  # in force since
+    assert _unwrap_near((1000 + 511) % STEP_PERIOD, 1000) == 1511
+    assert _unwrap_near((1000 - 512) % STEP_PERIOD, 1000) == 488
+    # The sender stays within FORMATION_LEAD_STEPS either side: 112 steps of latency resolve.
+    assert FORMATION_LEAD_STEPS + 112 <= STEP_PERIOD // 2
+
+
+_SCHEDULE_MISSION = paper("micromodem_psk", "link.formation_briefing=0")
+
+
+def _entry_strategy() -> st.SearchStrategy:
+    layout = layout_for(_SCHEDULE_MISSION)
+    a = [st.floats(q.minimum, q.maximum, allow_nan=False) for q in layout.formation[:6]]
+    rate = [st.floats(q.minimum, q.maximum, allow_nan=False) for q in layout.formation[6:]]
+    return st.tuples(st.tuples(*a), st.tuples(*rate))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    step=st.integers(0, 5000),
+    lag=st.integers(0, 112),
+    current=_entry_strategy(),
+    ahead=st.lists(st.tuples(st.integers(1, FORMATION_LEAD_STEPS), _entry_strategy()), max_size=2),
+    agent=st.sampled_from(["auv2", "auv3"]),
+)
+def test_formation_schedule_round_trip(step: int, lag: int, current: tuple, ahead: list, agent: str) -> None:
+    mission = _SCHEDULE_MISSION
+    codec = AcousticCodec(mission, mission.link.resolve())
+    dt = codec.layout.dt
+    starts = sorted({offset for offset, _ in ahead})
+    values = dict(ahead)
+    upcoming = tuple(FormationEntry(*values[o], (step + o) * dt) for o in starts)
+    now = FormationEntry(*current, step * dt)
+    message = Broadcast("auv1", step, step * dt, state_at(mission), {agent: now}, upcoming={agent: upcoming})
+    payload = codec.encode(message)
+    assert len(payload) <= mission.link.resolve().transmission_bytes
+    decoded = codec.decode("auv2", "auv1", payload, step + lag)
+    assert decoded is not None
+    sent = [(step, now), *((step + o, e) for o, e in zip(starts, upcoming, strict=True))]
+    got = {round(e.t_eval / dt): e for e in [decoded.formation[agent], *decoded.upcoming.get(agent, ())]}
+    # Every entry sent, or skipped as what the one before already says at its start (to within
+    # a resolution of each field), is what the decoded schedule says at its start.
+    assert set(got) <= {start for start, _ in sent} and step in got
+    for start, entry in sent:
+        in_force = got[max(s for s in got if s <= start)]
+        exact = start in got  # sent itself: within half a resolution
+        t = start * dt
+        error = np.array(in_force.value(t)) - np.array(entry.value(t))
+        error[5] = (error[5] + math.pi) % (2 * math.pi) - math.pi
+        rates = np.abs(np.array(in_force.rate) - np.array(entry.rate))
+        assert np.all(np.abs(error) <= (0.01 if exact else 0.03) + 1e-9), (start, exact)
+        assert np.all(rates[:3] <= (0.0005 if exact else 0.0015) + 1e-9)
+        assert np.all(rates[3:] <= (0.002 if exact else 0.006) + 1e-9)
+
+
+def test_zero_rates_and_zero_offsets_are_sent_exactly() -> None:
+    # An entry is in force for a whole segment: a rate sent as 2 mrad/s instead of 0 would turn
+    # the formation by 0.06 rad over a 30-s segment.
+    mission = _SCHEDULE_MISSION
+    codec = AcousticCodec(mission, mission.link.resolve())
+    entry = FormationEntry((0.0, -2.0, 0.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0)
+    decoded = codec.decode(
+        "auv2", "auv1", codec.encode(Broadcast("auv1", 0, 0.0, state_at(mission), {"auv3": entry})), 0
+    )
+    held = decoded.formation["auv3"]
+    assert held.rate == (0.0,) * 6
+    np.testing.assert_allclose(held.value(100.0), entry.value(100.0), atol=1e-12)
+
+
+@pytest.mark.parametrize("preset", MODEM_PRESETS)
+def test_transmissions_with_segments_ahead_fit_the_presets_slot(preset: str) -> None:
+    mission = paper(preset, "controller.leader_prediction=plan", "link.formation_briefing=0")
+    link = mission.link.resolve()
+    codec = AcousticCodec(mission, link)
+    state = state_at(mission)
+    plan = pack_plan(np.array(state[:3]) + np.outer(np.arange(6), [0.28, 0.0, 0.0]), np.array(state[:3]))
+    for step in range(12):
+        t = step * 0.1
+        current = {
+            a: FormationEntry((float(i), 1.0, 4.0, 0.0, 0.0, 0.0), (0.0,) * 6, t)
+            for i, a in enumerate(("auv2", "auv3"))
+        }
+        upcoming = {
+            a: (
+                FormationEntry((-5.0, float(i), 0.0, 0.0, 0.0, 0.0), (0.0,) * 6, 30.1),
+                FormationEntry((0.4, -0.1, 0.0, 0.0, 0.0, 0.0), (-0.56, 0.07, 0.0, 0.0, 0.0, -0.08), 70.1),
+            )
+            for i, a in enumerate(("auv2", "auv3"))
+        }
+        payload = codec.encode(Broadcast("auv1", step, t, state, current, plan, 0.4, upcoming))
+        assert len(payload) <= link.transmission_bytes, (preset, step, len(payload))
