@@ -101,6 +101,6 @@ def cbf_spheres(
             slot = n_obstacle_slots + i
             centres[slot] = paths[m]
             velocities[slot] = velocities_ned[m] if ages[m] < limit else 0.0
-            radii[slot] = 2 * r_rb
+            radii[slot] = 2 * r_rb + spec.vehicle_margin_m
             active[slot] = 1.0
     return Spheres(centres, velocities, radii, active)

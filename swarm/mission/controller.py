@@ -184,5 +184,11 @@ class ControllerSpec(Strict):
     """A follower predicts its leader from the last message for this long, then holds position."""
     vehicle_prediction_limit_s: PositiveFloat = 5.0
     """A heard vehicle is predicted at constant velocity for at most this long past its last message."""
+    vehicle_margin_m: NonNegativeFloat = 0.1
+    """Added to a heard vehicle's sphere (2·r_rb) [m]: what it can move off its predicted straight
+    line before its next message is used, ½·a·τ² (a = 2.5 m/s², about the force bound over a
+    BlueROV2's mass with added mass; τ ≈ 0.28 s: a message's age, the step, and the step the
+    safety filter looks ahead). Two followers crossing at a formation switch, each braking and
+    turning, came 15 mm inside 2·r_rb without it, and 39 mm inside 2·r_rb + 5 cm."""
 
 
