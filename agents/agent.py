@@ -191,7 +191,9 @@ class AuvAgent:
             self.spec.torque_limit_nm,
             speed_limit_m_s=self.spec.linear_speed_limit_m_s,
         )
-        self._estimator = CurrentEstimator(model, self.dt, enabled=self.mission.current.estimate)
+        self._estimator = CurrentEstimator(
+            model, self.dt, self.mission.timing.plant_steps, enabled=self.mission.current.estimate
+        )
 
     @property
     def controller(self) -> InjectedSolverFailures:

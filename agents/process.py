@@ -65,7 +65,7 @@ def compile_step_functions(mission: Mission, model: VehicleModel) -> list[str]:
         "plant": Plant(
             model, np.zeros(N_STATE), dt, mission.timing.plant_dt_s, ocean_current_for(mission, 0)
         )._period,
-        "current estimator": CurrentEstimator(model, dt)._predict,
+        "current estimator": CurrentEstimator(model, dt, mission.timing.plant_steps)._predict,
         "safety filter": SafetyFilter(
             model,
             dt,

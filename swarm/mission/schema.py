@@ -102,6 +102,11 @@ class TimingSpec(Strict):
     """Integration step of the truth simulation; must divide control_dt_s, at most
     ``MAX_PLANT_STEPS`` times."""
 
+    @property
+    def plant_steps(self) -> int:
+        """The plant's integration steps in one control step."""
+        return round(self.control_dt_s / self.plant_dt_s)
+
     @model_validator(mode="after")
     def _divides(self) -> TimingSpec:
         ratio = self.control_dt_s / self.plant_dt_s
