@@ -104,7 +104,11 @@ def test_a_follower_entering_range_20_m_from_its_target_reaches_it(tmp_path: Pat
     assert _longest_streak_s(follower["fallback"]) <= MAX_STREAK_S
     assert summary["solver"]["longest_fallback_streak_s"] <= MAX_STREAK_S
     assert np.max(error[-50:]) < 0.5, "it reaches its target and stays there"
-    assert np.ptp(follower["z"][entered:]) < 1.5, "no drift with its buoyancy on the way"
+    # On its way the follower passes its leader (its target lies 2 m beyond it), over or under
+    # the leader's sphere; away from it, its depth must not wander with its buoyancy.
+    gap = np.sqrt(sum((follower[c] - leader[c]) ** 2 for c in "xyz"))
+    away = gap[entered:] > 3.0
+    assert np.ptp(follower["z"][entered:][away]) < 1.5, "no drift with its buoyancy on the way"
 
 
 def test_a_formation_beyond_d_c_keeps_the_pair_within_d_c(tmp_path: Path) -> None:
