@@ -193,7 +193,7 @@ def _switch_mask(
     along: Schedule,
     breakpoints: Iterable[float],
     metrics: MetricsSpec,
-    speed_margin_m_s: Callable[[float], float],
+    speed_bound_m_s: float,
 ) -> np.ndarray:
     """True within the transient of each switch of the schedule ``along`` sampled at ``t`` (n,).
 
@@ -203,7 +203,8 @@ def _switch_mask(
     transient starts at the first step where the new piece is in force (at the breakpoint where
     the schedule already has its new value there, else just after it) and lasts
     ``transient_s`` plus the catch-up time: the position jump J [m] over the speed the vehicle
-    can gain on its moving target, ``speed_margin_m_s(τ)``. No controller within the speed bound
+    can gain on its moving target: ``speed_bound_m_s`` less the target's speed just after the
+    switch, at least ``MIN_SPEED_MARGIN_FRACTION`` of the bound. No controller within the speed bound
     reaches a target that jumped J sooner than J over that margin, so before then the error is
     the catch-up, not a tracking error."""
     inside = np.zeros(len(t), dtype=bool)
@@ -226,7 +227,10 @@ def _switch_mask(
         start = t[np.argmax(in_force)]
         position_jump = float(np.linalg.norm(values[2, :3] - values[0, :3]))
         # (below switch_jump_m, what is seen across the 2·eps is the motion, not a jump)
-        catch_up_s = position_jump / speed_margin_m_s(tau) if position_jump > metrics.switch_jump_m else 0.0
+        margin = max(
+            speed_bound_m_s - float(np.linalg.norm(rates[2, :3])), MIN_SPEED_MARGIN_FRACTION * speed_bound_m_s
+        )
+        catch_up_s = position_jump / margin if position_jump > metrics.switch_jump_m else 0.0
         # The tolerance keeps a step at exactly the transient's end out of it despite rounding in t.
         inside |= (t >= start) & (t < start + metrics.transient_s + catch_up_s - 1e-9)
     return inside
@@ -288,14 +292,6 @@ def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str,
 
         return along
 
-    def speed_margin(along: Schedule) -> Callable[[float], float]:
-        def margin(tau: float) -> float:
-            _, rates = along(np.array([tau + 1e-6 * max(1.0, abs(tau))]))
-            target_speed = float(np.linalg.norm(rates[0, :3]))
-            return max(speed_bound - target_speed, MIN_SPEED_MARGIN_FRACTION * speed_bound)
-
-        return margin
-
     out: dict[str, TrackingSeries] = {}
     chain: tuple[str, ...] = ()
     near_above = np.zeros(len(t), dtype=bool)
@@ -314,8 +310,7 @@ def tracking_series(run: Run, geometry: TeamGeometry | None = None) -> dict[str,
             target = geometry.positions[leader] + offset
             excluded = np.linalg.norm(offset, axis=1) > mission.communication_range_m
             excluded |= _after(near_above, t, metrics.transient_s)
-        along = nominal(chain)
-        excluded |= _switch_mask(t, along, breakpoints, metrics, speed_margin(along))
+        excluded |= _switch_mask(t, nominal(chain), breakpoints, metrics, speed_bound)
         near = np.zeros(len(t), dtype=bool)
         if reach.shape[1]:
             distances = np.linalg.norm(target[:, None, :] - geometry.obstacle_centres, axis=2)
