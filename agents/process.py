@@ -89,30 +89,35 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
     if agent_id not in order:
         print(f"agent: no agent {agent_id!r} in mission {mission.name!r} ({order})", file=sys.stderr)
         return 2
-    model = VehicleModel()
-    agent = AuvAgent(mission, agent_id, model, realtime=realtime)
-    agent.prepare()
-    spec = mission.vehicle(agent_id)
-    dt = mission.timing.control_dt_s
-    plant = Plant(
-        model,
-        np.concatenate([spec.initial_pose, spec.initial_velocity]),
-        dt,
-        mission.timing.plant_dt_s,
-        ocean_current_for(mission, order.index(agent_id)),
-    )
-    # The converged first solve happens here, before the process reports ready: the mission
-    # clock has not started yet.
-    agent.brief(
-        plant.state.copy(),
-        sense_obstacles(obstacles_at(mission, 0.0), plant.state[:3], mission.sensing_range_m),
-    )
-    gauge = PlantPeriodGauge(mission)
-    deadline_misses = 0
-    codec = PayloadCodec(mission)
-    """What the acoustic payloads are (msgpack or the acoustic codec); it holds, per sender, the
-    formation entries heard, which the acoustic codec sends only when they change."""
     with Node("agent", agent_id, keys, bus) as node:
+        # Started, not ready: the coordinator waits for a vehicle that is building its solver
+        # (minutes, on a first run that compiles it) longer than for one that never started.
+        node.announce_starting()
+        model = VehicleModel()
+        agent = AuvAgent(mission, agent_id, model, realtime=realtime)
+        agent.prepare()
+        spec = mission.vehicle(agent_id)
+        dt = mission.timing.control_dt_s
+        plant = Plant(
+            model,
+            np.concatenate([spec.initial_pose, spec.initial_velocity]),
+            dt,
+            mission.timing.plant_dt_s,
+            ocean_current_for(mission, order.index(agent_id)),
+        )
+        # The converged first solve happens here, before the process reports ready: the mission
+        # clock has not started yet.
+        agent.brief(
+            plant.state.copy(),
+            sense_obstacles(obstacles_at(mission, 0.0), plant.state[:3], mission.sensing_range_m),
+        )
+        gauge = PlantPeriodGauge(mission)
+        deadline_misses = 0
+        codec = PayloadCodec(mission)
+        """What the acoustic payloads are (msgpack or the acoustic codec); it holds, per sender, the
+        formation entries heard, which the acoustic codec sends only when they change."""
+        if node.stopping:
+            return 0
         node.subscribe(keys.tick)
         node.subscribe(keys.rx(agent_id))
         node.subscribe(keys.command(agent_id))
@@ -162,7 +167,10 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         try:
             while True:
                 while not ticks:
-                    if not pump(STEP_TIMEOUT_S) and not realtime:
+                    # Before the first tick the others may still be preparing (compiling, for
+                    # minutes): the coordinator's start-up limits apply then, and its stop tick
+                    # ends the wait.
+                    if not pump(STEP_TIMEOUT_S) and not realtime and sent_step >= 0:
                         raise Stopped(f"agent {agent_id}: no tick for {STEP_TIMEOUT_S} s")
                 if realtime and len(ticks) > 1:
                     ticks = ticks[-1:]  # the steps skipped are recorded as missed below

@@ -43,6 +43,9 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
     tx_times: dict[int, float] = {}
     step_times: dict[int, float] = {}
     """Step → its mission time [s], from the true states (lockstep steps start without a tick)."""
+    clock_started = False
+    """Whether a tick has come: before it the vehicles may still be preparing (compiling their
+    solvers, for minutes), and the coordinator's start-up limits apply, not a step's."""
     with Node("emulator", EMULATOR_ID, keys, bus) as node:
         node.subscribe(keys.tick)
         node.subscribe(keys.tx())
@@ -63,6 +66,8 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                     # now rather than at the coordinator's next tick.
                     active.discard(source)
             elif isinstance(message, wire.Tick) and key == keys.tick:
+                nonlocal clock_started
+                clock_started = True
                 ticks.append(message)
                 if message.active:
                     # At once, not when the tick's turn comes: a repeated tick of the step being
@@ -129,7 +134,7 @@ def run_link_emulator(mission: Mission, keys: Keys, bus: BusConfig, realtime: bo
                 else:
                     step_now = last_step + 1
                     while not stopping() and not complete(step_now):
-                        if not pump(STEP_TIMEOUT_S):
+                        if not pump(STEP_TIMEOUT_S) and clock_started:
                             raise Stopped(f"emulator: step {step_now} never completed")
                     if stopping():
                         break

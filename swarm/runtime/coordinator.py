@@ -21,6 +21,10 @@ from swarm.sim.commander import Commander
 from swarm.wire.keys import COORDINATOR_ID, EMULATOR_ID, Keys
 
 STARTUP_TIMEOUT_S = 120.0
+"""How long the coordinator waits for the processes to start (their sessions open)."""
+PREPARE_TIMEOUT_S = 1800.0
+"""How long it waits in all for an agent that has started and is preparing: a first run on a
+slow host compiles its solvers for minutes (``swarm compile`` does it ahead)."""
 STEP_TIMEOUT_S = 300.0
 LOCKSTEP_LEAD = 1
 """Lockstep: tick k+1 goes out once every live agent has done step k − LOCKSTEP_LEAD (0: step k).
@@ -29,7 +33,6 @@ k: on a link with delays, what its step k+1 needs is all in by then (its own pla
 deliveries that the emulator sends a step ahead, the command sent with the tick), so the results
 are those of a run with 0, and the cores are not left idle while the slowest vehicle finishes.
 A loss noticed during step k reaches the agents with tick k+2 instead of k+1."""
-
 
 
 def run_coordinator(
@@ -114,7 +117,10 @@ def run_coordinator(
         try:
             expected = {keys.alive("agent", a) for a in agents} | {keys.alive("emulator", EMULATOR_ID)}
             expected |= set(wait_for)
-            node.wait_for_tokens(expected, STARTUP_TIMEOUT_S)
+            preparing = {keys.alive("agent", a): keys.starting("agent", a) for a in agents}
+            node.wait_for_tokens(
+                expected, STARTUP_TIMEOUT_S, preparing=preparing, prepare_timeout_s=PREPARE_TIMEOUT_S
+            )
             node.watch_liveliness(keys.alive("agent"))
             started = time.monotonic()
             last_heard.update({agent_id: started for agent_id in agents})

@@ -13,7 +13,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import FrameType, TracebackType
 
@@ -65,6 +65,7 @@ class Node:
         self.session: zenoh.Session = open_session(bus)
         self._subscribers: list[zenoh.Subscriber] = []
         self._token: zenoh.LivelinessToken | None = None
+        self._starting_token: zenoh.LivelinessToken | None = None
 
     # ---- lifecycle -----------------------------------------------------------------------------
     def __enter__(self) -> Node:
@@ -83,9 +84,10 @@ class Node:
         self._stop.set()
 
     def close(self) -> None:
-        if self._token is not None:
-            self._token.undeclare()
-            self._token = None
+        for token in (self._token, self._starting_token):
+            if token is not None:
+                token.undeclare()
+        self._token = self._starting_token = None
         for sub in self._subscribers:
             sub.undeclare()
         self._subscribers.clear()
@@ -95,9 +97,19 @@ class Node:
     def stopping(self) -> bool:
         return self._stop.is_set()
 
+    def announce_starting(self) -> None:
+        """Declare this process started but not ready (``keys.starting``): it is preparing, which
+        can take minutes (a first run compiles its solvers). ``announce`` withdraws it."""
+        self._starting_token = self.session.liveliness().declare_token(
+            self.keys.starting(self.role, self.process_id)
+        )
+
     def announce(self) -> None:
         """Declare this process alive; call after every subscription is in place."""
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.role, self.process_id))
+        if self._starting_token is not None:
+            self._starting_token.undeclare()
+            self._starting_token = None
 
     # ---- messages ------------------------------------------------------------------------------
     def subscribe(self, key_expr: str) -> None:
@@ -149,24 +161,43 @@ class Node:
         with self._lock:
             self.dropped[reason] += 1
 
+    def tokens(self, key_expr: str) -> set[str]:
+        """The keys of the liveliness tokens under ``key_expr`` that exist now."""
+        return {str(reply.ok.key_expr) for reply in self.session.liveliness().get(key_expr) if reply.ok}
+
     def wait_for_tokens(
-        self, expected: set[str], timeout_s: float, on_wait: Callable[[set[str]], None] | None = None
+        self,
+        expected: set[str],
+        timeout_s: float,
+        on_wait: Callable[[set[str]], None] | None = None,
+        preparing: Mapping[str, str] | None = None,
+        prepare_timeout_s: float = 0.0,
     ) -> None:
-        """Block until a liveliness token exists for every key in ``expected``."""
-        deadline = time.monotonic() + timeout_s
+        """Block until a liveliness token exists for every key in ``expected``, for at most
+        ``timeout_s``. ``preparing`` maps an expected key to the token its process holds while
+        it prepares (``announce_starting``): while that one stands, the process is waited for up
+        to ``prepare_timeout_s`` in all; once it has stood and is gone with no ready token in
+        its place, the process exited while preparing, and the wait ends at once."""
+        preparing = preparing or {}
+        started = time.monotonic()
+        seen_preparing: set[str] = set()
         while True:
-            alive = {
-                str(reply.ok.key_expr)
-                for reply in self.session.liveliness().get(self.keys.alive())
-                if reply.ok
-            }
-            missing = expected - alive
+            # The starting tokens before the ready ones: a process declares its ready token
+            # before it withdraws its starting token, so one of the two is always seen.
+            standing = self.tokens(self.keys.starting()) if preparing else set()
+            missing = expected - self.tokens(self.keys.alive())
             if not missing:
                 return
             if on_wait is not None:
                 on_wait(missing)
             if self._stop.is_set():
                 raise Stopped("stop requested while waiting for processes")
-            if time.monotonic() > deadline:
+            still = {key for key in missing if preparing.get(key) in standing}
+            exited = (missing - still) & seen_preparing
+            if exited:
+                raise Stopped(f"processes exited while preparing: {sorted(exited)}")
+            seen_preparing |= still
+            elapsed = time.monotonic() - started
+            if (elapsed > timeout_s and missing - still) or elapsed > max(timeout_s, prepare_timeout_s):
                 raise Stopped(f"processes never came up: {sorted(missing)}")
             time.sleep(0.05)

@@ -116,8 +116,9 @@ class Grant(NamedTuple):
     subscribe: tuple[str, ...]
     """Key expressions it may subscribe to (ingress ``declare_subscriber``), and receive on
     (egress ``put``); a subscription must be included in one of them, not merely overlap."""
-    token: str
-    """Its own liveliness key, ``alive/<role>/<id>``, the only one it may declare a token on."""
+    tokens: tuple[str, ...]
+    """Its own liveliness keys, the only ones it may declare a token on: ``alive/<role>/<id>``,
+    and for an agent the one it holds while it prepares (``Keys.starting``)."""
 
 
 def grants(keys: Keys, agent_ids: Sequence[str], head: str) -> dict[str, Grant]:
@@ -126,30 +127,30 @@ def grants(keys: Keys, agent_ids: Sequence[str], head: str) -> dict[str, Grant]:
         COORDINATOR_ID: Grant(
             (keys.tick, keys.command(head), keys.stats("coordinator", COORDINATOR_ID)),
             (keys.done(), keys.truth()),  # truth: which agents started a step (hung-agent detection)
-            keys.alive("coordinator", COORDINATOR_ID),
+            (keys.alive("coordinator", COORDINATOR_ID),),
         ),
         EMULATOR_ID: Grant(
             (*(keys.rx(a) for a in agent_ids), keys.stats("emulator", EMULATOR_ID)),
             (keys.tick, keys.tx(), keys.truth()),
-            keys.alive("emulator", EMULATOR_ID),
+            (keys.alive("emulator", EMULATOR_ID),),
         ),
         RECORDER_ID: Grant(  # records the whole run, says nothing but its own stats
             (keys.stats("recorder", RECORDER_ID),),
             (keys.all,),
-            keys.alive("recorder", RECORDER_ID),
+            (keys.alive("recorder", RECORDER_ID),),
         ),
         # when the launcher hosts the router its session bypasses the rules; these apply with --router
         LAUNCHER_ID: Grant(
             (keys.recorder_summary,),
             (keys.telemetry(), f"{keys.prefix}/stats/**"),
-            keys.alive("launcher", LAUNCHER_ID),
+            (keys.alive("launcher", LAUNCHER_ID),),
         ),
     }
     for a in agent_ids:
         table[a] = Grant(
             (keys.tx(a), keys.truth(a), keys.telemetry(a), keys.done(a), keys.stats("agent", a)),
             (keys.rx(a), keys.command(a), keys.tick),
-            keys.alive("agent", a),
+            (keys.alive("agent", a), keys.starting("agent", a)),
         )
     return table
 
@@ -202,7 +203,7 @@ def access_control(keys: Keys, agent_ids: Sequence[str], head: str) -> dict:
             _rule(f"{user}-publish", ["put"], "ingress", grant.publish),
             _rule(f"{user}-subscribe", ["declare_subscriber"], "ingress", grant.subscribe),
             _rule(f"{user}-receive", ["put"], "egress", grant.subscribe),
-            _rule(f"{user}-alive", ["liveliness_token"], "ingress", [grant.token]),
+            _rule(f"{user}-alive", ["liveliness_token"], "ingress", grant.tokens),
         ]
         rules.extend(own)
         subjects.append({"id": f"user-{user}", "usernames": [user]})

@@ -87,6 +87,12 @@ class Keys:
     def alive(self, role: str = "*", process_id: str = "*") -> str:
         return f"{self.prefix}/alive/{role}/{process_id}"
 
+    def starting(self, role: str = "*", process_id: str = "*") -> str:
+        """The liveliness token of a process that has started but is still preparing (an agent
+        building or compiling its solvers), before its ``alive`` token. Under ``alive/``, one
+        level deeper than the ``alive`` tokens, so that ``alive()`` does not match it."""
+        return f"{self.prefix}/alive/starting/{role}/{process_id}"
+
     @staticmethod
     def last_chunk(key: str) -> str:
         """The id at the end of a key such as ``.../acoustic/tx/auv2``."""

@@ -130,7 +130,9 @@ def test_cold_paper_run_compiles_into_a_new_empty_cache_each_time(tmp_path: Path
             mission_path, 1.0, ("rti",), scale=(), out_dir=tmp_path / "out", paper_runs=0, cold_paper_run=True
         )
         (run,) = result["paper_runs"]
-        assert run["exit_code"] == 0 and run["cache"] == "empty" and run["first_solves_cached"] == "0/2"
+        log = (tmp_path / "out" / "paper1.log").read_text(errors="replace")
+        assert run["exit_code"] == 0, log[-3000:]
+        assert run["cache"] == "empty" and run["first_solves_cached"] == "0/2"
         assert run["ticks"] == mission.n_steps + 1
         caches.append({path for path in (tmp_path / "out").glob("empty-cache-*")})
     (first,) = caches[0]

@@ -205,7 +205,20 @@ def test_liveliness_only_on_each_principals_own_token(bus: SecureBus) -> None:
     while keys.alive("emulator", "emulator") not in alive():
         assert time.monotonic() < deadline, "the emulator's token never showed"
         time.sleep(0.02)
-    for token in (forged, own, real):
+    # The token an agent holds while it prepares: its own, not another's.
+    forged_starting = auv3.liveliness().declare_token(keys.starting("agent", "auv1"))
+    own_starting = auv3.liveliness().declare_token(keys.starting("agent", "auv3"))
+
+    def starting() -> set[str]:
+        return {str(r.ok.key_expr) for r in coordinator.liveliness().get(keys.starting()) if r.ok}
+
+    deadline = time.monotonic() + DEADLINE_S
+    while keys.starting("agent", "auv3") not in starting():
+        assert time.monotonic() < deadline, "auv3's own starting token never showed"
+        time.sleep(0.02)
+    time.sleep(SETTLE_S)
+    assert keys.starting("agent", "auv1") not in starting()
+    for token in (forged, own, real, forged_starting, own_starting):
         token.undeclare()
 
 
