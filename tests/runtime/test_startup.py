@@ -90,3 +90,30 @@ def test_preparation_has_a_limit_too(loopback_router: str) -> None:
                 {ready}, STARTUP_S, preparing={ready: starting}, prepare_timeout_s=3 * STARTUP_S
             )
         assert 3 * STARTUP_S <= time.monotonic() - began < 10 * STARTUP_S
+
+
+def test_the_emulator_waits_for_the_clock_without_a_step_limit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Before the first tick the vehicles may still be compiling: the emulator outwaits its step
+    limit then, and ends at the coordinator's stop tick. Once the clock runs, a step that never
+    completes ends it at that limit."""
+    import link_emulator.process as emulator_process
+    from link_emulator.process import run_link_emulator
+    from swarm import wire
+    from tests.support.bus import open_loopback_router
+    from tests.support.missions import chain_mission
+
+    monkeypatch.setattr(emulator_process, "STEP_TIMEOUT_S", STARTUP_S)
+    mission = chain_mission([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
+    for clock_runs in (False, True):
+        keys = Keys(f"startup-emulator-{int(clock_runs)}")
+        with open_loopback_router() as endpoint, _waiter(endpoint, keys) as coordinator:
+            thread = threading.Thread(target=run_link_emulator, args=(mission, keys, client_config(endpoint)))
+            thread.start()
+            coordinator.wait_for_tokens({keys.alive("emulator", "emulator")}, 10.0)
+            if clock_runs:
+                coordinator.put(keys.tick, wire.Tick("coordinator", 0, 0.0))  # step 0 never done
+            thread.join(timeout=4 * STARTUP_S)
+            assert thread.is_alive() != clock_runs  # stopped at its step limit only once ticked
+            coordinator.put(keys.tick, wire.Tick("coordinator", 0, 0.0, stop=True))
+            thread.join(timeout=10.0)
+            assert not thread.is_alive()
