@@ -55,6 +55,9 @@ AWAIT_SUMMARY_S = 300.0
 """How long the recorder waits for the summary after the stop tick (the launcher first drains
 the telemetry and computes the summary)."""
 INTERRUPT_GRACE_S = 5.0
+PREPARING_NOTICE_S = 5.0
+"""How long the launcher waits for the first step before it says which vehicles are still
+building their solvers."""
 """Asked to stop (Ctrl-C): how long the processes get, once the coordinator has stopped the clock,
 to finish their step, report and exit on their own before they are sent SIGTERM."""
 
@@ -116,6 +119,23 @@ def process_commands(
     for agent_id in mission.chain_order():
         commands[agent_id] = [*base, "agent", "--id", agent_id, *common]
     return commands
+
+
+def say_who_prepares(session: zenoh.Session, keys: Keys) -> bool:
+    """On stderr, the vehicles still building their solvers (their starting tokens), if any: a
+    first run compiles them, and nothing moves meanwhile. True if there were any."""
+    preparing = sorted(
+        Keys.last_chunk(str(reply.ok.key_expr))
+        for reply in session.liveliness().get(keys.starting("agent"))
+        if reply.ok
+    )
+    if preparing:
+        print(
+            f"run: {', '.join(preparing)} still building their solvers (a first run with these "
+            "settings compiles them into the solver cache; `swarm compile` does it ahead)",
+            file=sys.stderr,
+        )
+    return bool(preparing)
 
 
 def run_swarm(
@@ -271,9 +291,16 @@ def run_swarm(
                         if proc.poll() is None:
                             proc.send_signal(signal.SIGTERM)
 
+            told_preparing = False
+            next_preparing_check = time.monotonic() + PREPARING_NOTICE_S
             while coordinator.poll() is None and not all_in():
                 heed_interrupt()
                 drain(writer, 0.1)
+                waiting = not told_preparing and not any(recorded.values())
+                if waiting and time.monotonic() > next_preparing_check:
+                    # A first run compiles the solvers: say why nothing moves yet, once.
+                    next_preparing_check = time.monotonic() + PREPARING_NOTICE_S
+                    told_preparing = say_who_prepares(session, keys)
                 if not stopping:  # no fault is injected into a run that is being stopped
                     faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
                 if time.monotonic() < next_check:
