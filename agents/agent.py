@@ -431,9 +431,10 @@ class AuvAgent:
         return hold_target(self.knowledge.hold_pose, xi_fb[5], self.horizon)
 
     def _sensors(self, t: float, xi_fb: np.ndarray, obstacles: list[SensedObstacle]) -> Spheres:
-        """Sensors: the obstacles sensed now, then the vehicles heard, as the OCP's CBF spheres."""
+        """Sensors: the obstacles sensed now, then the vehicles heard, as the OCP's CBF spheres. A
+        vehicle not heard for longer than the leader timeout is dropped, as a stale leader is."""
         heard = list(self.knowledge.heard.values())
-        return cbf_spheres(self.spec, self.dt, t, xi_fb[:3], obstacles, heard)
+        return cbf_spheres(self.spec, self.dt, t, xi_fb[:3], obstacles, heard, self.leader_timeout_s)
 
     def _assemble(
         self,

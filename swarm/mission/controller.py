@@ -185,10 +185,25 @@ class ControllerSpec(Strict):
     vehicle_prediction_limit_s: PositiveFloat = 5.0
     """A heard vehicle is predicted at constant velocity for at most this long past its last message."""
     vehicle_margin_m: NonNegativeFloat = 0.1
-    """Added to a heard vehicle's sphere (2·r_rb) [m]: what it can move off its predicted straight
-    line before its next message is used, ½·a·τ² (a = 2.5 m/s², about the force bound over a
-    BlueROV2's mass with added mass; τ ≈ 0.28 s: a message's age, the step, and the step the
-    safety filter looks ahead). Two followers crossing at a formation switch, each braking and
-    turning, came 15 mm inside 2·r_rb without it, and 39 mm inside 2·r_rb + 5 cm."""
+    """Added to a heard vehicle's sphere (2·r_rb) [m], on top of the age margin below: what the
+    OCP's and the safety filter's own discretization miss of two vehicles braking and turning
+    near each other. Two followers crossing at a formation switch came 15 mm inside 2·r_rb
+    without it, and 39 mm inside 2·r_rb + 5 cm."""
+    vehicle_acceleration_bound_m_s2: PositiveFloat = 2.5
+    """a_max [m/s²]: the bound taken on how fast a heard vehicle's velocity changes, for the
+    age margin of its sphere (``agents.spheres.age_margin_m``). The force bound (50 N) over a
+    BlueROV2's mass with added mass gives 2.9 m/s² in surge (17 kg), 2.1 in sway (24 kg) and 1.9
+    in heave (26 kg); 2.5 m/s² lies between. It sets the margin of young messages only: from
+    0.6 s of age the cap below holds."""
+    vehicle_age_margin_cap_m: NonNegativeFloat = 0.5
+    """The age margin of a heard vehicle's sphere grows with its message's age τ as
+    min(½·a_max·τ², (√3·``linear_speed_limit_m_s`` + its reported speed)·τ) [m], the most it
+    can have moved off the sphere's centre (its message's position, carried on at the velocity
+    reported), and stops growing at this cap [m]. The bound passes 0.5 m at τ ≈ 0.6 s, so on
+    the modem presets the cap holds nearly always: there the sphere keeps 0.5 m more, a margin
+    and no longer a bound, so that a message seconds old does not swallow the formation (the
+    paper's followers fly 2 m apart; 1.95 s of age would give 4.8 m). A vehicle not heard for longer than the
+    leader timeout (``leader_timeout_s``, or twice the schedule's age bound under a MAC) is
+    dropped from the spheres, as a stale leader is given up. 0: no age margin."""
 
 
