@@ -6,9 +6,9 @@ along the horizon and a radius that already includes the vehicle's own safety ra
 the OCP and the safety filter keep the vehicle's centre outside it. Transport-free and pure.
 
 A heard vehicle's sphere is centred where its last message puts it, carried on at the velocity
-it reported (or along the plan it sent), and its radius grows with the message's age by what the vehicle can have moved off
-that centre since it was sent (``age_margin_m``). The OCP and the safety filter both take the
-radius from here: one definition.
+it reported (or along the plan it sent), and its radius grows with the message's age by what
+the vehicle can have moved off that centre since it was sent (``age_margin_m``). The OCP and
+the safety filter both take the radius from here: one definition.
 """
 
 from __future__ import annotations
