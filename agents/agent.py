@@ -475,8 +475,12 @@ class AuvAgent:
         plus ``range_margin_m`` and what the leader covers in one horizon; that rises by what a
         new message moves the predicted leader away from the follower; and that otherwise
         shrinks at ``RANGE_CLOSING_SPEED_M_S`` (sooner if the follower closes faster) down to d_c
-        less the age margin. The radius never exceeds d_c, and a follower cannot creep outward
-        on it: it rises only with the leader's news."""
+        less the age margin, but never more than that speed's one step below the follower's
+        distance plus ``range_margin_m``: the floor asks the follower to close in at that speed,
+        not to be where it could not be by the next step. (Shrinking on regardless, it fell
+        3.4 m below a follower chasing a leader extrapolated 13 s ahead, and every plan was
+        refused for seconds on end.) The radius never exceeds d_c, and a follower cannot creep
+        outward on it: it rises only with the leader's news."""
         d_c = self.mission.communication_range_m
         wanted = d_c - self._age_margin_m()
         leader_msg = self.knowledge.leader
@@ -493,9 +497,13 @@ class AuvAgent:
         if kept is None:
             floor = reachable
         else:
-            floor = max(wanted, kept.floor - RANGE_CLOSING_SPEED_M_S * (t - kept.t))
+            closing = RANGE_CLOSING_SPEED_M_S * (t - kept.t)
+            floor = max(wanted, kept.floor - closing)
             if kept.message != key:
                 floor += max(0.0, now - kept.distance)  # the news moved the leader away
+            # No lower than one step's closing inside where the follower is (nor above the
+            # kept floor: it rises with news only).
+            floor = max(floor, min(kept.floor, now + self.spec.range_margin_m - closing))
             floor = min(floor, reachable)
         floor = min(d_c, max(wanted, floor))
         self._range_floor = _RangeFloor(key, floor, t, now)
