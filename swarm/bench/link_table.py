@@ -5,7 +5,9 @@ leader prediction.
 [--set KEY=VALUE] [--from-runs]`` simulates every (preset, prediction) pair into DIR/PRESET-PREDICTION
 (or, with ``--from-runs``, reads the summaries already there) and prints two Markdown tables:
 one row per run (the followers' worst steady RMS tracking error, connectivity, age of information
-at the followers, collisions and half-duplex losses, message sizes), and the README's, one row
+at the followers, collisions and half-duplex losses, message sizes, the least distance between
+two vehicles at the plant's steps, the worst follower's refused plans and their longest streak),
+and the README's, one row
 per preset with the predictions side by side.
 """
 
@@ -41,12 +43,16 @@ def figures(summary: dict) -> dict[str, float | str]:
         "collisions": sum(link["dropped_collision"] for link in links),
         "half_duplex": sum(link["dropped_half_duplex"] for link in links),
         "bytes": f"{min(sizes):.0f}–{max(sizes):.0f}" if sizes else "–",
+        "closest": summary["team"]["min_inter_agent_distance_plant_m"],
+        "fallbacks": max(summary["agents"][a]["solver"]["failures"] for a in followers),
+        "streak": max(summary["agents"][a]["solver"]["longest_fallback_streak_s"] for a in followers),
     }
 
 
 RUN_HEADER = (
     "| preset | prediction | steady RMS (worst follower) | connectivity | leader AoI mean / max "
-    "| collisions / half-duplex losses | mean message |\n|---|---|---|---|---|---|---|"
+    "| collisions / half-duplex losses | mean message | closest vehicles | fallbacks (longest streak) |"
+    "\n|---|---|---|---|---|---|---|---|---|"
 )
 
 
@@ -54,7 +60,7 @@ def run_row(preset: str, prediction: str, f: dict) -> str:
     return (
         f"| `{preset}` | `{prediction}` | {f['rms']:.2f} m | {f['connectivity']:.2f} | "
         f"{f['mean_age']:.1f} / {f['max_age']:.1f} s | {f['collisions']} / {f['half_duplex']} | "
-        f"{f['bytes']} B |"
+        f"{f['bytes']} B | {f['closest']:.2f} m | {f['fallbacks']} ({f['streak']:.1f} s) |"
     )
 
 
