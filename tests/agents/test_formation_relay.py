@@ -160,3 +160,32 @@ def test_the_kept_offset_is_clipped_to_d_c_less_the_range_margin() -> None:
     limit = mission.communication_range_m - mission.controller.range_margin_m
     assert mode == "track"
     np.testing.assert_allclose(target[0, :3], [-19.9 + limit, 0.0, 0.0], atol=1e-9)
+
+
+# ---- the range radius under a MAC ---------------------------------------------------------------
+def test_the_range_floor_does_not_shrink_from_under_a_follower_that_cannot_close() -> None:
+    """On the FSK preset a leader at 1.1 m/s makes the age margin 14 m (d_c − 14 m = 5.7 m). A
+    follower that stays 9 m behind the extrapolated leader for 12 s is asked to close in by one
+    step's 5 cm at most: the radius never falls below 9 m + range_margin_m − 5 cm (shrinking at
+    0.5 m/s regardless, it would reach 5.7 m and ask for a 3 m jump). One that closes in at
+    0.5 m/s has the radius follow it down."""
+    mission = load_mission(PAPER, ["link.preset=micromodem_fsk", "controller.leader_prediction=extrapolate"])
+    agent = AuvAgent(mission, "auv2")
+    message = wire.Broadcast("auv1", 1, 0.1, (0.0,) * 6 + (1.1,) + (0.0,) * 5)
+    agent.receive([message])
+    margin = mission.controller.range_margin_m
+    assert mission.communication_range_m - agent._age_margin_m() < 6.0
+    for gap_rate, label in ((0.0, "holding 9 m"), (0.5, "closing at 0.5 m/s")):
+        agent._range_floor = None
+        radii, gaps = [], []
+        for k in range(120):
+            t = 0.2 + 0.1 * k
+            gap = 9.0 - gap_rate * 0.1 * k
+            _, leader_positions, mode, _ = agent._commands(t, own_state([0.0, 0.0, 0.0]))
+            assert mode == "track" and leader_positions is not None
+            me = own_state((leader_positions[0] - [gap, 0.0, 0.0]).tolist())
+            radii.append(agent._range_m(t, me, leader_positions))
+            gaps.append(gap)
+        radii_arr, gaps_arr = np.array(radii), np.array(gaps)
+        assert np.all(radii_arr >= gaps_arr + margin - 0.05 - 1e-9), label
+        assert radii_arr[-1] <= gaps_arr[-1] + margin + 1.1 * 2.0 + 1e-9, label  # it follows down
