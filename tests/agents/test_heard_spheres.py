@@ -15,7 +15,7 @@ from agents.control.safety_filter import SafetyFilter
 from agents.spheres import age_margin_m, cbf_spheres, heard_vehicle_radius_m
 from agents.vehicle.model import BlueROV2Parameters, VehicleModel
 from swarm.mission import ControllerSpec
-from swarm.wire import Broadcast
+from swarm.wire import Broadcast, pack_plan
 
 DT = 0.1
 SPEC = ControllerSpec()
@@ -132,3 +132,23 @@ def test_a_vehicle_not_heard_for_too_long_is_dropped() -> None:
     dropped = cbf_spheres(spec, DT, 10.1, np.zeros(3), [], [message], forget_after_s=10.0)
     assert kept.active[0] == 1.0 and kept.radii[0] == pytest.approx(1.6)
     assert dropped.active[0] == 0.0
+
+
+def test_under_plan_the_sphere_follows_the_plan_the_vehicle_sent() -> None:
+    """A vehicle at 1 m/s north that sent a plan to stop where it is: a second later its sphere
+    stands at the plan's point, still, where its velocity would have carried it 1 m on (as it
+    is with ``extrapolate``, which sends no plan to follow)."""
+    plan = pack_plan(np.zeros((6, 3)), np.zeros(3))
+    state = (0.0,) * 6 + (1.0,) + (0.0,) * 5
+    message = Broadcast("auv2", 0, 0.0, state, plan=plan, plan_dt=0.4)
+    centres = {}
+    for prediction in ("plan", "extrapolate"):
+        spec = SPEC.model_copy(
+            update={"max_obstacles": 0, "max_heard_vehicles": 1, "leader_prediction": prediction}
+        )
+        spheres = cbf_spheres(spec, DT, 1.0, np.array([5.0, 0.0, 0.0]), [], [message])
+        centres[prediction] = (spheres.centres[0, 0], spheres.velocities[0])
+    np.testing.assert_allclose(centres["plan"][0], [0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(centres["plan"][1], [0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(centres["extrapolate"][0], [1.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(centres["extrapolate"][1], [1.0, 0.0, 0.0], atol=1e-9)
