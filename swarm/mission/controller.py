@@ -183,7 +183,9 @@ class ControllerSpec(Strict):
     leader_timeout_s: PositiveFloat = 10.0
     """A follower predicts its leader from the last message for this long, then holds position."""
     vehicle_prediction_limit_s: PositiveFloat = 5.0
-    """A heard vehicle is predicted at constant velocity for at most this long past its last message."""
+    """A heard vehicle is predicted at constant velocity (with ``leader_prediction: plan``, along
+    the plan it sent, then at constant velocity) for at most this long past its last message
+    [s]; then its sphere stands still."""
     vehicle_margin_m: NonNegativeFloat = 0.1
     """Added to a heard vehicle's sphere (2·r_rb) [m], on top of the age margin below: what the
     OCP's and the safety filter's own discretization miss of two vehicles braking and turning
