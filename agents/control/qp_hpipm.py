@@ -14,6 +14,7 @@ import numpy as np
 
 from agents.control.hpipm import OcpQpSolver
 from agents.control.qp import QpResult, StageQp
+from agents.control.qp_assembly import CompiledAssembly, assembly_library
 from agents.control.qp_workspaces import QpWorkspaces, ReducedQp, hpipm_solver
 from agents.control.stage_ocp import StageWiseOcp
 from agents.vehicle.model import N_STATE
@@ -23,8 +24,11 @@ class HpipmQp:
     """``QpBackend`` through HPIPM's own interface, for ``ocp``. Raises ``HpipmUnavailable``
     where libhpipm cannot be loaded."""
 
-    def __init__(self, ocp: StageWiseOcp) -> None:
+    def __init__(self, ocp: StageWiseOcp, compiled_assembly: bool = True) -> None:
+        """``compiled_assembly``: fill the QP through the compiled helper
+        (``agents.control.qp_assembly``) where it builds, else in numpy (the same QP)."""
         self.layout = ocp.layout
+        self._library = assembly_library() if compiled_assembly else None
         self._lbw, self._ubw, self._speed_box = ocp.lbw, ocp.ubw, ocp.speed_box
         self.solver: OcpQpSolver = hpipm_solver(ocp)
         """The workspace of the whole QP, nothing left out."""
@@ -39,6 +43,24 @@ class HpipmQp:
         w, grad, c, lbc, ubc = qp.w, qp.grad, qp.c, qp.lbc, qp.ubc
         self.current = reduced = self.workspaces.get(lbc, ubc)
         hessians = reduced.convexify(qp.hessians)
+        if self._library is not None:
+            self._assembly(reduced)(
+                {
+                    "jac_next": qp.jac_next,
+                    "grad": grad,
+                    "c": c,
+                    "jac_c": qp.jac_c,
+                    "hessians": hessians,
+                    "gap": qp.gap,
+                    "w": w,
+                    "state": qp.state,
+                    "lbc": lbc,
+                    "ubc": ubc,
+                    "lbw": self._lbw,
+                    "ubw": self._ubw,
+                }
+            )
+            return
         solver, columns, rows = reduced.solver, reduced.columns, reduced.rows
         data = solver.data
         jac_next = qp.jac_next.reshape(n, n_y, N_STATE)  # column-major ∂F/∂y: [k, column, row]
@@ -78,6 +100,31 @@ class HpipmQp:
             curvature = hessians[:, dropped, dropped]
             minimizer = -grad[:, dropped] / curvature
             reduced.dropped_step[:] = np.clip(minimizer, lower_y[:, dropped], upper_y[:, dropped])
+
+    def _assembly(self, reduced: ReducedQp) -> CompiledAssembly:
+        """The compiled assembly of ``reduced``'s workspace, built on its first use."""
+        if reduced.assembly is None:
+            layout, solver = self.layout, reduced.solver
+            dims = {
+                "n": layout.horizon,
+                "n_y": layout.dims.n_y,
+                "nx": N_STATE,
+                "n_c": layout.dims.n_c,
+                "n_cols": len(reduced.columns),
+                "n_rows": len(reduced.rows),
+                "n_dropped": len(reduced.dropped),
+                "n_box": len(self._speed_box),
+            }
+            index = {
+                "columns": reduced.columns,
+                "rows": reduced.rows,
+                "dropped": reduced.dropped,
+                "box": self._speed_box,
+            }
+            reduced.assembly = CompiledAssembly(
+                self._library, dims, index, solver.data, solver.lbx, solver.ubx, reduced.dropped_step
+            )
+        return reduced.assembly  # type: ignore[return-value]
 
     def warm_start(self, lam: np.ndarray, lam_x: np.ndarray) -> None:
         """Not offered: HPIPM's own interface starts cold (the mission schema allows

@@ -70,6 +70,9 @@ class ReducedQp:
     """The stage Hessians' convexification with the dropped columns taken as decoupled."""
     dropped_step: np.ndarray = field(init=False)
     """Their step, shape (N, len(dropped)), written by ``HpipmQp.fill``."""
+    assembly: object | None = None
+    """``HpipmQp.fill``'s compiled assembly for this workspace
+    (``agents.control.qp_assembly.CompiledAssembly``), once built."""
 
     def __post_init__(self) -> None:
         self.dropped_step = np.zeros((self.solver.dims.horizon, len(self.dropped)))

@@ -467,6 +467,7 @@ def test_swarm_compile_fills_the_cache_once(compile_cache: Path) -> None:
         "current_estimator_predict",
         "cbf_filter_barriers",
         "hpipm_stage_calls",
+        "rti_qp_assembly",
     ):
         assert len(list(compile_cache.glob(f"{name}_*.so"))) == 1, name
     again = runner.invoke(app, ["compile", str(MISSION_FILES / "faults" / "link_outage.yaml")])

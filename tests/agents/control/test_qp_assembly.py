@@ -1,0 +1,190 @@
+"""The direct QP back end's compiled assembly (``agents.control.qp_assembly``) against its numpy
+assembly: on fixed OCP instances, with and without the empty slots left out, every array HPIPM
+is handed is the same to the bit, and so are the step HPIPM takes and a short closed loop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.control import qp_assembly
+from agents.control.qp_hpipm import HpipmQp
+from agents.control.qp_workspaces import ReducedQp
+from agents.control.rti import RtiController
+from agents.control.stage import stage_parameters
+from agents.vehicle.model import N_STATE, VehicleModel
+from swarm.mission import ControllerSpec, SolverOptions
+from tests.support.ocp import DT, INSTANCES, N_SLOTS
+
+pytestmark = pytest.mark.skipif(
+    qp_assembly.assembly_library() is None, reason="no C compiler: the numpy assembly is the only one"
+)
+
+
+@pytest.fixture(autouse=True)
+def solution_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The converged first solves to a folder of the test's own."""
+    from agents.control import solution_cache
+
+    monkeypatch.setattr(solution_cache, "cache_dir", lambda: tmp_path / "solutions")
+
+
+def _poison(reduced: ReducedQp) -> None:
+    """NaN into every entry a fill writes, so that one it leaves out shows."""
+    solver = reduced.solver
+    terminal = ("Q", "q")  # their last block, ξ_N's floor and zero gradient, is set once
+    for key, array in solver.data.items():
+        if key in terminal:
+            array[:-1] = np.nan
+        elif key != "lbu_mask":  # every input's lower bound is finite: set once, to ones
+            array[:] = np.nan
+    for array in (*solver.lbx, *solver.ubx, reduced.dropped_step):
+        array[:] = np.nan
+
+
+def _filled(controller: RtiController, compiled: bool, name: str, disturbed: bool) -> dict[str, np.ndarray]:
+    """Every array of the workspace ``controller``'s QP of instance ``name`` is written into,
+    through the compiled or the numpy assembly (NaN beforehand, so nothing left over passes)."""
+    parameters = INSTANCES[name]()
+    w, lam = controller._w.copy(), controller._lam.copy()
+    w[:N_STATE] = parameters.state
+    if disturbed:  # an iterate away from the converged one: bounds active, slacks off rest
+        rng = np.random.default_rng(7)
+        w = w + 0.05 * rng.standard_normal(w.shape)
+        lam = lam + 0.5 * rng.standard_normal(lam.shape)
+    backend = controller.qp
+    assert isinstance(backend, HpipmQp)
+    backend._library = qp_assembly.assembly_library() if compiled else None
+    reduced = backend.workspaces.get(*controller.ocp.constraint_bounds(parameters))
+    solver = reduced.solver
+    _poison(reduced)
+    controller.fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
+    arrays = {f"data.{key}": value.copy() for key, value in solver.data.items()}
+    arrays |= {f"lbx[{k}]": value.copy() for k, value in enumerate(solver.lbx)}
+    arrays |= {f"ubx[{k}]": value.copy() for k, value in enumerate(solver.ubx)}
+    arrays["dropped_step"] = reduced.dropped_step.copy()
+    return arrays
+
+
+@pytest.mark.parametrize("drop", [False, True])
+@pytest.mark.parametrize("disturbed", [False, True])
+@pytest.mark.parametrize("name", list(INSTANCES))
+def test_compiled_assembly_hands_hpipm_the_same_qp_to_the_bit(
+    model: VehicleModel, name: str, drop: bool, disturbed: bool
+) -> None:
+    spec = ControllerSpec(solver="rti", solver_options=SolverOptions(qp_drop_empty_slots=drop))
+    controller = RtiController(model, spec, DT, N_SLOTS)
+    earlier = INSTANCES[name]()
+    earlier.state = earlier.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
+    controller.make_step(earlier)
+    by_numpy = _filled(controller, compiled=False, name=name, disturbed=disturbed)
+    by_c = _filled(controller, compiled=True, name=name, disturbed=disturbed)
+    assert by_c.keys() == by_numpy.keys()
+    for key in by_numpy:
+        assert not np.isnan(by_numpy[key]).any(), key  # every entry written
+        np.testing.assert_array_equal(by_c[key], by_numpy[key], err_msg=key)
+    if drop:
+        assert by_c["dropped_step"].size > 0  # the instances leave slots empty
+
+
+def test_closed_loop_is_the_same_to_the_bit(model: VehicleModel) -> None:
+    """Twenty real-time iterations from the same start, each path its own controller: the same
+    inputs and plans to the bit."""
+    name = next(iter(INSTANCES))
+    plans = {}
+    for compiled in (False, True):
+        controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+        controller.qp._library = qp_assembly.assembly_library() if compiled else None
+        parameters = INSTANCES[name]()
+        taus = []
+        for _ in range(20):
+            step = controller.make_step(parameters)
+            taus.append(step.tau.copy())
+            parameters.state = parameters.state + 0.02 * np.r_[1.0, 0.5, -0.2, np.zeros(9)]
+        plans[compiled] = (np.array(taus), controller._w.copy())
+    np.testing.assert_array_equal(plans[True][0], plans[False][0])
+    np.testing.assert_array_equal(plans[True][1], plans[False][1])
+
+
+def test_assembly_refuses_arrays_it_cannot_write(model: VehicleModel) -> None:
+    library = qp_assembly.assembly_library()
+    dims = {key: 1 for key in ("n", "n_y", "nx", "n_c", "n_cols", "n_rows", "n_dropped", "n_box")}
+    index = {key: np.zeros(1, dtype=int) for key in ("columns", "rows", "dropped", "box")}
+    data = {name: np.zeros((1, 1)) for name in qp_assembly.OUTPUTS}
+    data["A"] = np.zeros((2, 2)).T  # not C-contiguous
+    boxes = [np.zeros(1)], [np.zeros(1)]
+    with pytest.raises(ValueError, match="A must be C-contiguous"):
+        qp_assembly.CompiledAssembly(library, dims, index, data, *boxes, np.zeros((1, 1)))
+
+
+def test_without_a_compiler_the_qp_is_assembled_in_numpy(
+    model: VehicleModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from agents.compiled import codegen
+
+    def no_compiler(*_: object, **__: object) -> None:
+        raise codegen.CompilationError("no C compiler found (set CC, or install gcc)")
+
+    monkeypatch.setattr(codegen, "compiled_source", no_compiler)
+    qp_assembly.assembly_library.cache_clear()
+    try:
+        assert qp_assembly.assembly_library() is None
+        controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+        assert controller.qp._library is None
+        parameters = next(iter(INSTANCES.values()))()
+        controller.make_step(parameters)  # the converged first solve
+        step = controller.make_step(parameters)  # a real-time iteration: a QP assembled in numpy
+        assert step.status == "success" and np.isfinite(step.tau).all()
+    finally:
+        qp_assembly.assembly_library.cache_clear()
+
+
+def test_random_qp_data_are_assembled_the_same_to_the_bit(model: VehicleModel) -> None:
+    """Random stage data (strided views like the stage function's output, bounds with and
+    without infinities, gradients that push the dropped columns' steps onto their bounds): the
+    compiled and the numpy assembly write the same arrays."""
+    from agents.control.qp import StageQp
+
+    spec = ControllerSpec(solver="rti", solver_options=SolverOptions(qp_drop_empty_slots=True))
+    controller = RtiController(model, spec, DT, N_SLOTS)
+    layout, dims = controller.layout, controller.layout.dims
+    n, n_y, n_c = layout.horizon, dims.n_y, dims.n_c
+    parameters = next(p() for p in INSTANCES.values() if (p().sphere_active < 0.5).any())
+    lbc, ubc = controller.ocp.constraint_bounds(parameters)
+    rng = np.random.default_rng(11)
+    for trial in range(5):
+        wide = rng.standard_normal((n, 12 * n_y + n_c * n_y + 7))  # views with a row stride
+        hessians = rng.standard_normal((n, n_y, n_y))
+        qp = StageQp(
+            w=rng.uniform(-1.0, 2.0, layout.n_w),
+            state=rng.standard_normal(N_STATE),
+            jac_next=wide[:, 3 : 3 + 12 * n_y],
+            grad=100.0 * rng.standard_normal((n, n_y)),
+            c=rng.standard_normal((n, n_c)),
+            jac_c=wide[:, 3 + 12 * n_y : 3 + 12 * n_y + n_c * n_y],
+            hessians=hessians + hessians.transpose(0, 2, 1),
+            gap=rng.standard_normal((n, N_STATE)),
+            lbc=np.where(np.isfinite(lbc), lbc + rng.standard_normal(n_c), lbc),
+            ubc=np.where(np.isfinite(ubc), ubc + rng.standard_normal(n_c), ubc),
+        )
+        written = {}
+        for compiled in (False, True):
+            backend = controller.qp
+            backend._library = qp_assembly.assembly_library() if compiled else None
+            if backend.current is not None:
+                _poison(backend.current)
+            backend.fill(qp)
+            reduced = backend.current
+            solver = reduced.solver
+            written[compiled] = [
+                *(a.copy() for a in solver.data.values()),
+                *(a.copy() for a in (*solver.lbx, *solver.ubx)),
+                reduced.dropped_step.copy(),
+            ]
+        assert len(reduced.dropped) > 0
+        lower = qp.w[: n * n_y].reshape(n, n_y)[:, reduced.dropped]
+        assert np.isclose(written[True][-1], -lower).any(), trial  # a step clipped to s_h ≥ 0
+        for by_c, by_numpy in zip(written[True], written[False], strict=True):
+            np.testing.assert_array_equal(by_c, by_numpy)
