@@ -43,6 +43,7 @@ from swarm.sim.simulate import telemetry_row
 from swarm.sim.world import PlantPeriodGauge, obstacles_at, ocean_current_for
 from swarm.wire.acoustic import PayloadCodec
 from swarm.wire.keys import Keys
+from swarm.wire.parts import Parts
 
 STEP_TIMEOUT_S = 120.0
 """Lockstep: how long an agent waits for a tick or a delivery before it gives up."""
@@ -119,6 +120,8 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
         node.announce()
         ticks: list[wire.Tick] = []
         deliveries: dict[int, wire.Delivery] = {}
+        parts: Parts[wire.Delivery] = Parts()
+        """Split deliveries (``swarm.wire.parts``), by step, until every part is in."""
         commands: list[wire.Command] = []
         commands_received = 0
         last_tau = np.zeros(6)
@@ -150,7 +153,13 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
             if isinstance(message, wire.Tick) and key == keys.tick:
                 ticks.append(message)
             elif isinstance(message, wire.Delivery) and message.receiver == agent_id:
-                deliveries[message.step] = message
+                try:
+                    whole = parts.add(message.step, message)  # whole once every part is in
+                except wire.WireError:
+                    node.count_dropped("delivery parts that disagree")
+                    whole = None
+                if whole is not None:
+                    deliveries[message.step] = whole
             elif isinstance(message, wire.Command):
                 nonlocal commands_received
                 commands.append(message)

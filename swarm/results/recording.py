@@ -46,6 +46,7 @@ from swarm.results.scene import (
     plot_schema,
 )
 from swarm.wire.keys import Keys
+from swarm.wire.parts import Parts
 
 # ---- the Foxglove channels --------------------------------------------------------------------
 
@@ -149,6 +150,7 @@ class McapRecording:
         self.next_scene_step = 0
         self.stop_seen = False
         self.stats_seen: set[str] = set()
+        self._stats_parts: Parts[wire.Stats] = Parts()
         self.summary_attached = False
         self.counts: Counter[str] = Counter()
         self._closed = False
@@ -225,8 +227,12 @@ class McapRecording:
             if key == self.keys.tick and message.stop:
                 self.stop_seen = True
         elif isinstance(message, wire.Stats):
-            role = key.split("/")[-2]
-            self.stats_seen.add(f"{role}/{message.sender}")
+            try:
+                whole = self._stats_parts.add(key, message)  # counters sent in parts
+            except wire.WireError:
+                return
+            if whole is not None:
+                self.stats_seen.add(f"{key.split('/')[-2]}/{message.sender}")
 
     def _on_delivery(self, message: wire.Delivery) -> None:
         for sender, payload in message.items:

@@ -32,6 +32,7 @@ from swarm.results.scene import (
     RUN_METADATA,
     SUMMARY_ATTACHMENT,
 )
+from swarm.wire.parts import Parts
 
 JUDGED_KEYS = ("mission", "team", "agents")
 """The parts of summary.json computed from the time series (the rest describes the processes)."""
@@ -118,6 +119,7 @@ def replay_recording(path: Path, out_dir: Path) -> ReplayOutcome:
     order = mission.chain_order()
     recorded = dict.fromkeys(order, 0)
     stats: dict[str, dict] = {}
+    stats_parts: Parts[wire.Stats] = Parts()
     dropped = 0
     with TimeSeriesWriter(out_dir, order, len(mission.obstacles)) as writer:
         # the launcher's rule (swarm.runtime.launcher), message by message
@@ -136,8 +138,13 @@ def replay_recording(path: Path, out_dir: Path) -> ReplayOutcome:
                     writer.add_obstacle_row(message.step, message.t, mission.obstacle_spheres(message.t))
                 recorded[message.sender] += 1
             elif isinstance(message, wire.Stats) and topic.startswith("stats/"):
-                role = topic.split("/")[-2]
-                stats[f"{role}/{message.sender}"] = message.stats
+                try:
+                    whole = stats_parts.add(topic, message)  # counters sent in parts
+                except wire.WireError:
+                    dropped += 1
+                    continue
+                if whole is not None:
+                    stats[f"{topic.split('/')[-2]}/{message.sender}"] = whole.stats
             else:
                 dropped += 1
     if dropped:

@@ -61,5 +61,16 @@ def client_config(endpoint: str) -> BusConfig:
     return BusConfig(mode="client", connect=[endpoint])
 
 
+_LOG_LEVEL = "error"
+"""Zenoh's own log (to stderr, so into the process's log file), unless ``RUST_LOG`` says
+otherwise: at this level it names what the runtime cannot see for itself, e.g. a transport it
+closed ("Unable to push non droppable network message ... Closing transport!")."""
+_log_started = False
+
+
 def open_session(config: BusConfig) -> zenoh.Session:
+    global _log_started
+    if not _log_started:  # once a process: the logger cannot be installed twice
+        zenoh.init_log_from_env_or(_LOG_LEVEL)
+        _log_started = True
     return zenoh.open(config.zenoh_config())

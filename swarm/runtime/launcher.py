@@ -41,6 +41,7 @@ from swarm.runtime.spawner import COMMAND_PREFIX, DEFAULT_SPAWN, Child, SpawnMet
 from swarm.sim.simulate import write_run_mission
 from swarm.sim.world import obstacles_at
 from swarm.wire.keys import LAUNCHER_ID, RECORDER_ID, Keys
+from swarm.wire.parts import Parts
 
 STOP_GRACE_S = 10.0
 EXIT_GRACE_S = 10.0
@@ -181,6 +182,7 @@ def run_swarm(
     children: dict[str, Child] = {}
     recorded = {agent_id: 0 for agent_id in order}
     stats: dict[str, dict] = {}
+    stats_parts: Parts[wire.Stats] = Parts()
     dropped = 0
     started = time.perf_counter()
     faults = ProcessFaults(mission, children)
@@ -218,8 +220,13 @@ def run_swarm(
             if progress is not None:
                 progress(live_steps(recorded, faults.killed), mission.n_steps, time.perf_counter() - started)
         elif isinstance(message, wire.Stats):
-            role = key.split("/")[-2]
-            stats[f"{role}/{message.sender}"] = message.stats
+            try:
+                whole = stats_parts.add(key, message)  # counters in parts: whole once all are in
+            except wire.WireError:
+                dropped += 1
+                return
+            if whole is not None:
+                stats[f"{key.split('/')[-2]}/{message.sender}"] = whole.stats
         else:
             dropped += 1
 

@@ -8,6 +8,7 @@ SIGTERM. Zenoh callbacks only decode and enqueue: they never block and never cal
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import signal
 import threading
@@ -22,6 +23,7 @@ import zenoh
 from swarm import wire
 from swarm.runtime.bus import BusConfig, open_session
 from swarm.wire.keys import Keys
+from swarm.wire.parts import split_delivery, split_stats
 
 DELIVERY = zenoh.CongestionControl.BLOCK
 """How every message is put: never dropped. Zenoh's default, DROP, drops a message that finds a
@@ -126,7 +128,32 @@ class Node:
         )
 
     def put(self, key: str, message: wire.RuntimeMessage) -> None:
-        self.session.put(key, wire.encode(message), congestion_control=DELIVERY)
+        """Send ``message`` on ``key``; a delivery or counters too large for one message go in
+        parts (``swarm.wire.parts``), since a receiver refuses a larger one unread (in lockstep a
+        vehicle would then wait for that step's delivery to the end)."""
+        if isinstance(message, wire.Stats):
+            try:
+                parts: list[wire.RuntimeMessage] = list(split_stats(message))
+            except wire.WireError as exc:  # counters that cannot be sent: say so in their place
+                self.count_dropped("counters too large to send")
+                unsent = {"unsent": str(exc)[:100], "dropped": dict(self.dropped)}
+                parts = [dataclasses.replace(message, stats=unsent)]
+            for part in parts:
+                self.session.put(key, wire.encode(part), congestion_control=DELIVERY)
+            return
+        payload = wire.encode(message)
+        if len(payload) <= wire.MAX_MESSAGE_BYTES or not isinstance(message, wire.Delivery):
+            self.session.put(key, payload, congestion_control=DELIVERY)
+            return
+        try:
+            deliveries, too_large = split_delivery(message)
+        except wire.WireError:  # more parts than a receiver takes: the step delivers nothing
+            self.count_dropped("delivery in too many parts")
+            deliveries, too_large = [dataclasses.replace(message, items=())], []
+        for _ in too_large:
+            self.count_dropped("payload too large for a delivery")
+        for part in deliveries:
+            self.session.put(key, wire.encode(part), congestion_control=DELIVERY)
 
     def next_message(self, timeout_s: float) -> tuple[str, wire.RuntimeMessage | LivelinessChange] | None:
         """The next valid message, or None after ``timeout_s``; raises Stopped when asked to stop."""

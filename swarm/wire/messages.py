@@ -24,10 +24,12 @@ Runtime kinds (the multi-process runtime's clock and bookkeeping):
 - ``truth`` (agent → emulator): the sender's true state ξ at t (simulation only: the channel
   needs true positions; no agent ever subscribes to it), and whether it transmitted at t.
 - ``delivery`` (emulator → one agent): the acoustic messages that reached ``receiver`` by t, as
-  ``[sender, payload]`` pairs, in arrival order. One per agent per step, possibly empty.
+  ``[sender, payload]`` pairs, in arrival order. One per agent per step, possibly empty; split
+  into parts (``part`` = [part, parts]) where it would exceed ``MAX_MESSAGE_BYTES``.
 - ``done`` (agent → coordinator): the sender finished step k.
 - ``telemetry`` (agent → launcher): one time-series row (``swarm.results.AGENT_COLUMNS``).
-- ``stats`` (any process → launcher, at its end): its counters (link counters, drops, misses).
+- ``stats`` (any process → launcher, at its end): its counters (link counters, drops, misses);
+  split into parts (``part``) where they would exceed one message.
 """
 
 from __future__ import annotations
@@ -155,6 +157,11 @@ class Delivery:
     t: float
     receiver: str
     items: tuple[tuple[str, bytes], ...]
+    part: int = 0
+    parts: int = 1
+    """A step's deliveries to one agent that would not fit one message (``MAX_MESSAGE_BYTES``)
+    go out as ``parts`` messages, this one number ``part`` (from 0), each with some of the items
+    in order (``swarm.wire.deliveries``). On the wire only when ``parts`` > 1."""
     kind: str = "delivery"
 
 
@@ -181,7 +188,13 @@ class Stats:
     step: int
     t: float
     stats: dict[str, Any]
-    """Counters a process reports when it ends: numbers, short strings, nested maps (depth ≤ 3)."""
+    """Counters a process reports when it ends: numbers, short strings, nested maps (depth ≤ 3,
+    at most ``MAX_STATS_ENTRIES`` a map)."""
+    part: int = 0
+    parts: int = 1
+    """Counters too many for one message (a large team's link counters) go out as ``parts``
+    messages, each with some of the entries (``swarm.wire.parts``). On the wire only when
+    ``parts`` > 1."""
     kind: str = "stats"
 
 
@@ -189,6 +202,9 @@ Message = Broadcast | Command
 RuntimeMessage = Broadcast | Command | Tick | Truth | Delivery | Done | Telemetry | Stats
 MAX_DELIVERY_ITEMS = 256
 MAX_TELEMETRY_FIELDS = 128
+MAX_STATS_ENTRIES = 1024
+MAX_PARTS = 256
+"""The most parts a delivery or a process's counters are split into."""
 
 
 class _Segments(BaseModel):
@@ -233,10 +249,14 @@ def encode(message: RuntimeMessage) -> bytes:
             "receiver": message.receiver,
             "items": [[sender, payload] for sender, payload in message.items],
         }
+        if message.parts > 1:
+            body["part"] = [message.part, message.parts]
     elif isinstance(message, Done):
         body = {}
     elif isinstance(message, Stats):
         body = {"stats": message.stats}
+        if message.parts > 1:
+            body["part"] = [message.part, message.parts]
     else:
         body = {"row": dict(message.row)}
     return msgpack.packb({**header, **body}, use_bin_type=True)
@@ -367,8 +387,9 @@ def decode(payload: bytes) -> RuntimeMessage:
             raise WireError("finished_previous: step 0 follows no step")
         return Truth(sender, step, t, _floats(data["state"], 12, "state"), data["transmitted"], finished)
     if kind == "delivery":
-        _fields(data, kind, {"receiver", "items"})
+        _fields(data, kind, {"receiver", "items"} | ({"part"} & set(data)))
         receiver = _identifier(data["receiver"], "receiver")
+        part, parts = _part(data)
         items_raw = data["items"]
         if not isinstance(items_raw, list) or len(items_raw) > MAX_DELIVERY_ITEMS:
             raise WireError(f"items: expected a list of at most {MAX_DELIVERY_ITEMS}")
@@ -377,7 +398,7 @@ def decode(payload: bytes) -> RuntimeMessage:
             if not isinstance(item, list) or len(item) != 2 or not isinstance(item[1], bytes):
                 raise WireError(f"items[{i}]: expected [sender, payload bytes]")
             items.append((_identifier(item[0], f"items[{i}].sender"), item[1]))
-        return Delivery(sender, step, t, receiver, tuple(items))
+        return Delivery(sender, step, t, receiver, tuple(items), part, parts)
     if kind == "done":
         _fields(data, kind, set())
         return Done(sender, step, t)
@@ -398,9 +419,23 @@ def decode(payload: bytes) -> RuntimeMessage:
                 raise WireError(f"row[{key}]: expected a number or a short string")
         return Telemetry(sender, step, t, row)
     if kind == "stats":
-        _fields(data, kind, {"stats"})
-        return Stats(sender, step, t, _stats_tree(data["stats"], depth=3))
+        _fields(data, kind, {"stats"} | ({"part"} & set(data)))
+        return Stats(sender, step, t, _stats_tree(data["stats"], depth=3), *_part(data))
     raise WireError(f"unknown kind {kind!r}")
+
+
+def _part(data: dict) -> tuple[int, int]:
+    """``(part, parts)`` of a message split into parts (``part`` = [part, parts] on the wire);
+    (0, 1) for a whole one."""
+    if "part" not in data:
+        return 0, 1
+    raw = data["part"]
+    if not isinstance(raw, list) or len(raw) != 2:
+        raise WireError("part: expected [part, parts]")
+    part, parts = _count(raw[0], "part"), _count(raw[1], "parts")
+    if not 1 < parts <= MAX_PARTS or part >= parts:
+        raise WireError(f"part: expected 0 <= part < parts, 1 < parts <= {MAX_PARTS}")
+    return part, parts
 
 
 def _formation(raw: dict) -> dict[str, FormationEntry]:
@@ -456,8 +491,8 @@ def _upcoming(raw: Any) -> dict[str, tuple[FormationEntry, ...]]:
 
 
 def _stats_tree(value: Any, depth: int) -> dict[str, Any]:
-    if not isinstance(value, dict) or len(value) > 1024 or depth <= 0:
-        raise WireError("stats: expected a map (at most 1024 entries, depth 3)")
+    if not isinstance(value, dict) or len(value) > MAX_STATS_ENTRIES or depth <= 0:
+        raise WireError(f"stats: expected a map (at most {MAX_STATS_ENTRIES} entries, depth 3)")
     tree: dict[str, Any] = {}
     for key, item in value.items():
         if not isinstance(key, str) or len(key) > 128:

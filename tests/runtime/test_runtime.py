@@ -28,9 +28,11 @@ from swarm.results import LATER_COLUMNS, load_run
 from swarm.runtime.bus import client_config, open_session
 from swarm.runtime.coordinator import run_coordinator
 from swarm.runtime.launcher import run_swarm
+from swarm.runtime.node import DELIVERY
 from swarm.sim.commander import command_for
 from swarm.sim.simulate import simulate
 from swarm.wire.keys import EMULATOR_ID, Keys
+from swarm.wire.parts import Parts
 from tests.support.bus import open_loopback_router
 from tests.support.missions import MissionFile, chain_mission, paper_data, write_mission
 from tests.support.runs import STATE_COLUMNS, simulate_and_run
@@ -44,6 +46,10 @@ class Harness:
         self.keys = Keys(run_id)
         self.endpoint = endpoint
         self.deliveries: dict[tuple[str, int], wire.Delivery] = {}
+        self.parts_seen = 0
+        """Delivery messages received, parts counted one by one."""
+        self._delivery_parts: Parts[wire.Delivery] = Parts()
+        self._stats_parts: Parts[wire.Stats] = Parts()
         self.stats: dict = {}
         self.session = open_session(client_config(self.endpoint))
         self.subs = [
@@ -58,10 +64,15 @@ class Harness:
 
     def _on_delivery(self, sample) -> None:  # noqa: ANN001 - zenoh.Sample
         message = wire.decode(sample.payload.to_bytes())
-        self.deliveries[(message.receiver, message.step)] = message
+        self.parts_seen += 1
+        whole = self._delivery_parts.add((message.receiver, message.step), message)
+        if whole is not None:
+            self.deliveries[(message.receiver, message.step)] = whole
 
     def _on_stats(self, sample) -> None:  # noqa: ANN001
-        self.stats = wire.decode(sample.payload.to_bytes()).stats
+        whole = self._stats_parts.add("emulator", wire.decode(sample.payload.to_bytes()))
+        if whole is not None:
+            self.stats = whole.stats
 
     def _wait_for_emulator(self) -> None:
         deadline = time.monotonic() + 10
@@ -72,6 +83,9 @@ class Harness:
             time.sleep(0.02)
         raise AssertionError("the emulator never announced itself")
 
+    def put(self, key: str, message: wire.RuntimeMessage) -> None:
+        self.session.put(key, wire.encode(message), congestion_control=DELIVERY)
+
     def step(
         self, k: int, broadcasts: dict[str, wire.Broadcast], positions: dict[str, np.ndarray]
     ) -> dict[str, wire.Delivery]:
@@ -80,9 +94,10 @@ class Harness:
             state = np.zeros(12)
             state[:3] = positions[agent_id]
             # The agents' protocol: the transmission first, then the true state of the step.
-            self.session.put(self.keys.tx(agent_id), wire.encode(message))
-            self.session.put(self.keys.truth(agent_id), wire.encode(wire.Truth(agent_id, k, t, tuple(state))))
-        self.session.put(self.keys.tick, wire.encode(wire.Tick("coordinator", k, t, 1)))
+            # As the agents put (``swarm.runtime.node.DELIVERY``): a burst is never dropped.
+            self.put(self.keys.tx(agent_id), message)
+            self.put(self.keys.truth(agent_id), wire.Truth(agent_id, k, t, tuple(state)))
+        self.put(self.keys.tick, wire.Tick("coordinator", k, t, 1))
         deadline = time.monotonic() + 10
         agents = self.mission.chain_order()
         while time.monotonic() < deadline:
@@ -92,9 +107,12 @@ class Harness:
         raise AssertionError(f"no deliveries for step {k}")
 
     def close(self) -> None:
-        self.session.put(self.keys.tick, wire.encode(wire.Tick("coordinator", 10**6, 1e5, stop=True)))
+        self.put(self.keys.tick, wire.Tick("coordinator", 10**6, 1e5, stop=True))
         self.thread.join(timeout=10)
         assert not self.thread.is_alive(), "the emulator did not stop on the stop tick"
+        deadline = time.monotonic() + 5
+        while not self.stats and time.monotonic() < deadline:  # every part of the counters
+            time.sleep(0.01)
         for sub in self.subs:
             sub.undeclare()
         self.session.close()
@@ -128,6 +146,29 @@ def test_emulator_delivers_to_every_vehicle_in_range_and_none_beyond() -> None:
     links = h.stats["links"]
     assert links["auv1->auv2"]["delivered"] == 1 and links["auv2->auv3"]["dropped_range"] == 1
     assert links["auv1->auv3"]["dropped_range"] == 1 and links["auv3->auv1"]["delivered"] == 0
+
+
+def test_emulator_delivers_a_large_team_in_parts_and_its_counters_whole() -> None:
+    """36 vehicles within range of each other, each broadcast relaying 60 formation vectors:
+    every vehicle is delivered about 270 kB in the step, over the 64 kB a receiver reads, and the
+    emulator's counters of 1260 links are more than a message's map may hold. Both come in parts,
+    and whole once joined; the emulator drops nothing."""
+    positions = {f"auv{i + 1}": np.array([2.0 * (i % 6), 2.0 * (i // 6), 2.0]) for i in range(36)}
+    mission = chain_mission([list(p) for p in positions.values()], link={"preset": "ideal"})
+    vector = wire.FormationEntry((-3.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0,) * 6, 0.0)
+    broadcasts = {
+        a: wire.Broadcast(a, 0, 0.0, (*p, *(0.0,) * 9), {f"auv{100 + j}": vector for j in range(60)})
+        for a, p in positions.items()
+    }
+    with harness(mission, "parts") as h:
+        got = h.step(0, broadcasts, positions)
+    assert h.parts_seen > len(positions)  # split: more messages than receivers
+    for receiver, delivery in got.items():
+        assert len(wire.encode(delivery)) > wire.MAX_MESSAGE_BYTES
+        assert sorted(s for s, _ in delivery.items) == sorted(a for a in positions if a != receiver)
+        assert all(wire.decode(p) == broadcasts[s] for s, p in delivery.items)
+    assert len(h.stats["links"]) == 36 * 35 and h.stats["dropped"] == {}
+    assert all(link["delivered"] == 1 for link in h.stats["links"].values())
 
 
 def test_emulator_loses_packets_by_distance() -> None:
