@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from swarm.results import TeamGeometry, team_geometry
-from swarm.runtime.priority import yield_cpu
+from swarm.runtime.priority import restore_cpu, yield_cpu
 from swarm.runtime.spawner import helper_context, start_helper
 
 if TYPE_CHECKING:
@@ -58,6 +58,7 @@ def _serve(
     from swarm.results import plots  # the import the worker is started early for
 
     results.put((READY, list(plots.FIGURES), list(plots.SLOWEST_FIRST)))
+    restored = False
     while True:
         try:
             task = tasks.get(timeout=PARENT_CHECK_S)
@@ -69,6 +70,9 @@ def _serve(
             continue
         if task is None:
             return
+        if not restored:  # the run's end now waits for the figures: no longer behind other load
+            restored = True
+            restore_cpu()
         name, run, out_dir, geometry = task
         try:
             results.put((name, plots.draw_figure(name, run, out_dir, geometry), None))

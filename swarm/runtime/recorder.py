@@ -39,9 +39,13 @@ from __future__ import annotations
 
 import queue
 import sys
+import threading
 import time
 from pathlib import Path
 
+import zenoh
+
+from swarm import wire
 from swarm.mission import Mission
 from swarm.results.recording import McapRecording
 from swarm.results.scene import (
@@ -53,7 +57,7 @@ from swarm.results.scene import (
 from swarm.runtime.bus import BusConfig
 from swarm.runtime.live import LiveSettings
 from swarm.runtime.node import Node, in_receiving_thread
-from swarm.runtime.priority import yield_cpu
+from swarm.runtime.priority import restore_cpu, yield_cpu
 from swarm.wire.keys import RECORDER_ID, Keys
 
 # ---- the process -------------------------------------------------------------------------------
@@ -72,6 +76,14 @@ def _yield_cpu() -> None:
     rather than time from the solvers. Its queue absorbs the delay. Where it leads its session
     (``swarm run`` starts it in one of its own), the session's autogroup is lowered too."""
     yield_cpu(RECORDER_NICENESS)
+
+
+def _is_stop_tick(payload: bytes) -> bool:
+    try:
+        message = wire.decode(payload)
+    except wire.WireError:  # the recording counts it as invalid
+        return False
+    return isinstance(message, wire.Tick) and message.stop
 
 
 def run_recorder(
@@ -121,16 +133,26 @@ def run_recorder(
             print(f"recorder: live on ws://{live.host}:{server.port}", file=sys.stderr)
         handover = keys.recorder_summary
         summary_done = False
-        subscriber = node.session.declare_subscriber(
-            keys.all,
-            in_receiving_thread(
-                lambda s: samples.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns()))
-            ),
-        )
+        stop_heard = threading.Event()
+        """The stop tick has arrived, however long the queue before it: from then on the
+        recorder is on the command's critical path (its backlog, the summary, the file's end)
+        and runs at the normal priority again."""
+        restored = False
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            samples.put((key, payload, time.time_ns()))
+            if key == keys.tick and not stop_heard.is_set() and _is_stop_tick(payload):
+                stop_heard.set()
+
+        subscriber = node.session.declare_subscriber(keys.all, in_receiving_thread(on_sample))
         reason = "stopped by signal"
 
         def take(item: tuple[str, bytes, int]) -> None:
-            nonlocal summary_done
+            nonlocal summary_done, restored
+            if not restored and stop_heard.is_set():
+                restored = True
+                restore_cpu()
             key, payload, log_ns = item
             if key == handover:
                 if payload and not recording.summary_attached:

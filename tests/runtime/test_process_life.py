@@ -70,6 +70,31 @@ def test_yield_cpu_lowers_the_session_and_not_only_the_thread() -> None:
         assert seen["autogroup"].split()[-1] == "7", seen["autogroup"]
 
 
+RESTORE = """
+import json, os
+from swarm.runtime.priority import restore_cpu, yield_cpu
+lowered = [yield_cpu(8, own_session=True) for _ in range(3)]  # within 100 ms: the kernel's limit
+low = open("/proc/self/autogroup").read() if os.path.exists("/proc/self/autogroup") else ""
+restored = restore_cpu()
+after = open("/proc/self/autogroup").read() if os.path.exists("/proc/self/autogroup") else ""
+print(json.dumps({"lowered": lowered, "restored": restored, "low": low, "after": after}))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="no process priorities on this platform")
+def test_restore_cpu_sets_the_session_back_to_the_normal_priority() -> None:
+    """The recorder after the stop tick and a plot worker handed the figures are what the run's
+    end waits for: their session's autogroup goes back to nice 0 (which any process may do for
+    its own), each change taken despite the kernel's one change per 100 ms."""
+    done = _python("-c", RESTORE)
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout)
+    if AUTOGROUPS.exists() and AUTOGROUPS.read_text().strip() == "1":
+        assert seen["lowered"] == [True, True, True]
+        assert seen["low"].split()[-1] == "8" and seen["restored"] is True
+        assert seen["after"].split()[-1] == "0", seen["after"]
+
+
 @pytest.mark.skipif(not hasattr(os, "setpriority"), reason="no process priorities on this platform")
 def test_yield_cpu_never_raises_a_priority_already_lower() -> None:
     code = "import os\nos.nice(12)\n" + PROBE.format(niceness=5, own_session=False)
