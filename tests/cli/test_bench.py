@@ -354,3 +354,17 @@ def test_quick_bench_through_the_command_line(tmp_path: Path) -> None:
     (scale,) = result["scale"]
     assert scale["n"] == 3 and scale["complete"] and scale["simulated_s"] == pytest.approx(1.9)
     assert set(result["part_hosts"]) == {"solvers", "rti_profile", "scale"}
+
+
+@pytest.mark.acceptance
+def test_a_chain_of_50_completes_its_lockstep_scale_run(tmp_path: Path) -> None:
+    """The bench's scale run at n = 50 (10 s of mission, lockstep ``swarm run``), which once hung
+    at auv7's step 26: its delivery (67 kB) was over what a receiver reads, and the emulator's
+    2450 link counters were lost the same way; both now go in parts (``swarm.wire.parts``). About
+    50 s on two cores."""
+    from swarm.bench.measure import scale_run
+
+    result = scale_run(50, 10.0, tmp_path / "scale50")
+    assert result["complete"], result["incomplete_vehicles"]
+    assert result["real_time_factor"] is not None and result["real_time_factor"] > 0
+    assert result["failures"] == 0 and set(result["exit_codes"].values()) == {0}
