@@ -20,6 +20,7 @@ from swarm.mission.faults import (
 )
 from swarm.mission.fields import (
     AGENT_ID_PATTERN,
+    MAX_TEAM,
     RESERVED_IDS,
     NonNegativeFloat,
     PositiveFloat,
@@ -63,6 +64,7 @@ from swarm.mission.security import (
 
 __all__ = [
     "AGENT_ID_PATTERN",
+    "MAX_TEAM",
     "AffineVector",
     "ControllerSpec",
     "CurrentSpec",

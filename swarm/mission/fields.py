@@ -15,6 +15,10 @@ RESERVED_IDS = frozenset(
 AGENT_ID_PATTERN = r"^[a-z][a-z0-9_]{0,31}$"
 """Agent ids appear in key expressions and file names: lower-case letters, digits, underscores."""
 
+MAX_TEAM = 64
+"""The most vehicles a mission may have: a tick lists the live team and a broadcast relays the
+formation vectors of every vehicle below its sender, and a receiver reads at most 64 of either."""
+
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
 Vec12 = Annotated[list[float], Field(min_length=12, max_length=12)]

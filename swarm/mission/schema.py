@@ -20,6 +20,7 @@ from swarm.mission.controller import ControllerSpec
 from swarm.mission.faults import PROCESS_FAULT_KINDS, FaultSpec
 from swarm.mission.fields import (
     AGENT_ID_PATTERN,
+    MAX_TEAM,
     RESERVED_IDS,
     NonNegativeFloat,
     PositiveFloat,
@@ -180,7 +181,7 @@ class Mission(Strict):
     """Seeds every random process (current, link losses) so a run is reproducible."""
     timing: TimingSpec = TimingSpec()
     """Control period and integration step."""
-    team: Annotated[list[VehicleSpec], Field(min_length=1)]
+    team: Annotated[list[VehicleSpec], Field(min_length=1, max_length=MAX_TEAM)]
     """The vehicles; their ``leader`` links form one chain from the head."""
     reference: Annotated[list[ReferenceSegment], Field(min_length=1)]
     """AUV1's reference, in time order; the first segment starts at 0 s."""

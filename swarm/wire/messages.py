@@ -43,11 +43,12 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from swarm.mission import AGENT_ID_PATTERN, FormationSegment, ReferenceSegment
+from swarm.mission import AGENT_ID_PATTERN, MAX_TEAM, FormationSegment, ReferenceSegment
 
 SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 1024
-MAX_FORMATION_ENTRIES = 64
+MAX_FORMATION_ENTRIES = MAX_TEAM
+"""Formation entries a broadcast may relay, and ids a tick may list: a whole team's."""
 MAX_UPCOMING = 8
 """Upcoming formation segments a broadcast may carry per agent."""
 FORMATION_LEAD_STEPS = 400

@@ -145,6 +145,12 @@ INVALID_CASES: list[tuple[str, Edit | object, list[str]]] = [
     ("self_leader", _set("team.1.leader", "auv2"), ["team", "auv2 cannot lead itself"]),
     ("duplicate_id", _set("team.2.id", "auv2"), ["team", "duplicate ids", "auv2"]),
     (
+        # A tick and a broadcast carry at most 64 ids: a larger team would hang in `swarm run`.
+        "team_of_65",
+        _set("team", [{"id": f"a{i}", "initial_pose": [3.0 * i, 0, 5, 0, 0, 0]} for i in range(65)]),
+        ["team", "at most 64"],
+    ),
+    (
         "cycle_below_a_head",
         _then(_set("team.1.leader", "auv3"), _set("team.2.leader", "auv2")),
         ["team", "do not form one chain"],
