@@ -4,8 +4,9 @@
 0.6 s, with ``swarm.results.plots``) while the run goes, at a low CPU priority so as not to take time from
 the vehicles (started any earlier, with the launcher, they would take CPU from the vehicles'
 converged first solves). The figures
-are handed over (``start``) as soon as the time series are complete, and drawn while the
-processes exit, the summary is written and the recording ends; the end of the run then waits for
+are handed over (``start``) as soon as the time series are complete, and drawn, back at the
+normal priority (``swarm.runtime.priority.restore_cpu``), while the processes exit, the summary
+is written and the recording ends; the end of the run then waits for
 the slowest worker's share of the figures (``draw``) instead of the import and every figure in
 turn. This module does not import
 matplotlib itself: the launcher needs it only if the workers fail. Workers are forked from the

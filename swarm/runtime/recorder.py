@@ -74,7 +74,8 @@ def _yield_cpu() -> None:
     """Once subscribed, run at a lower CPU priority: nobody waits for the recorder after the first
     tick, so on a busy machine it takes the gaps the lockstep leaves (it needs a few ms a step)
     rather than time from the solvers. Its queue absorbs the delay. Where it leads its session
-    (``swarm run`` starts it in one of its own), the session's autogroup is lowered too."""
+    (``swarm run`` starts it in one of its own), the session's autogroup is lowered too, until
+    the stop tick arrives (``stop_heard`` in ``run_recorder``)."""
     yield_cpu(RECORDER_NICENESS)
 
 
