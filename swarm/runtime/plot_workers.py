@@ -4,8 +4,9 @@
 0.6 s, with ``swarm.results.plots``) while the run goes, at a low CPU priority so as not to take time from
 the vehicles (started any earlier, with the launcher, they would take CPU from the vehicles'
 converged first solves). The figures
-are handed over (``start``) as soon as the time series are complete, and drawn while the
-processes exit, the summary is written and the recording ends; the end of the run then waits for
+are handed over (``start``) as soon as the time series are complete, and drawn, back at the
+normal priority (``swarm.runtime.priority.restore_cpu``), while the processes exit, the summary
+is written and the recording ends; the end of the run then waits for
 the slowest worker's share of the figures (``draw``) instead of the import and every figure in
 turn. This module does not import
 matplotlib itself: the launcher needs it only if the workers fail. Workers are forked from the
@@ -27,7 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from swarm.results import TeamGeometry, team_geometry
-from swarm.runtime.priority import yield_cpu
+from swarm.runtime.priority import restore_cpu, yield_cpu
 from swarm.runtime.spawner import helper_context, start_helper
 
 if TYPE_CHECKING:
@@ -58,6 +59,7 @@ def _serve(
     from swarm.results import plots  # the import the worker is started early for
 
     results.put((READY, list(plots.FIGURES), list(plots.SLOWEST_FIRST)))
+    restored = False
     while True:
         try:
             task = tasks.get(timeout=PARENT_CHECK_S)
@@ -69,6 +71,9 @@ def _serve(
             continue
         if task is None:
             return
+        if not restored:  # the run's end now waits for the figures: no longer behind other load
+            restored = True
+            restore_cpu()
         name, run, out_dir, geometry = task
         try:
             results.put((name, plots.draw_figure(name, run, out_dir, geometry), None))
