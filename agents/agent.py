@@ -164,6 +164,14 @@ class AuvAgent:
         for briefed in () if self.is_head else (agent_id, *self.below):
             for entry in briefed_entries(mission, briefed, link.formation_briefing):
                 self.knowledge.schedules.setdefault(briefed, FormationSchedule()).add(entry)
+        if link.formation_briefing > 0:
+            # ... and where every vehicle starts: on a slow link the first message of a vehicle
+            # may come seconds in, and a vehicle's path may cross where another one waits.
+            for other in mission.chain_order():
+                if other != agent_id:
+                    start = mission.vehicle(other)
+                    state = (*start.initial_pose, *start.initial_velocity)
+                    self.knowledge.briefed[other] = Broadcast(other, -1, 0.0, tuple(map(float, state)))
         self._previous: tuple[np.ndarray, np.ndarray] | None = None
         """(ξ_fb (12,), τ the thrusters produced [N, N·m; body] (6,)) of the last step."""
         self._last_plan: tuple[float, np.ndarray] | None = None
@@ -297,7 +305,7 @@ class AuvAgent:
         heard no leader before the clock starts, so it holds its pose: briefed on its leader's
         starting pose instead, its first real-time iterations would begin from a plan that
         follows a leader it has not heard yet."""
-        briefing = Knowledge()
+        briefing = Knowledge(briefed=dict(self.knowledge.briefed))
         if self.is_head:
             briefing.command = Command(
                 "briefing", 0, 0.0, tuple(self.mission.reference), tuple(self.mission.formation)
@@ -433,7 +441,7 @@ class AuvAgent:
     def _sensors(self, t: float, xi_fb: np.ndarray, obstacles: list[SensedObstacle]) -> Spheres:
         """Sensors: the obstacles sensed now, then the vehicles heard, as the OCP's CBF spheres. A
         vehicle not heard for longer than the leader timeout is dropped, as a stale leader is."""
-        heard = list(self.knowledge.heard.values())
+        heard = self.knowledge.vehicles()
         return cbf_spheres(self.spec, self.dt, t, xi_fb[:3], obstacles, heard, self.leader_timeout_s)
 
     def _assemble(

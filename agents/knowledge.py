@@ -85,6 +85,10 @@ class Knowledge:
     """The last broadcast of the leader followed now; None before the first."""
     heard: dict[str, Broadcast] = field(default_factory=dict)
     """The last broadcast of every other vehicle heard, by sender."""
+    briefed: dict[str, Broadcast] = field(default_factory=dict)
+    """The other vehicles' start states told at the surface briefing (``link.formation_briefing``
+    > 0), by vehicle, as messages of t = 0: each one's CBF sphere until its first real message
+    (never a leader message)."""
     hold_pose: np.ndarray | None = None
     """Pose [m; NED, rad] (6,) held while there is nothing to track; None while tracking."""
     schedules: dict[str, FormationSchedule] = field(default_factory=dict)
@@ -110,6 +114,10 @@ class Knowledge:
         if msg.sender == leader_id:
             self.follow(msg)
         return True
+
+    def vehicles(self) -> list[Broadcast]:
+        """The last message of every other vehicle, heard or else briefed."""
+        return list({**self.briefed, **self.heard}.values())
 
     def follow(self, msg: Broadcast) -> None:
         """Make ``msg`` the leader message and keep the formation entries it carries (in force at

@@ -236,7 +236,8 @@ class ResolvedLink:
     formation_ahead: int = 0
     """Upcoming formation segments relayed per follower ahead of their start (``agents.knowledge``)."""
     formation_briefing: int = 0
-    """Formation entries per follower told to every vehicle before the mission clock starts."""
+    """Formation entries per follower told to every vehicle before the mission clock starts; when
+    > 0, every vehicle is also told where the others start (their CBF spheres until first heard)."""
 
     @property
     def transmission_bytes(self) -> int | None:

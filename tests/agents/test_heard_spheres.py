@@ -152,3 +152,32 @@ def test_under_plan_the_sphere_follows_the_plan_the_vehicle_sent() -> None:
     np.testing.assert_allclose(centres["plan"][1], [0.0, 0.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(centres["extrapolate"][0], [1.0, 0.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(centres["extrapolate"][1], [1.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_the_surface_briefing_tells_every_vehicle_where_the_others_start() -> None:
+    """On a modem preset (a surface briefing, ``link.formation_briefing`` > 0) every vehicle has
+    the others' start states as messages of t = 0, so a head whose path crosses a vehicle it has
+    not heard yet already has its sphere; a real message replaces the briefed one. Without a
+    briefing, nothing is told."""
+    from agents.agent import AuvAgent
+    from tests.support.missions import chain_mission
+
+    starts = [[0.0, 0.0, 2.0], [3.0, 0.0, 2.0], [6.0, 1.0, 2.0]]
+    briefed = AuvAgent(chain_mission(starts, link={"preset": "m64"}), "auv1", VehicleModel())
+    told = {msg.sender: msg for msg in briefed.knowledge.vehicles()}
+    assert sorted(told) == ["auv2", "auv3"]
+    for i, agent_id in ((1, "auv2"), (2, "auv3")):
+        assert told[agent_id].t == 0.0 and told[agent_id].state[:3] == tuple(starts[i])
+        assert told[agent_id] is not briefed.knowledge.leader  # never followed
+    state = np.array([*starts[0], *[0.0] * 9])
+    spheres = briefed._sensors(0.0, state, [])
+    centres = spheres.centres[spheres.active > 0.5][:, 0]
+    np.testing.assert_allclose(sorted(centres.tolist()), sorted([starts[1], starts[2]]))
+    assert (spheres.radii[spheres.active > 0.5] >= 2 * SPEC.safety_radius_m + SPEC.vehicle_margin_m).all()
+
+    moved = Broadcast("auv2", 30, 3.0, (3.5, 0.0, 2.0, *[0.0] * 9))
+    briefed.receive([moved])
+    assert {msg.sender: msg for msg in briefed.knowledge.vehicles()}["auv2"] is moved
+
+    plain = AuvAgent(chain_mission(starts), "auv1", VehicleModel())
+    assert plain.knowledge.vehicles() == []
