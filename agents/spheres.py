@@ -95,14 +95,14 @@ def heard_vehicle_radius_m(
     spec: ControllerSpec, age_s: np.ndarray, reported_speed_m_s: np.ndarray, dt: float
 ) -> np.ndarray:
     """The sphere radius [m] kept around a heard vehicle whose message is ``age_s`` [s] old at
-    the step, (M,): 2·r_rb + ``vehicle_margin_m`` + its age margin one step on (``dt`` [s]: the
-    radius serves the OCP's and the safety filter's look at the next step, until the next step's
-    spheres replace it). A message stamped after the step (a negative age) counts as new."""
-    return (
-        2 * spec.safety_radius_m
-        + spec.vehicle_margin_m
-        + age_margin_m(spec, np.maximum(np.asarray(age_s, dtype=float), 0.0) + dt, reported_speed_m_s)
-    )
+    the step, (M,): 2·r_rb + the larger of ``vehicle_margin_m`` and its age margin one step on
+    (``dt`` [s]: the radius serves the OCP's and the safety filter's look at the next step, until
+    the next step's spheres replace it). The fixed margin is a floor of the age margin, not added
+    to it: both stand for what the other vehicle can do unseen since its message, and a link that
+    delivers every step (an age margin of ½·a_max·(2·dt)² = 5 cm) keeps the fixed margin alone. A
+    message stamped after the step (a negative age) counts as new."""
+    age_margin = age_margin_m(spec, np.maximum(np.asarray(age_s, dtype=float), 0.0) + dt, reported_speed_m_s)
+    return 2 * spec.safety_radius_m + np.maximum(spec.vehicle_margin_m, age_margin)
 
 
 def cbf_spheres(

@@ -187,9 +187,9 @@ class ControllerSpec(Strict):
     the plan it sent, then at constant velocity) for at most this long past its last message
     [s]; then its sphere stands still."""
     vehicle_margin_m: NonNegativeFloat = 0.1
-    """Added to a heard vehicle's sphere (2·r_rb) [m], on top of the age margin below: what the
-    OCP's and the safety filter's own discretization miss of two vehicles braking and turning
-    near each other. Two followers crossing at a formation switch came 15 mm inside 2·r_rb
+    """Added to a heard vehicle's sphere (2·r_rb) [m], the least of its age margin below (the
+    larger of the two is added): what a fresh message leaves unknown of two vehicles braking and
+    turning near each other. Two followers crossing at a formation switch came 15 mm inside 2·r_rb
     without it, and 39 mm inside 2·r_rb + 5 cm."""
     vehicle_acceleration_bound_m_s2: PositiveFloat = 2.5
     """a_max [m/s²]: the bound taken on how fast a heard vehicle's velocity changes, for the

@@ -30,22 +30,23 @@ V_BOUND = 2.0 * math.sqrt(3.0)
 @pytest.mark.parametrize(
     ("spec", "age_s", "speed_m_s", "radius_m"),
     [
-        # ½·2.5·0.2² = 0.05 (age 0.1 s, one step on): the default link's case
-        (SPEC, 0.1, 0.7, 1.0 + 0.1 + 0.05),
-        # ½·2.5·0.4² = 0.2
-        (SPEC, 0.3, 0.7, 1.0 + 0.1 + 0.2),
+        # ½·2.5·0.2² = 0.05 (age 0.1 s, one step on): the default link's case, under the fixed
+        # 0.1 m margin, which stands alone
+        (SPEC, 0.1, 0.7, 1.0 + 0.1),
+        # ½·2.5·0.4² = 0.2 > 0.1: the age margin instead
+        (SPEC, 0.3, 0.7, 1.0 + 0.2),
         # ½·2.5·2.1² = 5.5 > the 0.5 m cap
-        (SPEC, 2.0, 0.7, 1.0 + 0.1 + 0.5),
+        (SPEC, 2.0, 0.7, 1.0 + 0.5),
         # uncapped, τ = 2 s: ½·2.5·4 = 5.0 against (3.464 + 1)·2 = 8.93
-        (UNCAPPED, 1.9, 1.0, 1.1 + 5.0),
+        (UNCAPPED, 1.9, 1.0, 1.0 + 5.0),
         # τ = 3 s: ½·2.5·9 = 11.25 against (3.464 + 0)·3 = 10.39: the speed bound is the lower
-        (UNCAPPED, 2.9, 0.0, 1.1 + 3 * V_BOUND),
+        (UNCAPPED, 2.9, 0.0, 1.0 + 3 * V_BOUND),
         # τ = 7 s, past the 5 s prediction: min(31.25, 17.32) + 3.464·2
-        (UNCAPPED, 6.9, 0.0, 1.1 + 5 * V_BOUND + 2 * V_BOUND),
-        # no age margin at all
+        (UNCAPPED, 6.9, 0.0, 1.0 + 5 * V_BOUND + 2 * V_BOUND),
+        # no age margin at all: the fixed margin
         (NO_AGE_MARGIN, 3.0, 1.0, 1.1),
         # a message stamped after the step (clock rounding) counts as new: τ = dt only
-        (SPEC, -0.3, 1.0, 1.1 + 0.5 * 2.5 * 0.1**2),
+        (SPEC, -0.3, 1.0, 1.1),
     ],
 )
 def test_radius_by_hand(spec: ControllerSpec, age_s: float, speed_m_s: float, radius_m: float) -> None:
@@ -93,7 +94,7 @@ def test_an_old_message_would_let_the_safety_spheres_overlap_unseen() -> None:
     """B was 1.3 m from A, at rest, when it sent its message; 0.63 s later it has come 0.4 m
     closer at 2 m/s² (within a_max): the two r_rb spheres overlap (0.9 m apart). A 1.1 m sphere
     about the message's position leaves A outside it, and the safety filter passes A's push
-    towards B; the sphere grown with the age (1.6 m, its cap) holds A, and the filter, given it,
+    towards B; the sphere grown with the age (1.5 m, its cap) holds A, and the filter, given it,
     pushes A away."""
     t_sent, age = 0.0, 0.632
     b_sent = np.array([1.3, 0.0, 0.0])
@@ -121,7 +122,7 @@ def test_an_old_message_would_let_the_safety_spheres_overlap_unseen() -> None:
     assert radius == pytest.approx(1.1) and not inside
     assert not guarded.active, "the stale sphere lets the push through"
     radius, inside, guarded = outcomes["age margin"]
-    assert radius == pytest.approx(1.6) and inside
+    assert radius == pytest.approx(1.5) and inside
     assert guarded.active and guarded.tau[0] < 0, "pushed away from B"
 
 
@@ -130,7 +131,7 @@ def test_a_vehicle_not_heard_for_too_long_is_dropped() -> None:
     message = _message([3.0, 0.0, 0.0], [0.5, 0.0, 0.0], 0.0)
     kept = cbf_spheres(spec, DT, 9.9, np.zeros(3), [], [message], forget_after_s=10.0)
     dropped = cbf_spheres(spec, DT, 10.1, np.zeros(3), [], [message], forget_after_s=10.0)
-    assert kept.active[0] == 1.0 and kept.radii[0] == pytest.approx(1.6)
+    assert kept.active[0] == 1.0 and kept.radii[0] == pytest.approx(1.5)
     assert dropped.active[0] == 0.0
 
 
