@@ -184,40 +184,34 @@ def test_declared_publishers_hear_of_the_subscribers(bus: SecureBus) -> None:
     telemetry.undeclare()
 
 
+def _tokens(session: zenoh.Session, key_expr: str) -> set[str]:
+    return {str(r.ok.key_expr) for r in session.liveliness().get(key_expr) if r.ok}
+
+
+def _until_shown(session: zenoh.Session, key_expr: str, key: str, what: str) -> None:
+    deadline = time.monotonic() + DEADLINE_S
+    while key not in _tokens(session, key_expr):
+        assert time.monotonic() < deadline, f"{what} never showed"
+        time.sleep(0.02)
+
+
 def test_liveliness_only_on_each_principals_own_token(bus: SecureBus) -> None:
     keys = bus.keys
     coordinator, emulator, auv3 = bus.client("coordinator"), bus.client("emulator"), bus.client("auv3")
     forged = auv3.liveliness().declare_token(keys.alive("emulator", "emulator"))  # impersonation
     own = auv3.liveliness().declare_token(keys.alive("agent", "auv3"))
-
-    def alive() -> set[str]:
-        return {str(r.ok.key_expr) for r in coordinator.liveliness().get(keys.alive()) if r.ok}
-
-    deadline = time.monotonic() + DEADLINE_S
-    while keys.alive("agent", "auv3") not in alive():
-        assert time.monotonic() < deadline, "auv3's own token never showed"
-        time.sleep(0.02)
+    _until_shown(coordinator, keys.alive(), keys.alive("agent", "auv3"), "auv3's own token")
     time.sleep(SETTLE_S)
-    assert keys.alive("emulator", "emulator") not in alive()
+    assert keys.alive("emulator", "emulator") not in _tokens(coordinator, keys.alive())
 
     real = emulator.liveliness().declare_token(keys.alive("emulator", "emulator"))
-    deadline = time.monotonic() + DEADLINE_S
-    while keys.alive("emulator", "emulator") not in alive():
-        assert time.monotonic() < deadline, "the emulator's token never showed"
-        time.sleep(0.02)
+    _until_shown(coordinator, keys.alive(), keys.alive("emulator", "emulator"), "the emulator's token")
     # The token an agent holds while it prepares: its own, not another's.
     forged_starting = auv3.liveliness().declare_token(keys.starting("agent", "auv1"))
     own_starting = auv3.liveliness().declare_token(keys.starting("agent", "auv3"))
-
-    def starting() -> set[str]:
-        return {str(r.ok.key_expr) for r in coordinator.liveliness().get(keys.starting()) if r.ok}
-
-    deadline = time.monotonic() + DEADLINE_S
-    while keys.starting("agent", "auv3") not in starting():
-        assert time.monotonic() < deadline, "auv3's own starting token never showed"
-        time.sleep(0.02)
+    _until_shown(coordinator, keys.starting(), keys.starting("agent", "auv3"), "auv3's own starting token")
     time.sleep(SETTLE_S)
-    assert keys.starting("agent", "auv1") not in starting()
+    assert keys.starting("agent", "auv1") not in _tokens(coordinator, keys.starting())
     for token in (forged, own, real, forged_starting, own_starting):
         token.undeclare()
 
