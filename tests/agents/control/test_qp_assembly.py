@@ -69,24 +69,24 @@ def _filled(controller: RtiController, compiled: bool, name: str, disturbed: boo
 
 
 @pytest.mark.parametrize("drop", [False, True])
-@pytest.mark.parametrize("disturbed", [False, True])
-@pytest.mark.parametrize("name", list(INSTANCES))
-def test_compiled_assembly_hands_hpipm_the_same_qp_to_the_bit(
-    model: VehicleModel, name: str, drop: bool, disturbed: bool
-) -> None:
+def test_compiled_assembly_hands_hpipm_the_same_qp_to_the_bit(model: VehicleModel, drop: bool) -> None:
+    """Every fixed instance, at the iterate a step reached and at one disturbed from it."""
     spec = ControllerSpec(solver="rti", solver_options=SolverOptions(qp_drop_empty_slots=drop))
     controller = RtiController(model, spec, DT, N_SLOTS)
-    earlier = INSTANCES[name]()
-    earlier.state = earlier.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
-    controller.make_step(earlier)
-    by_numpy = _filled(controller, compiled=False, name=name, disturbed=disturbed)
-    by_c = _filled(controller, compiled=True, name=name, disturbed=disturbed)
-    assert by_c.keys() == by_numpy.keys()
-    for key in by_numpy:
-        assert not np.isnan(by_numpy[key]).any(), key  # every entry written
-        np.testing.assert_array_equal(by_c[key], by_numpy[key], err_msg=key)
-    if drop:
-        assert by_c["dropped_step"].size > 0  # the instances leave slots empty
+    dropped = 0
+    for name in INSTANCES:
+        earlier = INSTANCES[name]()
+        earlier.state = earlier.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
+        controller.make_step(earlier)
+        for disturbed in (False, True):
+            by_numpy = _filled(controller, compiled=False, name=name, disturbed=disturbed)
+            by_c = _filled(controller, compiled=True, name=name, disturbed=disturbed)
+            assert by_c.keys() == by_numpy.keys()
+            for key in by_numpy:
+                assert not np.isnan(by_numpy[key]).any(), (name, key)  # every entry written
+                np.testing.assert_array_equal(by_c[key], by_numpy[key], err_msg=f"{name}: {key}")
+            dropped += by_c["dropped_step"].size
+    assert (dropped > 0) == drop  # the instances leave slots empty
 
 
 def test_closed_loop_is_the_same_to_the_bit(model: VehicleModel) -> None:
