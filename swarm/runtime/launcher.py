@@ -131,9 +131,10 @@ def say_who_prepares(session: zenoh.Session, keys: Keys) -> bool:
         if reply.ok
     )
     if preparing:
+        who = ", ".join(preparing) if len(preparing) <= 6 else f"{len(preparing)} vehicles"
         print(
-            f"run: {', '.join(preparing)} still building their solvers (a first run with these "
-            "settings compiles them into the solver cache; `swarm compile` does it ahead)",
+            f"run: waiting for {who} to prepare their solvers (on a first run with these settings "
+            "that includes compiling them into the solver cache, which `swarm compile` does ahead)",
             file=sys.stderr,
         )
     return bool(preparing)
