@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import pytest
 
@@ -22,6 +24,14 @@ def _waiter(endpoint: str, keys: Keys) -> Node:
     return Node("coordinator", "coordinator", keys, client_config(endpoint))
 
 
+@contextmanager
+def _preparing_agent(endpoint: str, keys: Keys) -> Iterator[Node]:
+    """auv1's node, holding its starting token, closed after the block."""
+    with Node("agent", "auv1", keys, client_config(endpoint)) as agent:
+        agent.announce_starting()
+        yield agent
+
+
 def _later(delay_s: float, action: object) -> threading.Timer:
     timer = threading.Timer(delay_s, action)  # type: ignore[arg-type]
     timer.start()
@@ -31,11 +41,7 @@ def _later(delay_s: float, action: object) -> threading.Timer:
 def test_a_preparing_process_is_waited_for_beyond_the_startup_limit(loopback_router: str) -> None:
     keys = Keys("startup-ready")
     ready, starting = keys.alive("agent", "auv1"), keys.starting("agent", "auv1")
-    with (
-        _waiter(loopback_router, keys) as waiter,
-        Node("agent", "auv1", keys, client_config(loopback_router)) as agent,
-    ):
-        agent.announce_starting()
+    with _waiter(loopback_router, keys) as waiter, _preparing_agent(loopback_router, keys) as agent:
         # Ready three start-up limits later, as a vehicle compiling its solver would be.
         timer = _later(3 * STARTUP_S, agent.announce)
         began = time.monotonic()
@@ -79,11 +85,7 @@ def test_a_process_that_exits_while_preparing_ends_the_wait_at_once(loopback_rou
 def test_preparation_has_a_limit_too(loopback_router: str) -> None:
     keys = Keys("startup-hangs")
     ready, starting = keys.alive("agent", "auv1"), keys.starting("agent", "auv1")
-    with (
-        _waiter(loopback_router, keys) as waiter,
-        Node("agent", "auv1", keys, client_config(loopback_router)) as agent,
-    ):
-        agent.announce_starting()
+    with _waiter(loopback_router, keys) as waiter, _preparing_agent(loopback_router, keys):
         began = time.monotonic()
         with pytest.raises(Stopped, match="never came up"):
             waiter.wait_for_tokens(
