@@ -14,6 +14,7 @@ file lock lets the first one compile it while the others wait for it and load it
 
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import hashlib
 import logging
@@ -155,6 +156,17 @@ def compiled_source(name: str, source: str, directory: Path | None = None) -> Pa
         return path
 
     return _cached_library(f"{name}_{digest}", write_source, directory)[0]
+
+
+def load_helper(build: Callable[[], Path], logger: logging.Logger, instead: str) -> ctypes.CDLL | None:
+    """The project's own compiled C helper that ``build()`` returns the path of (``compiled_source``),
+    loaded with ctypes; None where it cannot be built or loaded, said once on ``logger`` with
+    ``instead``, what is done without it."""
+    try:
+        return ctypes.CDLL(str(build()))
+    except (CompilationError, OSError) as error:
+        logger.info("%s: %s", instead, str(error).splitlines()[0])
+        return None
 
 
 def _cached_library(

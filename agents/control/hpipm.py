@@ -148,12 +148,10 @@ def stage_calls_helper() -> Path:
 @functools.cache
 def _stage_calls_library() -> ctypes.CDLL | None:
     """The compiled helper, loaded once a process; None where it cannot be built."""
-    from agents.compiled.codegen import CompilationError
+    from agents.compiled.codegen import load_helper
 
-    try:
-        helper = ctypes.CDLL(str(stage_calls_helper()))
-    except (CompilationError, OSError) as error:
-        log.info("HPIPM's stage calls one by one from Python: %s", str(error).splitlines()[0])
+    helper = load_helper(stage_calls_helper, log, "HPIPM's stage calls one by one from Python")
+    if helper is None:
         return None
     pointers = ctypes.POINTER(ctypes.c_void_p)
     for name, shared_first in (("call_with_data_first", False), ("call_with_shared_first", True)):

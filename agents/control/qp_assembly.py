@@ -135,12 +135,10 @@ def assembly_helper() -> Path:
 def assembly_library() -> ctypes.CDLL | None:
     """``assembly_helper()`` loaded, once a process; None where it cannot be built (the numpy
     assembly is used then)."""
-    from agents.compiled.codegen import CompilationError
+    from agents.compiled.codegen import load_helper
 
-    try:
-        library = ctypes.CDLL(str(assembly_helper()))
-    except (CompilationError, OSError) as error:
-        log.info("the QP assembled in numpy: %s", str(error).splitlines()[0])
+    library = load_helper(assembly_helper, log, "the QP assembled in numpy")
+    if library is None:
         return None
     pointers = ctypes.POINTER(ctypes.c_void_p)
     ints = ctypes.POINTER(ctypes.c_int)
