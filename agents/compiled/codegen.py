@@ -122,6 +122,11 @@ def compiled(
     return ca.external(name, str(library)), built
 
 
+def library_path(name: str, key: str, directory: Path | None = None) -> Path:
+    """Where ``compiled`` keeps the library of the function ``name`` with ``key``."""
+    return (directory or cache_dir()) / f"{name}_{key}{LIBRARY_SUFFIX}"
+
+
 def compiled_if_possible(function: ca.Function) -> ca.Function:
     """``compiled(function)``, or ``function`` itself (with a warning) where no library can be
     built: the same numbers, from CasADi's virtual machine. For the small functions that

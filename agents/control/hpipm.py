@@ -110,25 +110,32 @@ class _StageCalls:
 
     def __init__(self, calls: list[tuple[Any, int, ctypes.c_void_p]], data_first: bool) -> None:
         self._calls, self._data_first = calls, data_first
+        self._arrays: tuple[ctypes.c_int, ctypes.Array, ctypes.Array, ctypes.Array] | None = None
         helper = _stage_calls_library()
         self.batched = helper is not None
-        if helper is None:
-            return
-        count = len(calls)
-        self._count = ctypes.c_int(count)
-        self._functions = (ctypes.c_void_p * count)(
-            *(ctypes.cast(f, ctypes.c_void_p).value for f, _, _ in calls)
-        )
-        self._stages = (ctypes.c_int * count)(*(k for _, k, _ in calls))
-        self._data = (ctypes.c_void_p * count)(*(pointer.value for _, _, pointer in calls))
-        self._call = helper.call_with_data_first if data_first else helper.call_with_shared_first
+        if helper is not None:
+            self.count, self.functions, self.stages, self.data = self.c_arrays()
+            self._call = helper.call_with_data_first if data_first else helper.call_with_shared_first
+
+    def c_arrays(self) -> tuple[ctypes.c_int, ctypes.Array, ctypes.Array, ctypes.Array]:
+        """The calls as C reads them: their count, and the function addresses, stages and data
+        pointers, (count,) each; built on first use (the calls must be ctypes functions)."""
+        if self._arrays is None:
+            calls, count = self._calls, len(self._calls)
+            self._arrays = (
+                ctypes.c_int(count),
+                (ctypes.c_void_p * count)(*(ctypes.cast(f, ctypes.c_void_p).value for f, _, _ in calls)),
+                (ctypes.c_int * count)(*(k for _, k, _ in calls)),
+                (ctypes.c_void_p * count)(*(pointer.value for _, _, pointer in calls)),
+            )
+        return self._arrays
 
     def __call__(self, shared: ctypes.c_void_p) -> None:
         if self.batched:
             if self._data_first:
-                self._call(self._count, self._functions, self._stages, self._data, shared)
+                self._call(self.count, self.functions, self.stages, self.data, shared)
             else:
-                self._call(self._count, self._functions, self._stages, shared, self._data)
+                self._call(self.count, self.functions, self.stages, shared, self.data)
         elif self._data_first:
             for function, k, data in self._calls:
                 function(k, data, shared)
@@ -172,6 +179,23 @@ class OcpQpDimensions:
     ng: int
     idxbx: tuple[tuple[int, ...], ...]
     idxbu: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class NativeSolve:
+    """An ``OcpQpSolver``'s HPIPM structures and calls, as addresses, for a solve done in C:
+    the set calls, ``d_ocp_qp_ipm_solve(qp, sol, arg, ws)``, the status and iteration getters,
+    the get calls, in ``OcpQpSolver.solve``'s order."""
+
+    qp: int
+    sol: int
+    arg: int
+    ws: int
+    solve: int
+    get_status: int
+    get_iter: int
+    set_calls: _StageCalls
+    get_calls: _StageCalls
 
 
 class OcpQpSolver:
@@ -375,6 +399,25 @@ class OcpQpSolver:
         self._get_calls(sol)
         self.status, self.iterations = self._status.value, self._iter.value
         return self.status == 0
+
+    def native(self) -> NativeSolve:
+        """What C needs to do ``solve()`` itself (``agents.control.rti_compiled``)."""
+        lib = self._lib
+        return NativeSolve(
+            qp=self._qp.value,
+            sol=self._sol.value,
+            arg=self._arg.value,
+            ws=self._ws.value,
+            solve=ctypes.cast(lib.d_ocp_qp_ipm_solve, ctypes.c_void_p).value,
+            get_status=ctypes.cast(lib.d_ocp_qp_ipm_get_status, ctypes.c_void_p).value,
+            get_iter=ctypes.cast(lib.d_ocp_qp_ipm_get_iter, ctypes.c_void_p).value,
+            set_calls=self._set_calls,
+            get_calls=self._get_calls,
+        )
+
+    def took(self, status: int, iterations: int) -> None:
+        """Record the status and iterations of a solve C did (``native``)."""
+        self.status, self.iterations = status, iterations
 
     @property
     def status_name(self) -> str:

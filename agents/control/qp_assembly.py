@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.control.numerics import BlockConvexifier, convexify
+
 log = logging.getLogger(__name__)
 
 ASSEMBLY_HELPER = "rti_qp_assembly"
@@ -111,6 +113,165 @@ void assemble(const int *dims, const int *columns, const int *rows, const int *d
             ubx[k][m] = ubw[box[m]] - x;
         }
 }
+
+/* agents.control.numerics.BlockConvexifier's definite case: each stage's coupled block is
+   copied where it minus floor*I has a Cholesky factor (flag 0), else flagged (1) and left for
+   the eigenvalue floor; the separate variables' diagonals are floored. Only the entries of the
+   pattern are written: the caller zeroes the output once. */
+void convexify_definite(int n, int ny, const double *hess, int stride, int ncoupled,
+                        const int *coupled, int nseparate, const int *separate, double floor,
+                        double *out, double *work, int *flags)
+{
+    for (int k = 0; k < n; ++k) {
+        const double *h = hess + k * stride;
+        double *o = out + k * ny * ny;
+        for (int a = 0; a < ncoupled; ++a)
+            for (int b = 0; b < ncoupled; ++b)
+                work[a * ncoupled + b] = h[coupled[a] * ny + coupled[b]] - (a == b ? floor : 0.0);
+        int definite = 1;
+        for (int j = 0; j < ncoupled && definite; ++j) {
+            double d = work[j * ncoupled + j];
+            for (int m = 0; m < j; ++m) d -= work[j * ncoupled + m] * work[j * ncoupled + m];
+            if (!(d > 0.0)) {   /* NaN included */
+                definite = 0;
+                break;
+            }
+            const double pivot = sqrt(d);
+            work[j * ncoupled + j] = pivot;
+            for (int i = j + 1; i < ncoupled; ++i) {
+                double v = work[i * ncoupled + j];
+                for (int m = 0; m < j; ++m) v -= work[i * ncoupled + m] * work[j * ncoupled + m];
+                work[i * ncoupled + j] = v / pivot;
+            }
+        }
+        flags[k] = !definite;
+        if (definite)
+            for (int a = 0; a < ncoupled; ++a)
+                for (int b = 0; b < ncoupled; ++b)
+                    o[coupled[a] * ny + coupled[b]] = h[coupled[a] * ny + coupled[b]];
+        for (int m = 0; m < nseparate; ++m) {
+            const int s = separate[m];
+            const double v = h[s * ny + s];
+            o[s * ny + s] = (isnan(v) || v > floor) ? v : floor;   /* np.maximum */
+        }
+    }
+}
+
+/* HpipmQp.solve's extraction: HPIPM's solution as the step in w's layout (the dropped
+   columns' own minimizers in their places) and the rows' multipliers in CasADi's order. */
+void extract_solution(const int *dims, const int *columns, const int *rows, const int *dropped,
+                      const double *u, const double *x, const double *pi, const double *lam_lg,
+                      const double *lam_ug, const double *dropped_step, double *step, double *lam)
+{
+    const int n = dims[N_], ny = dims[NY], nx = dims[NX], nc = dims[NC];
+    const int ncols = dims[NCOLS], nrows = dims[NROWS], ndrop = dims[NDROP];
+    for (int k = 0; k < n; ++k) {
+        double *y = step + k * ny, *gap = lam + k * (nx + nc), *rowl = gap + nx;
+        for (int i = 0; i < nx; ++i) {
+            y[i] = x[k * nx + i];
+            gap[i] = pi[k * nx + i];
+        }
+        for (int m = 0; m < ncols; ++m) y[columns[m]] = u[k * ncols + m];
+        for (int m = 0; m < ndrop; ++m) y[dropped[m]] = dropped_step[k * ndrop + m];
+        for (int p = 0; p < nc; ++p) rowl[p] = 0.0;   /* a dropped row is unbounded: none */
+        for (int p = 0; p < nrows; ++p) rowl[rows[p]] = lam_ug[k * nrows + p] - lam_lg[k * nrows + p];
+    }
+    for (int i = 0; i < nx; ++i) step[n * ny + i] = x[n * nx + i];
+}
+
+/* ---- one real-time iteration's QP in two calls (agents/control/rti_compiled.py) ---------- */
+#include <string.h>
+
+typedef long long casadi_int;   /* CasADi's generated code's default; checked from Python */
+typedef int (*casadi_function)(const double **arg, double **res, casadi_int *iw, double *w, int mem);
+typedef void (*stage_call)(int stage, void *first, void *second);
+typedef void (*ipm_solve_call)(void *qp, void *sol, void *arg, void *ws);
+typedef void (*ipm_get_call)(void *ws, void *value);
+
+struct stage_calls {            /* as hpipm.py's _StageCalls binds them */
+    int count;
+    stage_call *calls;
+    const int *stages;
+    void **data;
+};
+
+struct linearization {          /* one controller's: rti_compiled.Linearization */
+    int n, ny, nx, nc, nq, n_in, n_out, hessian_offset;
+    casadi_function stage;
+    const double **arg;
+    double **res;
+    casadi_int *iw;
+    double *work;
+    double *stage_in, *stage_out, *gap;
+    const double *w, *lam, *q;
+};
+
+struct workspace {              /* one HPIPM workspace's: rti_compiled.Workspace */
+    const int *dims, *columns, *rows, *dropped, *box;
+    const double *const *in;
+    const int *in_stride;
+    double *const *out, *const *lbx, *const *ubx;
+    int ncoupled, nseparate;
+    const int *coupled, *separate;
+    double floor;
+    double *hessians, *cholesky_work;
+    int *flags;
+    struct stage_calls set, get;
+    void *qp, *sol, *arg, *ws;
+    ipm_solve_call solve;
+    ipm_get_call get_status, get_iter;
+    int status, iterations;
+    const double *u, *x, *pi, *lam_lg, *lam_ug, *dropped_step;
+    double *step, *lam;
+};
+
+/* The stage derivatives at the iterate (w, lam) with the stage parameters q, each stage's gap,
+   and the Cholesky test of the convexification: returns the number of stages whose block
+   needs the eigenvalue floor (their flags set), or -1 where the stage function failed. */
+int rti_linearize(const struct linearization *s, const struct workspace *c)
+{
+    const int n = s->n, ny = s->ny, nx = s->nx, nc = s->nc, nq = s->nq;
+    for (int k = 0; k < n; ++k) {
+        double *in = s->stage_in + k * s->n_in, *out = s->stage_out + k * s->n_out;
+        const double *lam = s->lam + k * (nx + nc);
+        memcpy(in, s->w + k * ny, sizeof(double) * ny);          /* y_k */
+        memcpy(in + ny, lam, sizeof(double) * nx);                /* the gap rows' multipliers */
+        memcpy(in + ny + nx, lam + nx, sizeof(double) * nc);      /* the constraint rows' */
+        memcpy(in + ny + nx + nc, s->q + k * nq, sizeof(double) * nq);  /* settings stay */
+        s->arg[0] = in;
+        s->res[0] = out;
+        if (s->stage(s->arg, s->res, s->iw, s->work, 0)) return -1;
+        for (int i = 0; i < nx; ++i) s->gap[k * nx + i] = out[i] - s->w[(k + 1) * ny + i];
+    }
+    convexify_definite(n, ny, s->stage_out + s->hessian_offset, s->n_out, c->ncoupled, c->coupled,
+                       c->nseparate, c->separate, c->floor, c->hessians, c->cholesky_work, c->flags);
+    int flagged = 0;
+    for (int k = 0; k < n; ++k) flagged += c->flags[k];
+    return flagged;
+}
+
+static void call_stages(const struct stage_calls *calls, void *shared, int data_first)
+{
+    for (int i = 0; i < calls->count; ++i) {
+        if (data_first) calls->calls[i](calls->stages[i], calls->data[i], shared);
+        else calls->calls[i](calls->stages[i], shared, calls->data[i]);
+    }
+}
+
+/* The QP assembled into the workspace, handed to HPIPM, solved, and read back as the step and
+   the rows' multipliers; returns HPIPM's status. */
+int rti_solve(struct workspace *c)
+{
+    assemble(c->dims, c->columns, c->rows, c->dropped, c->box, c->in, c->in_stride, c->out, c->lbx, c->ubx);
+    call_stages(&c->set, c->qp, 1);
+    c->solve(c->qp, c->sol, c->arg, c->ws);
+    c->get_status(c->ws, &c->status);
+    c->get_iter(c->ws, &c->iterations);
+    call_stages(&c->get, c->sol, 0);
+    extract_solution(c->dims, c->columns, c->rows, c->dropped, c->u, c->x, c->pi, c->lam_lg, c->lam_ug,
+                     c->dropped_step, c->step, c->lam);
+    return c->status;
+}
 """
 """Why C: see the module's docstring. The loops run over at most a few thousand numbers."""
 
@@ -121,6 +282,8 @@ OUTPUTS = (
     "ubu_mask",
 )  # fmt: skip
 """The ``out`` pointers' order (HPIPM's data arrays), then the dropped columns' step."""
+SOLUTION = ("u", "x", "pi", "lam_lg", "lam_ug")
+"""HPIPM's solution arrays (``OcpQpSolver.solution``) in ``extract_solution``'s order."""
 
 
 def assembly_helper() -> Path:
@@ -144,6 +307,24 @@ def assembly_library() -> ctypes.CDLL | None:
     ints = ctypes.POINTER(ctypes.c_int)
     library.assemble.argtypes = [ints, ints, ints, ints, ints, pointers, ints, pointers, pointers, pointers]
     library.assemble.restype = None
+    address, integer, real = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+    library.convexify_definite.argtypes = [
+        integer,
+        integer,
+        address,
+        integer,
+        integer,
+        address,
+        integer,
+        address,
+        real,
+        address,
+        address,
+        address,
+    ]
+    library.convexify_definite.restype = None
+    library.extract_solution.argtypes = [ints, ints, ints, ints, *[address] * 8]
+    library.extract_solution.restype = None
     return library
 
 
@@ -168,9 +349,11 @@ class CompiledAssembly:
         lbx: list[np.ndarray],
         ubx: list[np.ndarray],
         dropped_step: np.ndarray,
+        solution: dict[str, np.ndarray],
     ) -> None:
         self._assemble = library.assemble
-        for name, array in (*data.items(), ("dropped_step", dropped_step)):
+        self._extract = library.extract_solution
+        for name, array in (*data.items(), ("dropped_step", dropped_step), *solution.items()):
             if array.dtype != np.float64 or not array.flags.c_contiguous:
                 raise ValueError(f"{name} must be C-contiguous float64")
         order = ("n", "n_y", "nx", "n_c", "n_cols", "n_rows", "n_dropped", "n_box")
@@ -186,6 +369,8 @@ class CompiledAssembly:
         self._ubx = (ctypes.c_void_p * len(ubx))(*(a.ctypes.data for a in ubx))
         self._in = (ctypes.c_void_p * len(INPUTS))()
         self._in_stride = (ctypes.c_int * len(INPUTS))()
+        self._keep += [solution[name] for name in SOLUTION]
+        self._solution = [solution[name].ctypes.data for name in SOLUTION] + [dropped_step.ctypes.data]
 
     def __call__(self, inputs: dict[str, np.ndarray]) -> None:
         """Assemble from ``inputs`` (``INPUTS``' arrays, float64; a 2-D one may be a view of
@@ -211,3 +396,54 @@ class CompiledAssembly:
         self._assemble(
             self._dims, *self._index_pointers, self._in, self._in_stride, self._out, self._lbx, self._ubx
         )
+
+    def extract(self, n_w: int, n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """HPIPM's solution as the step in w's layout, shape (n_w,), and the rows' multipliers
+        in CasADi's order, shape (n_rows,): new arrays, as ``HpipmQp.solve`` returns them."""
+        step, lam = np.empty(n_w), np.empty(n_rows)
+        self._extract(
+            self._dims, *self._index_pointers[:3], *self._solution, step.ctypes.data, lam.ctypes.data
+        )
+        return step, lam
+
+
+class CompiledConvexifier:
+    """``agents.control.numerics.BlockConvexifier`` with its Cholesky test, copies and diagonal
+    floor in C (``convexify_definite``); the blocks that fail the test get numpy's eigenvalue
+    floor, as there. For N stage blocks of n_y rows; returns the same array each call,
+    overwritten."""
+
+    def __init__(self, library: ctypes.CDLL, blocks: BlockConvexifier, n: int, n_y: int) -> None:
+        self._call = library.convexify_definite
+        self.blocks = blocks
+        self.coupled = _int32(blocks.coupled)
+        self.separate = _int32(blocks.separate)
+        self.work = np.empty(len(self.coupled) ** 2)
+        """The Cholesky factor's room."""
+        self.out = np.zeros((n, n_y, n_y))
+        """The convexified blocks; only the pattern's entries are written, every call."""
+        self.flags = np.zeros(n, dtype=np.int32)
+        """1 where a block failed the Cholesky test and takes the eigenvalue floor."""
+
+    def __call__(self, hessians: np.ndarray) -> np.ndarray:
+        """The convexified stage blocks of ``hessians`` (N, n_y, n_y), as ``BlockConvexifier``."""
+        n, n_y = self.out.shape[:2]
+        if hessians.shape != self.out.shape:
+            raise ValueError(f"hessians of shape {hessians.shape}, not {self.out.shape}")
+        if hessians.dtype != np.float64 or hessians.strides[1:] != (8 * n_y, 8):
+            hessians = np.ascontiguousarray(hessians, dtype=np.float64)
+        self._call(
+            n, n_y, hessians.ctypes.data, hessians.strides[0] // 8,
+            len(self.coupled), self.coupled.ctypes.data, len(self.separate), self.separate.ctypes.data,
+            self.blocks.floor, self.out.ctypes.data, self.work.ctypes.data, self.flags.ctypes.data,
+        )  # fmt: skip
+        self.floor_flagged(hessians)
+        return self.out
+
+    def floor_flagged(self, hessians: np.ndarray) -> None:
+        """The eigenvalue floor of the flagged blocks of ``hessians`` into ``out``."""
+        indefinite = np.flatnonzero(self.flags)
+        if indefinite.size:
+            coupled = self.blocks.coupled
+            core = (indefinite[:, None, None], coupled[:, None], coupled)
+            self.out[core] = convexify(hessians[core], self.blocks.floor)

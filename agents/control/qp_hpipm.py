@@ -14,7 +14,7 @@ import numpy as np
 
 from agents.control.hpipm import OcpQpSolver
 from agents.control.qp import QpResult, StageQp
-from agents.control.qp_assembly import CompiledAssembly, assembly_library
+from agents.control.qp_assembly import CompiledAssembly, CompiledConvexifier, assembly_library
 from agents.control.qp_workspaces import QpWorkspaces, ReducedQp, hpipm_solver
 from agents.control.stage_ocp import StageWiseOcp
 from agents.vehicle.model import N_STATE
@@ -35,6 +35,9 @@ class HpipmQp:
         self.workspaces = QpWorkspaces(ocp, self.solver)
         self.current: ReducedQp | None = None
         """The workspace of the QP last filled."""
+        self.filled_here = False
+        """The QP last filled was filled by ``fill`` (not by ``agents.control.rti_compiled``,
+        whose solve assembles it): ``solve`` may solve it."""
 
     def fill(self, qp: StageQp) -> None:
         """The QP in HPIPM's own form, with the columns and rows of its workspace."""
@@ -42,8 +45,11 @@ class HpipmQp:
         n, n_y, n_c = layout.horizon, layout.dims.n_y, layout.dims.n_c
         w, grad, c, lbc, ubc = qp.w, qp.grad, qp.c, qp.lbc, qp.ubc
         self.current = reduced = self.workspaces.get(lbc, ubc)
-        hessians = reduced.convexify(qp.hessians)
+        self.filled_here = True
         if self._library is not None:
+            if reduced.compiled_convexify is None:
+                reduced.compiled_convexify = CompiledConvexifier(self._library, reduced.convexify, n, n_y)
+            hessians = reduced.compiled_convexify(qp.hessians)
             self._assembly(reduced)(
                 {
                     "jac_next": qp.jac_next,
@@ -61,6 +67,7 @@ class HpipmQp:
                 }
             )
             return
+        hessians = reduced.convexify(qp.hessians)
         solver, columns, rows = reduced.solver, reduced.columns, reduced.rows
         data = solver.data
         jac_next = qp.jac_next.reshape(n, n_y, N_STATE)  # column-major ∂F/∂y: [k, column, row]
@@ -122,8 +129,9 @@ class HpipmQp:
                 "box": self._speed_box,
             }
             reduced.assembly = CompiledAssembly(
-                self._library, dims, index, solver.data, solver.lbx, solver.ubx, reduced.dropped_step
-            )
+                self._library, dims, index, solver.data, solver.lbx, solver.ubx, reduced.dropped_step,
+                solver.solution,
+            )  # fmt: skip
         return reduced.assembly  # type: ignore[return-value]
 
     def warm_start(self, lam: np.ndarray, lam_x: np.ndarray) -> None:
@@ -133,10 +141,14 @@ class HpipmQp:
 
     def solve(self) -> QpResult:
         layout, reduced = self.layout, self.current
-        if reduced is None:
-            raise RuntimeError("HpipmQp.solve before fill")
+        if reduced is None or not self.filled_here:
+            raise RuntimeError("HpipmQp.solve of a QP its fill did not fill")
         solver = reduced.solver
         ok = solver.solve()
+        if self._library is not None and reduced.assembly is not None:
+            step, lam = reduced.assembly.extract(layout.n_w, layout.n_rows)  # type: ignore[attr-defined]
+            result = {"x": step, "lam_a": lam, "lam_x": np.zeros(layout.n_w)}
+            return QpResult(result, ok, solver.status_name, solver.iterations)
         sol = solver.solution
         n = layout.horizon
         step = np.empty(layout.n_w)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -73,6 +74,11 @@ class ReducedQp:
     assembly: object | None = None
     """``HpipmQp.fill``'s compiled assembly for this workspace
     (``agents.control.qp_assembly.CompiledAssembly``), once built."""
+    compiled_convexify: Any = None
+    """``convexify`` in compiled C (``agents.control.qp_assembly.CompiledConvexifier``), once
+    built."""
+    compiled_step: Any = None
+    """Its view for the two-call iteration (``agents.control.rti_compiled``), once bound."""
 
     def __post_init__(self) -> None:
         self.dropped_step = np.zeros((self.solver.dims.horizon, len(self.dropped)))

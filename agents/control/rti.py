@@ -30,9 +30,11 @@ from agents.control.hpipm import HpipmUnavailable
 from agents.control.numerics import plan_is_plausible
 from agents.control.ocp import OcpParameters
 from agents.control.outcome import StepOutcome
-from agents.control.qp import QpBackend, StageQp
+from agents.control.qp import QpBackend, QpResult, StageQp
+from agents.control.qp_assembly import assembly_library
 from agents.control.qp_conic import ConicQp
 from agents.control.qp_hpipm import HpipmQp
+from agents.control.rti_compiled import CompiledIteration
 from agents.control.stage import N_SETTINGS
 from agents.control.stage_ocp import StageWiseOcp, problem_changed
 from agents.vehicle.model import N_STATE, VehicleModel
@@ -50,6 +52,19 @@ def qp_backend(ocp: StageWiseOcp) -> QpBackend:
         except HpipmUnavailable as error:
             log.warning("HPIPM not callable directly (%s); using CasADi's conic", error)
     return ConicQp(ocp)
+
+
+def compiled_iteration(
+    ocp: StageWiseOcp, backend: QpBackend, stage_in: np.ndarray, stage_out: np.ndarray
+) -> CompiledIteration | None:
+    """The two-call iteration where the stage derivatives and the C helper are compiled and the
+    QP goes to HPIPM directly; None otherwise (the same QP, through Python)."""
+    if not isinstance(backend, HpipmQp) or ocp.derivatives_library is None:
+        return None
+    library = assembly_library()
+    if library is None or backend._library is None:
+        return None
+    return CompiledIteration(library, ocp, backend, ocp.derivatives_library, stage_in, stage_out)
 
 
 class RtiController(HeldPlanSteps):
@@ -85,6 +100,9 @@ class RtiController(HeldPlanSteps):
         """Its output, one row per stage (``StageWiseLayout.out`` slices a row)."""
         self._stage_in[:, dims.n_in - N_SETTINGS :] = self.settings
         self.qp = qp_backend(ocp)
+        self.iteration = compiled_iteration(ocp, self.qp, self._stage_in, self._stage_out)
+        """The QP linearized and solved in two compiled calls (``agents.control.rti_compiled``),
+        where everything it needs is compiled; None: ``fill_qp`` and the back end in Python."""
         self.first_solve = ConvergedSolve(ocp)
         self.first_solve_cached = False
         """Whether the converged first solve came from the solver cache
@@ -165,7 +183,7 @@ class RtiController(HeldPlanSteps):
             self.fill_qp(w, lam, parameters, q)
             if self.spec.solver_options.qp_warm_start:  # CasADi's interface only (validated)
                 self.qp.warm_start(lam, self._lam_x)
-            result, solved, status, qp_iterations = self.qp.solve()
+            result, solved, status, qp_iterations = self.solve_qp()
             iterations += qp_iterations
             stepped, new_lam = w + result["x"], result["lam_a"]
             ok = (
@@ -183,6 +201,9 @@ class RtiController(HeldPlanSteps):
     def fill_qp(self, w: np.ndarray, lam: np.ndarray, parameters: OcpParameters, q: np.ndarray) -> None:
         """Linearize at the iterate (w (n_w,), lam (n_rows,)) with the stage parameters ``q``
         (N, n_q), and write the QP into the back end (``self.qp.solve()`` solves it)."""
+        if self.iteration is not None:
+            self.iteration.fill(w, lam, parameters.state, q, *self.ocp.constraint_bounds(parameters))
+            return
         layout = self.layout
         dims = layout.dims
         n, n_y, n_c = layout.horizon, dims.n_y, dims.n_c
@@ -210,6 +231,10 @@ class RtiController(HeldPlanSteps):
                 ubc=ubc,
             )
         )
+
+    def solve_qp(self) -> QpResult:
+        """The QP ``fill_qp`` filled, solved."""
+        return (self.iteration or self.qp).solve()
 
     # ---- the first iterate -------------------------------------------------------------------
     def prepare(self, parameters: OcpParameters) -> None:

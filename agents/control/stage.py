@@ -115,19 +115,20 @@ def stage_parameters(parameters: OcpParameters, n_slots: int) -> np.ndarray:
     target = parameters.target
     n = target.shape[0] - 1
     centres = parameters.sphere_centres.reshape(n_slots, n + 1, 3)
-    return np.hstack(
-        [
-            target[:-1],
-            target[1:],
-            np.tile(parameters.current_ned, (n, 1)),
-            parameters.leader_positions[1:],
-            np.tile([parameters.range_active, parameters.range_m], (n, 1)),
-            centres[:, :-1, :].transpose(1, 0, 2).reshape(n, 3 * n_slots),
-            centres[:, 1:, :].transpose(1, 0, 2).reshape(n, 3 * n_slots),
-            np.tile(parameters.sphere_radii, (n, 1)),
-            np.tile(parameters.sphere_active, (n, 1)),
-        ]
-    )
+    q = np.empty((n, StageDimensions(n_slots).n_q))
+    # Written block by block (broadcast rows) rather than tiled and stacked: this runs every step.
+    ends = np.cumsum([N_STATE, N_STATE, N_CURRENT, 3, 2, 3 * n_slots, 3 * n_slots, n_slots, n_slots])
+    q[:, : ends[0]] = target[:-1]
+    q[:, ends[0] : ends[1]] = target[1:]
+    q[:, ends[1] : ends[2]] = parameters.current_ned
+    q[:, ends[2] : ends[3]] = parameters.leader_positions[1:]
+    q[:, ends[3]] = parameters.range_active
+    q[:, ends[3] + 1] = parameters.range_m
+    q[:, ends[4] : ends[5]] = centres[:, :-1, :].transpose(1, 0, 2).reshape(n, 3 * n_slots)
+    q[:, ends[5] : ends[6]] = centres[:, 1:, :].transpose(1, 0, 2).reshape(n, 3 * n_slots)
+    q[:, ends[6] : ends[7]] = parameters.sphere_radii
+    q[:, ends[7] : ends[8]] = parameters.sphere_active
+    return q
 
 
 @dataclass

@@ -77,7 +77,7 @@ class StageWiseLayout:
 
     def states(self, w: np.ndarray) -> np.ndarray:
         """Planned states ξ_0..ξ_N, shape (N+1, 12)."""
-        return np.vstack([self.stages(w)[:, :N_STATE], w[self.terminal]])
+        return np.concatenate((self.stages(w)[:, :N_STATE], w[None, self.terminal]))
 
     def inputs(self, w: np.ndarray) -> np.ndarray:
         """Planned inputs [N, N·m; body], shape (N, 6)."""
@@ -100,7 +100,7 @@ class StageWiseLayout:
     def shift(self, v: np.ndarray, width: int) -> np.ndarray:
         """Drop the first of N blocks of ``width`` entries and repeat the last (Algorithm 1's Shift)."""
         blocks = v.reshape(-1, width)
-        return np.vstack([blocks[1:], blocks[-1:]]).ravel()
+        return np.concatenate((blocks[1:], blocks[-1:])).ravel()
 
 
 def _sparsity(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray) -> tuple[ca.Sparsity, np.ndarray]:

@@ -7,10 +7,11 @@ iteration, the shift of a plan by one stage, the test of whether the problem cha
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 
-from agents.compiled.codegen import CompilationError, compiled, library_key
+from agents.compiled.codegen import CompilationError, compiled, library_key, library_path
 from agents.control.numerics import plan_is_plausible
 from agents.control.ocp import OcpParameters, build_stage_functions, input_bound, state_bounds
 from agents.control.stage import (
@@ -51,10 +52,13 @@ class StageWiseOcp:
         """The compiled library's key: the expression graph, CasADi's version, the compiler flags."""
         self.compiled = False
         """Whether ``derivatives`` runs compiled."""
+        self.derivatives_library: Path | None = None
+        """The compiled library of ``derivatives``, where it is compiled."""
         if compile_stages:
             try:
                 derivatives, _ = compiled(derivatives, key=self.derivatives_key, shared_subexpressions=True)
                 self.compiled = True
+                self.derivatives_library = library_path(derivatives.name(), self.derivatives_key)
             except CompilationError as error:
                 log.warning("stage functions not compiled (%s); using CasADi's virtual machine", error)
         self.derivatives = derivatives

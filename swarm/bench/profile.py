@@ -8,11 +8,14 @@ their classes for that run only, and every step recorded:
 - **the step**: the controller's ``RtiController.make_step`` (what ``solve_ms`` times: parameter
   packing, linearization, QP, checks, extraction, shift) plus the safety filter's
   ``SafetyFilter.filter`` of that step's input, where the mission enables the filter;
-- **its compiled calls**, counted only inside a step: the CasADi map call of the stage
-  derivatives and the filter's barrier function (``InPlaceCall.__call__``, the generated C on
-  numpy buffers), HPIPM's solve (``OcpQpSolver.solve``: the setters' and getters' helper calls,
-  ``d_ocp_qp_ipm_solve`` and two status getters, all through ctypes), and the safety filter's
-  QP (its qpOASES ``conic`` call, argument conversion included).
+- **its compiled calls**, counted only inside a step: the two calls of the compiled iteration
+  (``agents.control.rti_compiled``: ``linearized``, the stage derivatives, gaps and Cholesky
+  test; ``solved``, the assembly, HPIPM's setters, solve and getters, and the extraction), or
+  where that path is not in use the CasADi map call of the stage derivatives and HPIPM's solve
+  (``InPlaceCall.__call__``, ``OcpQpSolver.solve``); the filter's barrier function
+  (``InPlaceCall.__call__``, the generated C on numpy buffers) and its QP (its qpOASES ``conic``
+  call, argument conversion included). numpy's eigenvalue floor of indefinite blocks counts as
+  Python, as every numpy call does.
 
 ``python_share`` = 1 − (time in those compiled calls) / (time in the steps), summed over every
 step of every vehicle: the share of a step spent in the interpreter (numpy calls included, since
@@ -106,26 +109,41 @@ def _timed_calls(recorder: _Recorder) -> Iterator[None]:
     from agents.compiled.inplace import InPlaceCall
     from agents.control.hpipm import OcpQpSolver
     from agents.control.rti import RtiController
+    from agents.control.rti_compiled import CompiledIteration
     from agents.control.safety_filter import SafetyFilter
 
     originals = {
         (InPlaceCall, "__call__"): InPlaceCall.__call__,
         (OcpQpSolver, "solve"): OcpQpSolver.solve,
+        (CompiledIteration, "linearized"): CompiledIteration.linearized,
+        (CompiledIteration, "solved"): CompiledIteration.solved,
         (RtiController, "make_step"): RtiController.make_step,
         (SafetyFilter, "filter"): SafetyFilter.filter,
     }
     inplace_call, hpipm_solve = InPlaceCall.__call__, OcpQpSolver.solve
+    linearized, solved = CompiledIteration.linearized, CompiledIteration.solved
     make_step, filter_input = RtiController.make_step, SafetyFilter.filter
 
     def timed_inplace(self: Any) -> None:
         recorder.compiled(lambda: inplace_call(self))
 
-    def timed_solve(self: Any) -> bool:
-        ok = recorder.compiled(lambda: hpipm_solve(self))
+    def count_qp(iterations: int) -> None:
         if recorder.current is not None:
             recorder.current.qps += 1
-            recorder.current.qp_iterations += int(self.iterations)
+            recorder.current.qp_iterations += int(iterations)
+
+    def timed_solve(self: Any) -> bool:
+        ok = recorder.compiled(lambda: hpipm_solve(self))
+        count_qp(self.iterations)
         return ok
+
+    def timed_linearized(self: Any, workspace: Any) -> int:
+        return recorder.compiled(lambda: linearized(self, workspace))
+
+    def timed_solved(self: Any, workspace: Any) -> int:
+        status = recorder.compiled(lambda: solved(self, workspace))
+        count_qp(workspace.iterations)
+        return status
 
     def timed_step(self: Any, *args: Any, **kwargs: Any) -> Any:
         vehicle = recorder.vehicles.setdefault(id(self), len(recorder.vehicles))
@@ -169,6 +187,8 @@ def _timed_calls(recorder: _Recorder) -> Iterator[None]:
 
     InPlaceCall.__call__ = timed_inplace  # type: ignore[method-assign]
     OcpQpSolver.solve = timed_solve  # type: ignore[method-assign]
+    CompiledIteration.linearized = timed_linearized  # type: ignore[method-assign]
+    CompiledIteration.solved = timed_solved  # type: ignore[method-assign]
     RtiController.make_step = timed_step  # type: ignore[method-assign]
     SafetyFilter.filter = timed_filter  # type: ignore[method-assign]
     gc.callbacks.append(recorder.on_gc)

@@ -82,16 +82,23 @@ def baseline_plan(
 
 
 def solve_one_qp(
-    model: VehicleModel, name: str, empty_slack: float | None = None, **options: object
+    model: VehicleModel,
+    name: str,
+    empty_slack: float | None = None,
+    two_calls: bool = True,
+    **options: object,
 ) -> tuple[RtiController, tuple]:
     """One QP of instance ``name``, built at the converged plan of the instance from a state
     0.3 m away and solved at tight tolerances: the controller and its QP back end's result.
-    ``empty_slack``: the iterate's s_h of the empty slots moved there first."""
+    ``empty_slack``: the iterate's s_h of the empty slots moved there first. ``two_calls=False``:
+    through the back end from Python, not ``agents.control.rti_compiled``."""
     parameters = INSTANCES[name]()
     earlier = INSTANCES[name]()
     earlier.state = parameters.state - np.array([0.3, 0.2, -0.1] + [0.0] * 9)
     tight = SolverOptions(qp_stationarity_tolerance=1e-8, qp_feasibility_tolerance=1e-9, **options)
     controller = RtiController(model, ControllerSpec(solver="rti", solver_options=tight), DT, N_SLOTS)
+    if not two_calls:
+        controller.iteration = None
     controller.make_step(earlier)
     w, lam = controller._w.copy(), controller._lam.copy()
     w[:N_STATE] = parameters.state
@@ -100,7 +107,7 @@ def solve_one_qp(
         empty = np.flatnonzero(parameters.sphere_active < 0.5)
         stages[:, controller.layout.cbf_slack_columns.start + empty] = empty_slack
     controller.fill_qp(w, lam, parameters, stage_parameters(parameters, N_SLOTS))
-    return controller, controller.qp.solve()
+    return controller, controller.solve_qp()
 
 
 def padded(parameters: OcpParameters, n_slots: int = PAPER_SLOTS) -> OcpParameters:

@@ -1,6 +1,7 @@
-"""The direct QP back end's compiled assembly (``agents.control.qp_assembly``) against its numpy
-assembly: on fixed OCP instances, with and without the empty slots left out, every array HPIPM
-is handed is the same to the bit, and so are the step HPIPM takes and a short closed loop."""
+"""The direct QP back end's compiled assembly, convexification and solution extraction
+(``agents.control.qp_assembly``) against their numpy forms: on fixed OCP instances, with and
+without the empty slots left out, every array HPIPM is handed is the same to the bit, and so are
+the convexified Hessians, the step HPIPM takes and its multipliers, and a short closed loop."""
 
 from __future__ import annotations
 
@@ -56,6 +57,7 @@ def _filled(controller: RtiController, compiled: bool, name: str, disturbed: boo
         lam = lam + 0.5 * rng.standard_normal(lam.shape)
     backend = controller.qp
     assert isinstance(backend, HpipmQp)
+    controller.iteration = None  # the assembly on its own (the two-call iteration's test is below)
     backend._library = qp_assembly.assembly_library() if compiled else None
     reduced = backend.workspaces.get(*controller.ocp.constraint_bounds(parameters))
     solver = reduced.solver
@@ -89,23 +91,84 @@ def test_compiled_assembly_hands_hpipm_the_same_qp_to_the_bit(model: VehicleMode
     assert (dropped > 0) == drop  # the instances leave slots empty
 
 
+def _numpy_path(controller: RtiController) -> None:
+    controller.iteration = None
+    controller.qp._library = None
+
+
+def _compiled_pieces(controller: RtiController) -> None:
+    controller.iteration = None  # the assembly, convexification and extraction each from Python
+
+
+PATHS = {"numpy": _numpy_path, "compiled pieces": _compiled_pieces, "two calls": lambda controller: None}
+"""The ways a controller can fill and solve its QP, all the same to the bit."""
+
+
 def test_closed_loop_is_the_same_to_the_bit(model: VehicleModel) -> None:
     """Twenty real-time iterations from the same start, each path its own controller: the same
-    inputs and plans to the bit."""
+    inputs, plans, multipliers and QP iterations to the bit."""
     name = next(iter(INSTANCES))
     plans = {}
-    for compiled in (False, True):
+    for path, setup in PATHS.items():
         controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
-        controller.qp._library = qp_assembly.assembly_library() if compiled else None
+        assert controller.iteration is not None  # compiled stage derivatives and helper: the default
+        setup(controller)
         parameters = INSTANCES[name]()
-        taus = []
+        taus, iterations = [], []
         for _ in range(20):
             step = controller.make_step(parameters)
             taus.append(step.tau.copy())
+            iterations.append(step.iterations)
             parameters.state = parameters.state + 0.02 * np.r_[1.0, 0.5, -0.2, np.zeros(9)]
-        plans[compiled] = (np.array(taus), controller._w.copy())
-    np.testing.assert_array_equal(plans[True][0], plans[False][0])
-    np.testing.assert_array_equal(plans[True][1], plans[False][1])
+        plans[path] = (np.array(taus), controller._w.copy(), controller._lam.copy(), iterations)
+    for path in PATHS:
+        for reached, expected in zip(plans[path], plans["numpy"], strict=True):
+            np.testing.assert_array_equal(reached, expected, err_msg=path)
+
+
+@pytest.mark.parametrize("drop", [False, True])
+def test_two_call_iteration_hands_hpipm_the_same_qp_to_the_bit(model: VehicleModel, drop: bool) -> None:
+    """Every fixed instance, at a converged and at a disturbed iterate: the QP the two calls
+    assemble and the step and multipliers they read back equal the numpy path's."""
+    spec = ControllerSpec(solver="rti", solver_options=SolverOptions(qp_drop_empty_slots=drop))
+    controller = RtiController(model, spec, DT, N_SLOTS)
+    iteration, backend = controller.iteration, controller.qp
+    assert iteration is not None
+    library = backend._library
+    rng = np.random.default_rng(3)
+    for name in INSTANCES:
+        parameters = INSTANCES[name]()
+        controller.make_step(parameters)
+        for disturbed in (False, True):
+            w, lam = controller._w.copy(), controller._lam.copy()
+            w[:N_STATE] = parameters.state
+            if disturbed:
+                w, lam = w + 0.05 * rng.standard_normal(w.shape), lam + 0.5 * rng.standard_normal(lam.shape)
+            q = stage_parameters(parameters, N_SLOTS)
+            written = {}
+            for path in ("two calls", "numpy"):
+                controller.iteration, backend._library = (
+                    (iteration, library) if path == "two calls" else (None, None)
+                )
+                controller.fill_qp(w, lam, parameters, q)
+                result = controller.solve_qp()
+                reduced = backend.current
+                written[path] = [
+                    *(a.copy() for a in reduced.solver.data.values()),
+                    *(a.copy() for a in (*reduced.solver.lbx, *reduced.solver.ubx, reduced.dropped_step)),
+                    *(result.values[key] for key in ("x", "lam_a", "lam_x")),
+                    np.array([result.solved, result.iterations]),
+                ]
+                _poison(reduced)
+            for by_c, by_numpy in zip(written["two calls"], written["numpy"], strict=True):
+                np.testing.assert_array_equal(by_c, by_numpy, err_msg=f"{name}, disturbed={disturbed}")
+    controller.iteration, backend._library = iteration, library
+
+
+def test_two_call_iteration_needs_compiled_stage_derivatives(model: VehicleModel) -> None:
+    """With the stage derivatives on CasADi's virtual machine, the QP is filled in Python."""
+    controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS, compile_stages=False)
+    assert controller.iteration is None
 
 
 def test_assembly_refuses_arrays_it_cannot_write(model: VehicleModel) -> None:
@@ -116,7 +179,7 @@ def test_assembly_refuses_arrays_it_cannot_write(model: VehicleModel) -> None:
     data["A"] = np.zeros((2, 2)).T  # not C-contiguous
     boxes = [np.zeros(1)], [np.zeros(1)]
     with pytest.raises(ValueError, match="A must be C-contiguous"):
-        qp_assembly.CompiledAssembly(library, dims, index, data, *boxes, np.zeros((1, 1)))
+        qp_assembly.CompiledAssembly(library, dims, index, data, *boxes, np.zeros((1, 1)), {})
 
 
 def test_without_a_compiler_the_qp_is_assembled_in_numpy(
@@ -188,3 +251,57 @@ def test_random_qp_data_are_assembled_the_same_to_the_bit(model: VehicleModel) -
         assert np.isclose(written[True][-1], -lower).any(), trial  # a step clipped to s_h ≥ 0
         for by_c, by_numpy in zip(written[True], written[False], strict=True):
             np.testing.assert_array_equal(by_c, by_numpy)
+
+
+def test_compiled_convexification_is_numpys_to_the_bit() -> None:
+    """Definite and indefinite blocks, with decoupled variables, in a strided view as the stage
+    function gives them: the same convexified blocks as ``BlockConvexifier``; a NaN block is
+    refused by both alike (the step catches it)."""
+    from agents.control.numerics import BlockConvexifier
+
+    rng = np.random.default_rng(5)
+    n, n_y = 12, 9
+    pattern = np.ones((n_y, n_y), dtype=bool)
+    separate = [2, 7]
+    pattern[separate], pattern[:, separate] = False, False
+    pattern[separate, separate] = True
+    blocks = np.zeros((n, n_y, n_y))
+    for k in range(n):
+        m = rng.standard_normal((n_y, n_y))
+        blocks[k] = m @ m.T + (0.5 if k % 3 else -2.0) * np.eye(n_y)  # every third indefinite
+    blocks[:, separate, separate] = rng.uniform(-1.0, 1.0, (n, len(separate)))  # some below the floor
+    blocks *= pattern
+    wide = np.zeros((n, n_y * n_y + 5))
+    wide[:, 2 : 2 + n_y * n_y] = blocks.reshape(n, -1)
+    strided = wide[:, 2 : 2 + n_y * n_y].reshape(n, n_y, n_y)
+    numpy_form = BlockConvexifier(pattern, 1e-3)
+    by_numpy = numpy_form(blocks.copy())
+    compiled = qp_assembly.CompiledConvexifier(qp_assembly.assembly_library(), numpy_form, n, n_y)
+    for _ in range(2):  # the second call overwrites the first's output
+        np.testing.assert_array_equal(compiled(strided), by_numpy)
+    assert compiled.flags.tolist() == [int(k % 3 == 0) for k in range(n)]  # only those decomposed
+    assert (by_numpy[:, separate, separate] >= 1e-3).all()
+    assert np.linalg.eigvalsh(by_numpy[np.arange(n) % 3 == 0]).min() >= 1e-3 * (1 - 1e-9)
+    blocks[4, 0, 0] = np.nan
+    for convexifier in (numpy_form, compiled):
+        with pytest.raises(np.linalg.LinAlgError):
+            convexifier(blocks.copy())
+
+
+def test_compiled_extraction_is_numpys_to_the_bit(model: VehicleModel) -> None:
+    """HPIPM's solution of a fixed instance, with empty slots left out, read back in C and in
+    numpy: the same step and multipliers."""
+    spec = ControllerSpec(solver="rti", solver_options=SolverOptions(qp_drop_empty_slots=True))
+    controller = RtiController(model, spec, DT, N_SLOTS)
+    parameters = next(p() for p in INSTANCES.values() if (p().sphere_active < 0.5).any())
+    controller.make_step(parameters)
+    controller.iteration = None  # the extraction on its own
+    backend = controller.qp
+    results = {}
+    for compiled in (True, False):
+        backend._library = qp_assembly.assembly_library() if compiled else None
+        controller.fill_qp(controller._w, controller._lam, parameters, stage_parameters(parameters, N_SLOTS))
+        results[compiled] = backend.solve()
+    assert len(backend.current.dropped) > 0 and results[True].solved
+    for key in ("x", "lam_a", "lam_x"):
+        np.testing.assert_array_equal(results[True].values[key], results[False].values[key])

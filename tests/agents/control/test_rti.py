@@ -158,8 +158,8 @@ def test_more_qps_where_the_problem_changed_under_the_plan(model: VehicleModel, 
     it jumps (a formation switch) and where a CBF sphere comes on."""
     controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
     solved = []
-    solve_qp = controller.qp.solve
-    monkeypatch.setattr(controller.qp, "solve", lambda: solved.append(1) or solve_qp())
+    solve_qp = controller.solve_qp
+    monkeypatch.setattr(controller, "solve_qp", lambda: solved.append(1) or solve_qp())
     state = rest(-1.0, 0.5, 2.5)
     controller.make_step(instance(0.0, state))  # the converged first solve: no QP
     qps = []
@@ -255,14 +255,14 @@ def test_stage_calls_from_c_hand_hpipm_the_same_qp_as_from_python(
 ) -> None:
     """HPIPM's setters and getters called from the compiled helper (``agents.control.hpipm``,
     ``STAGE_CALLS_SOURCE``) and one ctypes call each: the same solution to the bit."""
-    controller, batched = solve_one_qp(model, name)
+    controller, batched = solve_one_qp(model, name, two_calls=False)
     solver = controller.qp.current.solver
     assert solver._set_calls.batched and solver._get_calls.batched
     monkeypatch.setattr(solver._set_calls, "batched", False)
     monkeypatch.setattr(solver._get_calls, "batched", False)
     for key in solver.solution:
         solver.solution[key][:] = np.nan
-    one_by_one = controller.qp.solve()
+    one_by_one = controller.solve_qp()
     assert batched[1] and one_by_one[1] and batched[3] == one_by_one[3]
     for key in ("x", "lam_a"):
         np.testing.assert_array_equal(one_by_one[0][key], batched[0][key])
@@ -445,6 +445,18 @@ def test_stage_parameters_columns_follow_the_horizon() -> None:
     start = 2 * N_STATE + 3 + 3 + 2
     np.testing.assert_array_equal(q[:, start], np.arange(HORIZON))  # slot 0's centre x at stage k
     np.testing.assert_array_equal(q[:, start + 3 * N_SLOTS], np.arange(1, HORIZON + 1))  # … at k+1
+    np.testing.assert_array_equal(
+        q[:, 2 * N_STATE : 2 * N_STATE + 3], np.tile(parameters.current_ned, (HORIZON, 1))
+    )
+    np.testing.assert_array_equal(q[:, 2 * N_STATE + 3 : 2 * N_STATE + 6], parameters.leader_positions[1:])
+    np.testing.assert_array_equal(
+        q[:, start - 2 : start], [[parameters.range_active, parameters.range_m]] * HORIZON
+    )
+    radii = start + 6 * N_SLOTS
+    np.testing.assert_array_equal(
+        q[:, radii : radii + N_SLOTS], np.tile(parameters.sphere_radii, (HORIZON, 1))
+    )
+    np.testing.assert_array_equal(q[:, radii + N_SLOTS :], np.tile(parameters.sphere_active, (HORIZON, 1)))
 
 
 def test_unknown_solver_is_rejected_with_the_choices() -> None:
