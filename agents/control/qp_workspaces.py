@@ -92,6 +92,7 @@ class QpWorkspaces:
         self.ocp = ocp
         self.full = full
         self._kept: OrderedDict[bytes, ReducedQp] = OrderedDict()
+        self._last: tuple[np.ndarray, np.ndarray, ReducedQp] | None = None
 
     def __len__(self) -> int:
         return len(self._kept)
@@ -100,6 +101,8 @@ class QpWorkspaces:
         """The workspace of the QP whose stage constraints have the bounds ``lbc``, ``ubc``
         (n_c,): without the unbounded rows and the empty slots' s_h where
         ``qp_drop_empty_slots``, else the whole QP."""
+        if self._last is not None and lbc is self._last[0] and ubc is self._last[1]:
+            return self._last[2]  # the same (read-only, shared) bounds as the last step's
         ocp = self.ocp
         layout = ocp.layout
         dims = layout.dims
@@ -131,4 +134,6 @@ class QpWorkspaces:
             self._kept[key] = reduced
             if len(self._kept) > QP_WORKSPACES:
                 self._kept.popitem(last=False)
+        if not lbc.flags.writeable and not ubc.flags.writeable:
+            self._last = (lbc, ubc, reduced)
         return reduced

@@ -28,6 +28,10 @@ from swarm.mission import ControllerSpec
 log = logging.getLogger(__name__)
 
 
+CONSTRAINT_BOUNDS_KEPT = 256
+"""Sets of constraint bounds (one per set of CBF slots and range row in use) kept for reuse."""
+
+
 class StageWiseOcp:
     """OCP_1/OCP_i of one vehicle in the stage-wise form (``agents.control.stage``), for the
     controller settings ``spec``, a control step of ``dt`` [s] and ``n_slots`` CBF slots.
@@ -69,6 +73,7 @@ class StageWiseOcp:
         where there is none."""
         self.speed_box = np.flatnonzero(np.isfinite(self.lbw[:N_STATE]))
         """The entries of ξ with a hard box (the linear speeds)."""
+        self._constraint_bounds: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
         self.hessian_pattern = stage_hessian_pattern(self.problem)
         """The structural nonzeros of a stage's Hessian of the Lagrangian, (n_y, n_y) booleans."""
 
@@ -91,13 +96,23 @@ class StageWiseOcp:
     def constraint_bounds(self, parameters: OcpParameters) -> tuple[np.ndarray, np.ndarray]:
         """Each stage's constraint bounds, shape (n_c,) each; an empty CBF slot or an inactive
         range term (a row of zeros) is left unbounded, since a zero row held at its bound gives
-        the interior point an arbitrary, huge multiplier that would then enter the next Hessian."""
-        lbc, ubc = self.problem.lbc.copy(), self.problem.ubc.copy()
-        n_slots = self.layout.dims.n_slots
-        unused = np.concatenate([[False], parameters.sphere_active < 0.5, [parameters.range_active < 0.5]])
-        unused = np.concatenate([unused, np.zeros(len(lbc) - n_slots - 2, bool)])
-        lbc[unused], ubc[unused] = -np.inf, np.inf
-        return lbc, ubc
+        the interior point an arbitrary, huge multiplier that would then enter the next Hessian.
+        The arrays are read-only and shared by the steps with the same rows in use."""
+        empty = parameters.sphere_active < 0.5
+        key = empty.tobytes() + bytes([parameters.range_active < 0.5])
+        bounds = self._constraint_bounds.get(key)
+        if bounds is None:
+            lbc, ubc = self.problem.lbc.copy(), self.problem.ubc.copy()
+            n_slots = self.layout.dims.n_slots
+            unused = np.concatenate([[False], empty, [parameters.range_active < 0.5]])
+            unused = np.concatenate([unused, np.zeros(len(lbc) - n_slots - 2, bool)])
+            lbc[unused], ubc[unused] = -np.inf, np.inf
+            lbc.setflags(write=False)
+            ubc.setflags(write=False)
+            if len(self._constraint_bounds) >= CONSTRAINT_BOUNDS_KEPT:
+                self._constraint_bounds.clear()
+            bounds = self._constraint_bounds[key] = (lbc, ubc)
+        return bounds
 
     # ---- iterates ----------------------------------------------------------------------------
     def rest_iterate(self, parameters: OcpParameters) -> np.ndarray:
