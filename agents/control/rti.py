@@ -64,7 +64,11 @@ def compiled_iteration(
     library = assembly_library()
     if library is None or backend._library is None:
         return None
-    return CompiledIteration(library, ocp, backend, ocp.derivatives_library, stage_in, stage_out)
+    try:
+        return CompiledIteration(library, ocp, backend, ocp.derivatives_library, stage_in, stage_out)
+    except (OSError, AttributeError, RuntimeError) as error:  # a library not as the C expects
+        log.warning("the QP is filled and solved from Python: %s", error)
+        return None
 
 
 class RtiController(HeldPlanSteps):
