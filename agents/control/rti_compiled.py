@@ -38,6 +38,8 @@ from agents.control.stage_ocp import StageWiseOcp
 from agents.vehicle.model import N_STATE
 
 _pointer = ctypes.c_void_p
+CASADI_INT_BYTES = ctypes.sizeof(ctypes.c_longlong)
+"""The width of ``casadi_int`` the C helper is written for (CasADi's default, ``long long``)."""
 
 
 class _StageCallsC(ctypes.Structure):
@@ -114,7 +116,7 @@ class CompiledIteration:
         stage = ctypes.CDLL(str(stage_library))
         int_size = getattr(stage, f"{name}_casadi_int_size")
         int_size.restype = ctypes.c_int
-        if int_size() != ctypes.sizeof(ctypes.c_longlong):
+        if int_size() != CASADI_INT_BYTES:
             raise RuntimeError(f"{stage_library}: casadi_int is not long long; the C helper assumes it is")
         sizes = [ctypes.c_longlong() for _ in range(4)]
         getattr(stage, f"{name}_work")(*(ctypes.byref(size) for size in sizes))

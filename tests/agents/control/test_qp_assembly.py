@@ -305,3 +305,20 @@ def test_compiled_extraction_is_numpys_to_the_bit(model: VehicleModel) -> None:
     assert len(backend.current.dropped) > 0 and results[True].solved
     for key in ("x", "lam_a", "lam_x"):
         np.testing.assert_array_equal(results[True].values[key], results[False].values[key])
+
+
+def test_a_stage_library_the_iteration_cannot_use_leaves_the_python_path(
+    model: VehicleModel, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A stage library whose integer width the C helper does not expect: said, and the step is
+    still taken (filled and solved from Python)."""
+    from agents.control import rti_compiled
+
+    monkeypatch.setattr(rti_compiled, "CASADI_INT_BYTES", 4)  # "casadi_int is not long long"
+    controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+    assert controller.iteration is None
+    assert "filled and solved from Python" in caplog.text and "long long" in caplog.text
+    parameters = next(iter(INSTANCES.values()))()
+    controller.make_step(parameters)
+    step = controller.make_step(parameters)
+    assert step.status == "success" and np.isfinite(step.tau).all()
