@@ -1,14 +1,18 @@
-"""The direct QP back end's assembly in compiled C: one call writes a real-time iteration's QP
-into an HPIPM workspace's arrays.
+"""The direct QP back end's compiled C: the QP's assembly, the convexification's Cholesky
+test, the solution's extraction, and the two calls of a real-time iteration built of them.
 
 ``HpipmQp.fill`` copies the stage data (the stage function's output, the convexified Hessians,
 the bounds) into HPIPM's per-stage arrays, picking the columns and rows its workspace keeps
 (``agents.control.qp_workspaces.ReducedQp``). In numpy that is some forty calls a step, each a
 few microseconds of interpreter around a copy of a few hundred numbers; here it is one ctypes
-call. The C does exactly what the numpy does, in the same floating-point operations (copies,
-one subtraction per bound, one negation and division per dropped column), so the QP is the same
-to the bit (``tests/agents/control/test_qp_assembly.py``). Where no C compiler is found the numpy
-path stays (``HpipmQp``).
+call (``assemble``). The C does exactly what the numpy does, in the same floating-point
+operations (copies, one subtraction per bound, one negation and division per dropped column),
+so the QP is the same to the bit (``tests/agents/control/test_qp_assembly.py``). So do
+``convexify_definite`` (``BlockConvexifier``'s Cholesky test, copies and diagonal floor:
+``CompiledConvexifier``) and ``extract_solution`` (``HpipmQp.solve``'s read-back).
+``rti_linearize`` and ``rti_solve`` put these together with the stage function and HPIPM's
+calls: a whole QP in two calls (``agents.control.rti_compiled``). Where no C compiler is found
+the numpy path stays (``HpipmQp``).
 """
 
 from __future__ import annotations
