@@ -183,8 +183,10 @@ def _profile_tables(profile: dict[str, Any]) -> list[FigureTable]:
     ]
     share.notes.append(
         (
-            "compiled calls: the CasADi map call of the stage derivatives, HPIPM's solve, the safety "
-            "filter's barrier function and QP (swarm/bench/profile.py)",
+            "compiled calls: each QP's two calls of the compiled iteration (the stage derivatives, "
+            "gaps and Cholesky test; the assembly, HPIPM's solve and the read-back), or without it "
+            "the CasADi map call and HPIPM's solve; the safety filter's barrier function and QP "
+            "(swarm/bench/profile.py)",
             False,
         )
     )
