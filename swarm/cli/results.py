@@ -4,7 +4,10 @@ and ``bench-report``.
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
+from typing import TextIO
 
 import typer
 
@@ -100,6 +103,7 @@ def bench(
         if step == 0 or step == total or step % 100 == 0:
             console.print(f"bench: {label} {step}/{total}", highlight=False)
 
+    json_out = _stdout_for_data_only() if as_json else None
     result = run_bench(
         mission_file,
         duration,
@@ -116,8 +120,20 @@ def bench(
     print_bench(result, console)
     if markdown is not None:
         _write(markdown, bench_markdown(json.loads(json.dumps(result, default=str))))
-    if as_json:
-        print(json.dumps(result, indent=2, default=str))
+    if json_out is not None:
+        json_out.write(json.dumps(result, indent=2, default=str) + "\n")
+        json_out.flush()
+
+
+def _stdout_for_data_only() -> TextIO:
+    """Standard output kept for the data alone: returned as a stream of its own, while file
+    descriptor 1 becomes standard error. Native libraries in this process write their logs to
+    descriptor 1 (Zenoh's, through Rust's ``tracing``), which would otherwise land inside
+    ``swarm bench --json > FILE``."""
+    sys.stdout.flush()
+    data = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    os.dup2(2, 1)
+    return data
 
 
 @app.command("bench-report")

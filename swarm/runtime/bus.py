@@ -62,9 +62,10 @@ def client_config(endpoint: str) -> BusConfig:
 
 
 _LOG_LEVEL = "error"
-"""Zenoh's own log (to stderr, so into the process's log file), unless ``RUST_LOG`` says
-otherwise: at this level it names what the runtime cannot see for itself, e.g. a transport it
-closed ("Unable to push non droppable network message ... Closing transport!")."""
+"""Zenoh's own log (to standard output, which a run's processes write into their log file;
+``swarm bench --json`` moves it to standard error), unless ``RUST_LOG`` says otherwise: at this
+level it names what the runtime cannot see for itself, e.g. a transport it closed ("Unable to
+push non droppable network message ... Closing transport!")."""
 _log_started = False
 
 

@@ -370,3 +370,23 @@ def test_a_chain_of_50_completes_its_lockstep_scale_run(tmp_path: Path) -> None:
     assert result["complete"], result["incomplete_vehicles"]
     assert result["real_time_factor"] is not None and result["real_time_factor"] > 0
     assert result["failures"] == 0 and set(result["exit_codes"].values()) == {0}
+
+
+def test_bench_json_keeps_standard_output_for_the_json_alone() -> None:
+    """What native code in the bench's process writes to file descriptor 1 (Zenoh's log, through
+    Rust's ``tracing``) goes to standard error once ``--json`` holds standard output."""
+    import subprocess
+    import sys
+
+    script = (
+        "import os\n"
+        "from swarm.cli.results import _stdout_for_data_only\n"
+        "data = _stdout_for_data_only()\n"
+        "os.write(1, b'native log line\\n')\n"
+        "print('python print')\n"
+        "data.write('{\"json\": 1}\\n')\n"
+        "data.flush()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert done.stdout == '{"json": 1}\n'
+    assert "native log line" in done.stderr and "python print" in done.stderr
