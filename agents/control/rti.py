@@ -9,8 +9,10 @@ linearize at the shifted previous solution, build the QP with each stage's exact
 Lagrangian made positive definite (eigenvalues floored, ``agents.control.numerics``), and solve
 it with HPIPM, through its own OCP QP interface (``agents.control.qp_hpipm``) or CasADi's
 ``conic`` (``agents.control.qp_conic``), both behind ``agents.control.qp.QpBackend``. The stage
-derivatives are one CasADi function, compiled to C once and cached (``agents.compiled.codegen``),
-and evaluated for all stages in one call through a ``map``.
+derivatives are one CasADi function, compiled to C once and cached (``agents.compiled.codegen``).
+Where that and the project's C helper are compiled, each QP is linearized and solved in two calls
+(``agents.control.rti_compiled``); otherwise the stage function is evaluated for all stages in one
+call through a ``map`` and the back end fills the QP from Python, with the same numbers.
 
 The first iterate comes from a converged IPOPT solve of the same stage-wise NLP, done at t = 0
 before the mission clock starts (``agents.control.first_solve``).
@@ -204,7 +206,8 @@ class RtiController(HeldPlanSteps):
 
     def fill_qp(self, w: np.ndarray, lam: np.ndarray, parameters: OcpParameters, q: np.ndarray) -> None:
         """Linearize at the iterate (w (n_w,), lam (n_rows,)) with the stage parameters ``q``
-        (N, n_q), and write the QP into the back end (``self.qp.solve()`` solves it)."""
+        (N, n_q), and write the QP into the back end, or set up the compiled iteration
+        (``solve_qp()`` solves it)."""
         if self.iteration is not None:
             self.iteration.fill(w, lam, parameters.state, q, *self.ocp.constraint_bounds(parameters))
             return
