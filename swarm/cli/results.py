@@ -129,7 +129,14 @@ def _stdout_for_data_only() -> TextIO:
     """Standard output kept for the data alone: returned as a stream of its own, while file
     descriptor 1 becomes standard error. Native libraries in this process write their logs to
     descriptor 1 (Zenoh's, through Rust's ``tracing``), which would otherwise land inside
-    ``swarm bench --json > FILE``."""
+    ``swarm bench --json > FILE``. Where standard output is a stream of its own, not descriptor 1
+    (a test runner's capture), it is returned as it is."""
+    try:
+        on_descriptor = sys.stdout.fileno() == 1
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is both of the last two
+        on_descriptor = False
+    if not on_descriptor:
+        return sys.stdout
     sys.stdout.flush()
     data = os.fdopen(os.dup(1), "w", encoding="utf-8")
     os.dup2(2, 1)
