@@ -47,9 +47,7 @@ class HpipmQp:
         self.current = reduced = self.workspaces.get(lbc, ubc)
         self.filled_here = True
         if self._library is not None:
-            if reduced.compiled_convexify is None:
-                reduced.compiled_convexify = CompiledConvexifier(self._library, reduced.convexify, n, n_y)
-            hessians = reduced.compiled_convexify(qp.hessians)
+            hessians = self._convexifier(reduced)(qp.hessians)
             self._assembly(reduced)(
                 {
                     "jac_next": qp.jac_next,
@@ -107,6 +105,15 @@ class HpipmQp:
             curvature = hessians[:, dropped, dropped]
             minimizer = -grad[:, dropped] / curvature
             reduced.dropped_step[:] = np.clip(minimizer, lower_y[:, dropped], upper_y[:, dropped])
+
+    def _convexifier(self, reduced: ReducedQp) -> CompiledConvexifier:
+        """The compiled convexification of ``reduced``'s workspace, built on its first use."""
+        if reduced.compiled_convexify is None:
+            layout = self.layout
+            reduced.compiled_convexify = CompiledConvexifier(
+                self._library, reduced.convexify, layout.horizon, layout.dims.n_y
+            )
+        return reduced.compiled_convexify
 
     def _assembly(self, reduced: ReducedQp) -> CompiledAssembly:
         """The compiled assembly of ``reduced``'s workspace, built on its first use."""

@@ -30,7 +30,7 @@ import numpy as np
 
 from agents.control.hpipm import NativeSolve
 from agents.control.qp import QpResult
-from agents.control.qp_assembly import INPUTS, OUTPUTS, SOLUTION, CompiledConvexifier
+from agents.control.qp_assembly import INPUTS, OUTPUTS, SOLUTION
 from agents.control.qp_hpipm import HpipmQp
 from agents.control.qp_workspaces import ReducedQp
 from agents.control.stage import N_SETTINGS
@@ -214,11 +214,7 @@ class CompiledIteration:
             return reduced.compiled_step
         backend, layout = self._backend, self._layout
         assembly = backend._assembly(reduced)
-        if reduced.compiled_convexify is None:
-            reduced.compiled_convexify = CompiledConvexifier(
-                self._library, reduced.convexify, layout.horizon, layout.dims.n_y
-            )
-        convexifier: CompiledConvexifier = reduced.compiled_convexify
+        convexifier = backend._convexifier(reduced)
         solver = reduced.solver
         out = self._stage_out
         sl = layout.out
