@@ -193,12 +193,8 @@ def run_swarm(
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
     session: zenoh.Session = open_session(bus)
     subscribers = [
-        session.declare_subscriber(
-            keys.telemetry(), lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
-        ),
-        session.declare_subscriber(
-            f"{keys.prefix}/stats/**", lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes()))
-        ),
+        session.declare_subscriber(keys.telemetry(), _enqueue(inbox)),
+        session.declare_subscriber(f"{keys.prefix}/stats/**", _enqueue(inbox)),
     ]
     children: dict[str, Child] = {}
     recorded = {agent_id: 0 for agent_id in order}
@@ -277,6 +273,15 @@ def run_swarm(
                 expected = len(run_processes) - len(faults.killed)  # the recorder reports in run.mcap
                 return live_steps(recorded, faults.killed) >= mission.n_steps and len(stats) >= expected
 
+            def owed() -> bool:
+                """Something is still to come from processes that have ended: the counters of one
+                that exited cleanly, or rows an agent's counters say it sent. The inbox can be
+                empty meanwhile (``_enqueue``), so its being empty does not end the wait."""
+                clean = [n for n, p in run_processes.items() if p.poll() == 0 and n not in faults.killed]
+                if len(stats) < len(clean):
+                    return True
+                return any(recorded[a] < _rows_sent(stats.get(f"agent/{a}")) for a in order)
+
             next_check = 0.0
             stopping = False
             """The coordinator has been told to stop (an interrupt)."""
@@ -329,9 +334,16 @@ def run_swarm(
             faults.release()
             while time.monotonic() < deadline and not all_in():
                 heed_interrupt()
-                if all(p.poll() is not None for p in run_processes.values()) and inbox.empty():
+                ended = all(p.poll() is not None for p in run_processes.values())
+                if ended and inbox.empty() and not owed():
                     break
                 drain(writer, 0.1)
+            if not stopping and owed():
+                print(
+                    f"run: rows or counters still missing {DRAIN_TIMEOUT_S:g} s after the run ended: "
+                    f"steps recorded {recorded}",
+                    file=sys.stderr,
+                )
             if stopping:
                 # What is still running gets its SIGTERM now; what it sends before it exits (its
                 # last row, its counters) is still taken below.
@@ -380,6 +392,25 @@ def run_swarm(
     assert outcome is not None  # set on every path that does not raise
     outcome.exit_codes = exit_codes
     return outcome
+
+
+def _enqueue(inbox: queue.Queue[tuple[str, bytes]]) -> Callable[[zenoh.Sample], None]:
+    """The launcher's subscription callback: each sample's key and payload into ``inbox``. Zenoh
+    runs it in a Python thread of its own, fed from a queue of Zenoh's (its default handler), so
+    that the router this process hosts never waits for the launcher's GIL; a sample received can
+    therefore still be on its way to the inbox (on a busy machine, thousands of them)."""
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    return on_sample
+
+
+def _rows_sent(counters: object) -> int:
+    """How many telemetry rows an agent's counters (its ``Stats``) say it published: one a step
+    it flew or missed (``steps``); 0 where there are no such counters."""
+    steps = counters.get("steps") if isinstance(counters, dict) else None
+    return steps if isinstance(steps, int) and not isinstance(steps, bool) else 0
 
 
 def _hand_over_summary(session: zenoh.Session, keys: Keys, summary_path: Path | None) -> None:

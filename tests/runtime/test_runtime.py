@@ -402,3 +402,39 @@ def test_follower_out_of_range_holds_until_its_leader_comes_within_d_c(tmp_path:
     assert not never_heard[first_in_range + 2 :].any()
     link = result.links["auv1->auv2"]
     assert link["dropped_range"] == int(out_of_range.sum()) and link["delivered"] > 0
+
+
+def test_rows_still_on_their_way_when_every_process_has_ended_are_all_recorded(
+    short_paper: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The launcher's samples reach its inbox through a queue of Zenoh's, so on a busy machine
+    every process of a run can have ended with many rows not yet in the inbox (a 50-vehicle run
+    once lost its last 72 steps so). Here every sample reaches the inbox 1.5 s late, long after the
+    processes have exited: every step of every vehicle is still recorded, from the counters'
+    count of rows sent rather than from an empty inbox."""
+    from swarm.runtime import launcher
+
+    delay_s = 1.5
+    timers: list[threading.Timer] = []
+
+    def late(inbox):  # noqa: ANN001, ANN202 - launcher._enqueue's signature
+        def on_sample(sample: zenoh.Sample) -> None:
+            item = (str(sample.key_expr), sample.payload.to_bytes())
+            timer = threading.Timer(delay_s, inbox.put, args=(item,))
+            timers.append(timer)
+            timer.start()
+
+        return on_sample
+
+    monkeypatch.setattr(launcher, "_enqueue", late)
+    mission = load_mission(short_paper)
+    started = time.monotonic()
+    outcome = run_swarm(mission, short_paper, tmp_path / "run", record=False)
+    assert all(code == 0 for code in outcome.exit_codes.values()), outcome.exit_codes
+    assert outcome.steps_recorded == {a: mission.n_steps for a in mission.chain_order()}
+    assert time.monotonic() - started > delay_s
+    rows = load_run(tmp_path / "run").agents
+    assert all(len(rows[a]["step"]) == mission.n_steps for a in mission.chain_order())
+    assert {f"agent/{a}" for a in mission.chain_order()} <= set(outcome.stats)
+    for timer in timers:
+        timer.join()
