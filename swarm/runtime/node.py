@@ -1,9 +1,12 @@
 """What every swarm process has in common: its Zenoh session, its inbox, its liveliness token.
 
 A ``Node`` opens one session (``swarm.runtime.bus``), turns every subscription into decoded, validated
-messages in one thread-safe inbox (an invalid message is dropped and counted, never raised),
+messages taken from one thread-safe inbox (an invalid message is dropped and counted, never raised),
 declares the process's liveliness token, and closes everything on the way out, including on
-SIGTERM. Zenoh callbacks only decode and enqueue: they never block and never call Zenoh.
+SIGTERM. Zenoh callbacks only enqueue the payload: they never block, never call Zenoh and never
+decode. The decoding is done by the thread that takes the message (``next_message``): a callback
+runs in Zenoh's receiving thread holding the GIL, and on a busy machine every microsecond it
+holds it is one the process's main thread (the solver, the channel) waits for.
 """
 
 from __future__ import annotations
@@ -59,7 +62,8 @@ class Node:
         self.role = role
         self.process_id = process_id
         self.keys = keys
-        self.inbox: queue.Queue[tuple[str, wire.RuntimeMessage | LivelinessChange]] = queue.Queue()
+        self.inbox: queue.SimpleQueue[tuple[str, bytes | LivelinessChange]] = queue.SimpleQueue()
+        """What the subscriptions received, undecoded (``next_message`` decodes it)."""
         self.dropped: Counter[str] = Counter()
         """Invalid messages dropped, by reason."""
         self._lock = threading.Lock()
@@ -115,15 +119,10 @@ class Node:
 
     # ---- messages ------------------------------------------------------------------------------
     def subscribe(self, key_expr: str) -> None:
+        inbox = self.inbox
+
         def on_sample(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
-            try:
-                message = wire.decode(sample.payload.to_bytes())
-            except wire.WireError as exc:
-                with self._lock:
-                    self.dropped[str(exc).split(":")[0]] += 1
-                return
-            self.inbox.put((key, message))
+            inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
 
         self._subscribers.append(self.session.declare_subscriber(key_expr, in_receiving_thread(on_sample)))
 
@@ -168,21 +167,28 @@ class Node:
             self.session.put(key, wire.encode(part), congestion_control=DELIVERY)
 
     def next_message(self, timeout_s: float) -> tuple[str, wire.RuntimeMessage | LivelinessChange] | None:
-        """The next valid message, or None after ``timeout_s``; raises Stopped when asked to stop."""
+        """The next valid message, or None after ``timeout_s``; raises Stopped when asked to stop.
+        An invalid one is dropped and counted (by the reason's first words) on the way."""
         deadline = time.monotonic() + timeout_s
         while True:
             if self._stop.is_set():
                 raise Stopped(f"{self.role} {self.process_id}: stop requested")
             remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                try:
-                    return self.inbox.get_nowait()
-                except queue.Empty:
-                    return None
             try:
-                return self.inbox.get(timeout=min(remaining, 0.2))
+                if remaining <= 0:
+                    key, item = self.inbox.get_nowait()
+                else:
+                    key, item = self.inbox.get(timeout=min(remaining, 0.2))
             except queue.Empty:
+                if remaining <= 0:
+                    return None
                 continue
+            if isinstance(item, LivelinessChange):
+                return key, item
+            try:
+                return key, wire.decode(item)
+            except wire.WireError as exc:
+                self.count_dropped(str(exc).split(":")[0])
 
     def count_dropped(self, reason: str) -> None:
         with self._lock:
