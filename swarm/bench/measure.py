@@ -300,13 +300,15 @@ def paper_run(
     ended_ns = time.time_ns()
     recording = out_dir / "run.mcap"
     ticks = tick_log_times(recording) if recording.exists() else []
-    phases = {"start_s": None, "loop_s": None, "end_s": None}
+    phases: dict[str, float | None] = {"start_s": None, "loop_s": None, "end_s": None}
     if len(ticks) >= 2:
         phases = {
             "start_s": (ticks[0] - started_ns) / 1e9,
             "loop_s": (ticks[-1] - ticks[0]) / 1e9,
             "end_s": (ended_ns - ticks[-1]) / 1e9,
         }
+    elif subcommand == "simulate":
+        phases["loop_s"] = _simulated_loop_s(out_dir)
     return {
         "command": " ".join(["swarm", *argv[len(command) :]]),
         "subcommand": subcommand,
@@ -320,6 +322,18 @@ def paper_run(
         "ticks": len(ticks),
         "log": str(log),
     }
+
+
+def _simulated_loop_s(run_dir: Path) -> float | None:
+    """``swarm simulate``'s mission loop [s]: its summary's ``wall_s``, timed from the first
+    step (the vehicles briefed) to the last; None without a summary."""
+    import json
+
+    try:
+        wall = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))["wall_s"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return float(wall) if isinstance(wall, (int, float)) else None
 
 
 def _first_solves_cached(run_dir: Path) -> str | None:
@@ -361,17 +375,24 @@ def interleaved_paper_runs(
 def run_against_simulate(runs: list[dict[str, Any]], simulations: list[dict[str, Any]]) -> dict[str, Any]:
     """The medians of the whole commands' wall times [s] of the interleaved pairs that both
     exited 0, and ``ratio`` = run / simulate (below 1: the multi-process runtime gains from the
-    cores)."""
+    cores); the same of their mission loops alone (``loop_ratio``), which leaves out what both
+    commands do once (start-up, the converged first solves, the plots)."""
     pairs = [(r, s) for r, s in zip(runs, simulations, strict=False) if r["exit_code"] == s["exit_code"] == 0]
     if not pairs:
         return {"pairs": 0, "run_wall_s": None, "simulate_wall_s": None, "ratio": None}
     run_wall = float(np.median([r["wall_s"] for r, _ in pairs]))
     simulate_wall = float(np.median([s["wall_s"] for _, s in pairs]))
+    loops = [(r["loop_s"], s["loop_s"]) for r, s in pairs if r.get("loop_s") and s.get("loop_s")]
+    run_loop = float(np.median([r for r, _ in loops])) if loops else None
+    simulate_loop = float(np.median([s for _, s in loops])) if loops else None
     return {
         "pairs": len(pairs),
         "run_wall_s": run_wall,
         "simulate_wall_s": simulate_wall,
         "ratio": run_wall / simulate_wall,
+        "run_loop_s": run_loop,
+        "simulate_loop_s": simulate_loop,
+        "loop_ratio": run_loop / simulate_loop if run_loop and simulate_loop else None,
     }
 
 

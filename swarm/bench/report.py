@@ -122,6 +122,15 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
                     True,
                 )
             )
+        if versus and versus.get("loop_ratio") is not None:
+            runs.notes.append(
+                (
+                    f"their mission loops alone: {versus['run_loop_s']:.1f} s / "
+                    f"{versus['simulate_loop_s']:.1f} s = {versus['loop_ratio']:.2f} (swarm simulate's "
+                    "loop is its summary's wall_s; start-up, first solves and plots are left out of both)",
+                    True,
+                )
+            )
         tables.append(runs)
         parts.append("paper")
     if result.get("scale"):

@@ -4,6 +4,7 @@ run's own, add up to its wall time and come from every tick it sent."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -292,6 +293,15 @@ def test_simulate_and_run_of_the_mission_in_interleaved_pairs(tmp_path: Path) ->
     assert versus["pairs"] == 2
     assert versus["ratio"] == pytest.approx(
         np.median([r["wall_s"] for r in runs]) / np.median([s["wall_s"] for s in simulations])
+    )
+    # The mission loops alone: the run's from its ticks, the simulation's from its summary.
+    for figures in runs + simulations:
+        assert 0 < figures["loop_s"] < figures["wall_s"]
+    assert simulations[0]["loop_s"] == json.loads(
+        (tmp_path / "paper-simulate1" / "summary.json").read_text()
+    )["wall_s"]
+    assert versus["loop_ratio"] == pytest.approx(
+        np.median([r["loop_s"] for r in runs]) / np.median([s["loop_s"] for s in simulations])
     )
     failed = [{**runs[0], "exit_code": 1}, runs[1]]
     assert run_against_simulate(failed, simulations)["pairs"] == 1  # a failed command's pair is left out
