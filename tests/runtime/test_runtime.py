@@ -409,9 +409,9 @@ def test_rows_still_on_their_way_when_every_process_has_ended_are_all_recorded(
 ) -> None:
     """The launcher's samples reach its inbox through a queue of Zenoh's, so on a busy machine
     every process of a run can have ended with many rows not yet in the inbox (the likely cause
-    of a 50-vehicle run that once recorded 72 steps too few). Here every sample reaches the inbox 1.5 s late, long after the
-    processes have exited: every step of every vehicle is still recorded, from the counters'
-    count of rows sent rather than from an empty inbox."""
+    of a 50-vehicle run that once recorded 72 steps too few). Here every sample reaches the
+    inbox 1.5 s late, long after the processes have exited: every step of every vehicle is
+    still recorded, from the counters' count of rows sent rather than from an empty inbox."""
     from swarm.runtime import launcher
 
     delay_s = 1.5
