@@ -300,6 +300,7 @@ def paper_run(
     ended_ns = time.time_ns()
     recording = out_dir / "run.mcap"
     ticks = tick_log_times(recording) if recording.exists() else []
+    summary = _run_summary(out_dir)
     phases: dict[str, float | None] = {"start_s": None, "loop_s": None, "end_s": None}
     if len(ticks) >= 2:
         phases = {
@@ -308,13 +309,13 @@ def paper_run(
             "end_s": (ended_ns - ticks[-1]) / 1e9,
         }
     elif subcommand == "simulate":
-        phases["loop_s"] = _simulated_loop_s(out_dir)
+        phases["loop_s"] = _simulated_loop_s(summary)
     return {
         "command": " ".join(["swarm", *argv[len(command) :]]),
         "subcommand": subcommand,
         "solver": solver,
         "cache": held,
-        "first_solves_cached": _first_solves_cached(out_dir),
+        "first_solves_cached": _first_solves_cached(summary),
         "cache_dir": str(folder),
         "exit_code": exit_code,
         "wall_s": (ended_ns - started_ns) / 1e9,
@@ -324,26 +325,32 @@ def paper_run(
     }
 
 
-def _simulated_loop_s(run_dir: Path) -> float | None:
+def _run_summary(run_dir: Path) -> dict[str, Any]:
+    """A finished command's summary.json; empty where there is none to read."""
+    import json
+
+    from swarm.results import SUMMARY_FILE
+
+    try:
+        summary = json.loads((run_dir / SUMMARY_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return summary if isinstance(summary, dict) else {}
+
+
+def _simulated_loop_s(summary: dict[str, Any]) -> float | None:
     """``swarm simulate``'s mission loop [s]: its summary's ``wall_s``, timed from the first
-    step (the vehicles briefed) to the last; None without a summary."""
-    import json
-
-    try:
-        wall = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))["wall_s"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-    return float(wall) if isinstance(wall, (int, float)) else None
+    step (the vehicles briefed) to the last; None without one."""
+    wall = summary.get("wall_s")
+    return float(wall) if isinstance(wall, (int, float)) and not isinstance(wall, bool) else None
 
 
-def _first_solves_cached(run_dir: Path) -> str | None:
+def _first_solves_cached(summary: dict[str, Any]) -> str | None:
     """How many of the run's vehicles took their converged first solve from the solver cache
-    (``solver_options.reuse_first_solve``), as "k/n", from its summary.json; None without one."""
-    import json
-
-    try:
-        stats = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))["process_stats"]
-    except (OSError, ValueError, KeyError, TypeError):
+    (``solver_options.reuse_first_solve``), as "k/n", from its summary; None without its
+    processes' counters."""
+    stats = summary.get("process_stats")
+    if not isinstance(stats, dict):
         return None
     vehicles = [v for k, v in stats.items() if k.startswith("agent/") and isinstance(v, dict)]
     return f"{sum(bool(v.get('first_solve_cached')) for v in vehicles)}/{len(vehicles)}"
