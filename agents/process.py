@@ -52,10 +52,12 @@ STEP_TIMEOUT_S = 120.0
 def compile_step_functions(mission: Mission, model: VehicleModel) -> list[str]:
     """Build into the solver cache (or find there) the compiled functions that every vehicle's
     step calls beside its controller: the plant's control period, the current estimator's
-    prediction, the safety filter's barriers, HPIPM's stage-call helper and the QP assembly.
+    prediction, the safety filter's barriers, HPIPM's stage-call helper, the QP assembly and the
+    BLASFEO overrides.
     Returns their names; raises ``CompilationError`` for one that cannot be compiled
     (``swarm compile``)."""
     from agents.agent import cbf_slots
+    from agents.compiled import blasfeo
     from agents.compiled.codegen import CompilationError
     from agents.control import hpipm, qp_assembly
     from agents.control.estimator import CurrentEstimator
@@ -84,7 +86,8 @@ def compile_step_functions(mission: Mission, model: VehicleModel) -> list[str]:
         names.append(call.function.name())
     hpipm.stage_calls_helper()
     qp_assembly.assembly_helper()
-    return [*names, hpipm.STAGE_CALLS_HELPER, qp_assembly.ASSEMBLY_HELPER]
+    blasfeo.overrides_helper()
+    return [*names, hpipm.STAGE_CALLS_HELPER, qp_assembly.ASSEMBLY_HELPER, blasfeo.OVERRIDES_HELPER]
 
 
 def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realtime: bool = False) -> int:

@@ -24,6 +24,18 @@ the optimized library is looked for, first to last:
 
 Only ``libblasfeo.so`` is ever loaded from either. Without one, or on a CPU without AVX2 and FMA,
 the fast path runs on CasADi's generic build, and says so once per process (a log warning).
+
+One function of either build is replaced (``OVERRIDES_SOURCE``): ``blasfeo_dvecnrm_inf``, the
+infinity norm HPIPM takes of its four residual vectors at every interior-point iteration. The
+optimized build calls libm's ``fmax`` once per element (about 3 ns each here) and the generic one
+runs a serial scalar loop; on the paper mission's QPs that norm alone was the largest single
+symbol in a ``swarm simulate`` profile, some 7 % of an rti step. The replacement takes the same
+maximum with AVX vectors. A maximum is exact whatever the order its elements are taken in, and
+NaN is handled as both builds handle it (ignored by the maximum, then the whole norm is the quiet
+NaN), so the norm, and with it every QP solution, is the same to the bit
+(``tests/agents/compiled/test_blasfeo.py`` checks it against both builds). It is compiled into
+the solver cache and loaded into the global symbol scope before either BLASFEO, where a symbol
+is looked for first; without a C compiler the library's own function is used.
 """
 
 from __future__ import annotations
@@ -70,6 +82,92 @@ class BlasfeoChoice:
 _choice: BlasfeoChoice | None = None
 _log = logging.getLogger(__name__)
 
+OVERRIDES_HELPER = "blasfeo_overrides"
+"""The replacement functions' library name in the cache."""
+OVERRIDDEN = ("blasfeo_dvecnrm_inf",)
+"""The functions ``OVERRIDES_SOURCE`` defines."""
+_overrides_loaded = False
+OVERRIDES_SOURCE = r"""
+/* BLASFEO functions replaced for HPIPM (see agents/compiled/blasfeo.py): same results, faster. */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+#if defined(__AVX__)
+#include <immintrin.h>
+#endif
+
+/* BLASFEO's vector struct (blasfeo_common.h): only the data pointer is read. */
+struct blasfeo_dvec { double *mem; double *pa; int m; int pm; int memsize; };
+
+/* max_i |x[xi + i]|, i < m (0 for m <= 0); the quiet NaN if any element is NaN. */
+void blasfeo_dvecnrm_inf(int m, struct blasfeo_dvec *sx, int xi, double *ptr_norm)
+{
+    const double *x = sx->pa + xi;
+    double norm = 0.0;
+    int has_nan = 0;
+    int i = 0;
+#if defined(__AVX__)
+    if (m >= 8) {
+        const __m256d sign = _mm256_set1_pd(-0.0);
+        __m256d max0 = _mm256_setzero_pd(), max1 = _mm256_setzero_pd();
+        __m256d nan0 = _mm256_setzero_pd(), nan1 = _mm256_setzero_pd();
+        for (; i + 8 <= m; i += 8) {
+            __m256d a = _mm256_andnot_pd(sign, _mm256_loadu_pd(x + i));
+            __m256d b = _mm256_andnot_pd(sign, _mm256_loadu_pd(x + i + 4));
+            nan0 = _mm256_or_pd(nan0, _mm256_cmp_pd(a, a, _CMP_UNORD_Q));
+            nan1 = _mm256_or_pd(nan1, _mm256_cmp_pd(b, b, _CMP_UNORD_Q));
+            /* max_pd(a, m) is a > m ? a : m: a NaN element leaves the running maximum alone */
+            max0 = _mm256_max_pd(a, max0);
+            max1 = _mm256_max_pd(b, max1);
+        }
+        double lanes[4];
+        _mm256_storeu_pd(lanes, _mm256_max_pd(max0, max1));
+        for (int k = 0; k < 4; ++k) norm = lanes[k] > norm ? lanes[k] : norm;
+        has_nan = _mm256_movemask_pd(_mm256_or_pd(nan0, nan1)) != 0;
+    }
+#endif
+    for (; i < m; ++i) {
+        double a = fabs(x[i]);
+        has_nan |= a != a;
+        norm = a > norm ? a : norm;
+    }
+    if (has_nan) {
+        const uint64_t quiet_nan = 0x7ff8000000000000ULL;
+        memcpy(&norm, &quiet_nan, sizeof norm);
+    }
+    *ptr_norm = norm;
+}
+"""
+
+
+def overrides_helper() -> Path:
+    """The compiled ``OVERRIDES_SOURCE``, built into the solver cache if it is not there; raises
+    ``agents.compiled.codegen.CompilationError`` where it cannot be."""
+    from agents.compiled.codegen import compiled_source
+
+    return compiled_source(OVERRIDES_HELPER, OVERRIDES_SOURCE)
+
+
+def _load_overrides() -> bool:
+    """``overrides_helper()`` in the global symbol scope (before any BLASFEO, so its functions are
+    found first); False where it cannot be built or loaded (the libraries' own functions, the
+    same results)."""
+    global _overrides_loaded
+    from agents.compiled.codegen import CompilationError
+
+    try:
+        ctypes.CDLL(str(overrides_helper()), mode=ctypes.RTLD_GLOBAL)
+    except (CompilationError, OSError) as error:
+        _log.info("BLASFEO's own %s: %s", ", ".join(OVERRIDDEN), str(error).splitlines()[0])
+        return False
+    _overrides_loaded = True
+    return True
+
+
+def overrides() -> tuple[str, ...]:
+    """The BLASFEO functions this process runs from ``OVERRIDES_SOURCE`` (after ``load``)."""
+    return OVERRIDDEN if _overrides_loaded else ()
+
 
 def candidates() -> list[Path]:
     """Where the optimized library is looked for without ``SWARM_BLASFEO``: the package's own
@@ -103,6 +201,7 @@ def load() -> BlasfeoChoice:
     global _choice
     if _choice is not None:
         return _choice
+    _load_overrides()
     requested = os.environ.get(ENVIRONMENT_VARIABLE, "")
     if requested == GENERIC:
         _choice = BlasfeoChoice(None, f"{ENVIRONMENT_VARIABLE}={GENERIC}")

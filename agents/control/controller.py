@@ -29,8 +29,12 @@ SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 def usable_input(tau: np.ndarray, spec: ControllerSpec) -> bool:
     """A solver's first input may be applied: finite and within the input bounds (to rounding).
     Anything else is a failed step, whatever status the solver gave."""
-    bound = input_bound(spec)
-    return bool(np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= bound * (1 + 1e-6) + 1e-9))
+    return bool(np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= usable_input_limit(spec)))
+
+
+def usable_input_limit(spec: ControllerSpec) -> np.ndarray:
+    """``usable_input``'s bound on |τ|: the input bounds with room for rounding, shape (6,)."""
+    return input_bound(spec) * (1 + 1e-6) + 1e-9
 
 
 @dataclass
@@ -260,7 +264,6 @@ class NmpcController(HeldPlanSteps):
         if self._w is None:
             self._w = self._cold_start(parameters)
         return self._record(started, parameters, outcome, "", 0)
-
 
     def _shift(self) -> None:
         """Shift the plan one step: Algorithm 1's Shift(ξ*, τ*), the next warm start."""

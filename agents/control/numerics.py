@@ -27,10 +27,15 @@ def plan_is_plausible(states: np.ndarray, spec: ControllerSpec) -> bool:
     physically possible for the vehicle: a QP step beyond this is refused as a failed step."""
     if not np.isfinite(states).all():
         return False
-    attitude_limit = min(PLAUSIBLE_ATTITUDE_RAD, 1.5 * spec.attitude_limit_rad)
-    rate_limit = PLAUSIBLE_RATE_FACTOR * spec.angular_speed_limit_rad_s
+    attitude_limit, rate_limit = plausibility_limits(spec)
     attitude_ok = np.abs(states[:, 3:5]).max() <= attitude_limit
     return bool(attitude_ok and np.abs(states[:, 9:12]).max() <= rate_limit)
+
+
+def plausibility_limits(spec: ControllerSpec) -> tuple[float, float]:
+    """``plan_is_plausible``'s bounds: on |roll| and |pitch| [rad], and on |p|, |q|, |r| [rad/s]."""
+    attitude_limit = min(PLAUSIBLE_ATTITUDE_RAD, 1.5 * spec.attitude_limit_rad)
+    return attitude_limit, PLAUSIBLE_RATE_FACTOR * spec.angular_speed_limit_rad_s
 
 
 class BlockConvexifier:

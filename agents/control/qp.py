@@ -61,6 +61,12 @@ class QpResult(NamedTuple):
     """The back end's own return text."""
     iterations: int
     """Interior-point iterations."""
+    stepped: np.ndarray | None = None
+    """w + Δw, shape (n_w,), where the back end has tested the step itself (the compiled
+    iteration); None: the controller adds and tests it."""
+    acceptable: bool = False
+    """With ``stepped``: the step may be taken (finite multipliers, a plausible plan, a usable
+    first input; ``RtiController``'s test)."""
 
 
 class QpBackend(Protocol):

@@ -11,7 +11,9 @@ so the QP is the same to the bit (``tests/agents/control/test_qp_assembly.py``).
 ``convexify_definite`` (``BlockConvexifier``'s Cholesky test, copies and diagonal floor:
 ``CompiledConvexifier``) and ``extract_solution`` (``HpipmQp.solve``'s read-back).
 ``rti_linearize`` and ``rti_solve`` put these together with the stage function and HPIPM's
-calls: a whole QP in two calls (``agents.control.rti_compiled``). Where no C compiler is found
+calls, and ``rti_solve_and_accept`` adds the test of the step the controller takes or refuses
+(``RtiController``'s: finite multipliers, a plausible plan, a usable first input, the same
+comparisons): a whole QP in two calls (``agents.control.rti_compiled``). Where no C compiler is found
 the numpy path stays (``HpipmQp``).
 """
 
@@ -275,6 +277,47 @@ int rti_solve(struct workspace *c)
     extract_solution(c->dims, c->columns, c->rows, c->dropped, c->u, c->x, c->pi, c->lam_lg, c->lam_ug,
                      c->dropped_step, c->step, c->lam);
     return c->status;
+}
+
+struct acceptance {             /* one controller's: rti_compiled.Acceptance */
+    int n, ny, nx, n_rows, first_input, n_inputs;
+    double attitude_limit, rate_limit;
+    const double *input_limit;
+    const double *w;
+    double *stepped;
+    int accepted;
+};
+
+/* RtiController's test of a QP's step, after rti_solve: the stepped plan w + step, and whether
+   it is taken (accepted = 1): the rows' multipliers finite (np.isfinite(lam).all()), the plan
+   plausible (numerics.plan_is_plausible: every planned state finite, |roll|, |pitch| within
+   attitude_limit and |p|, |q|, |r| within rate_limit) and its first input usable
+   (controller.usable_input: finite, |tau_i| within input_limit[i]). */
+void rti_accept(struct acceptance *a, const struct workspace *c)
+{
+    const int n = a->n, ny = a->ny, nx = a->nx, n_w = n * ny + nx;
+    int ok = 1;
+    for (int i = 0; i < n_w; ++i) a->stepped[i] = a->w[i] + c->step[i];
+    for (int i = 0; i < a->n_rows; ++i) ok &= isfinite(c->lam[i]) != 0;
+    for (int k = 0; k <= n; ++k) {
+        const double *state = a->stepped + k * ny;   /* xi_N follows the last stage's y */
+        for (int i = 0; i < nx; ++i) ok &= isfinite(state[i]) != 0;
+        for (int i = 3; i < 5; ++i) ok &= fabs(state[i]) <= a->attitude_limit;
+        for (int i = 9; i < 12; ++i) ok &= fabs(state[i]) <= a->rate_limit;
+    }
+    for (int i = 0; i < a->n_inputs; ++i) {
+        const double tau = a->stepped[a->first_input + i];
+        ok &= isfinite(tau) && fabs(tau) <= a->input_limit[i];
+    }
+    a->accepted = ok;
+}
+
+/* rti_solve, then rti_accept: a QP solved and its step tested in one call. */
+int rti_solve_and_accept(struct workspace *c, struct acceptance *a)
+{
+    const int status = rti_solve(c);
+    rti_accept(a, c);
+    return status;
 }
 """
 """Why C: see the module's docstring. The loops run over at most a few thousand numbers."""

@@ -189,19 +189,22 @@ class RtiController(HeldPlanSteps):
             self.fill_qp(w, lam, parameters, q)
             if self.spec.solver_options.qp_warm_start:  # CasADi's interface only (validated)
                 self.qp.warm_start(lam, self._lam_x)
-            result, solved, status, qp_iterations = self.solve_qp()
-            iterations += qp_iterations
-            stepped, new_lam = w + result["x"], result["lam_a"]
-            ok = (
-                solved
-                and np.isfinite(new_lam).all()
-                and plan_is_plausible(self.layout.states(stepped), self.spec)
-                and usable_input(self.layout.inputs(stepped)[0], self.spec)
-            )
-            if not ok:
+            qp = self.solve_qp()
+            status, new_lam = qp.status, qp.values["lam_a"]
+            iterations += qp.iterations
+            if qp.stepped is not None:  # added and tested in the compiled call, the same way
+                stepped, acceptable = qp.stepped, qp.acceptable
+            else:
+                stepped = w + qp.values["x"]
+                acceptable = (
+                    np.isfinite(new_lam).all()
+                    and plan_is_plausible(self.layout.states(stepped), self.spec)
+                    and usable_input(self.layout.inputs(stepped)[0], self.spec)
+                )
+            if not (qp.solved and acceptable):
                 return status, iterations, False, w, lam
             w, lam = stepped, new_lam
-            self._lam_x = result["lam_x"]
+            self._lam_x = qp.values["lam_x"]
         return status, iterations, True, w, lam
 
     def fill_qp(self, w: np.ndarray, lam: np.ndarray, parameters: OcpParameters, q: np.ndarray) -> None:
@@ -259,4 +262,4 @@ class RtiController(HeldPlanSteps):
         """Shift primal and dual iterates one stage: the next step's linearization point."""
         self._w = self.ocp.shift_stages(self._w, terminal_state=True)
         self._lam_x = self.ocp.shift_stages(self._lam_x, terminal_state=False)
-        self._lam = self.layout.shift(self._lam, N_STATE + self.layout.dims.n_c)
+        self._lam = self.layout.shift_rows(self._lam)

@@ -10,8 +10,10 @@ is two ctypes calls into the project's C helper (``agents.control.qp_assembly``'
    stage function itself (the function the CasADi map calls), each stage's gap, and the
    convexification's Cholesky test. Blocks that fail it take numpy's eigenvalue floor in
    between, as in ``agents.control.numerics``.
-2. ``rti_solve``: the assembly into the HPIPM workspace, HPIPM's setters, its solve and its
-   getters, and the step and multipliers in the controller's layout.
+2. ``rti_solve_and_accept``: the assembly into the HPIPM workspace, HPIPM's setters, its solve
+   and its getters, the step and multipliers in the controller's layout, and the controller's
+   test of the step (the iterate plus the step, finite multipliers, a plausible plan, a usable
+   first input).
 
 The operations are those of the Python path in the same order, so the QP, its solution and a
 closed loop are the same to the bit (``tests/agents/control/test_qp_assembly.py``). Everything C
@@ -28,14 +30,16 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.control.controller import usable_input_limit
 from agents.control.hpipm import NativeSolve
+from agents.control.numerics import plausibility_limits
 from agents.control.qp import QpResult
 from agents.control.qp_assembly import INPUTS, OUTPUTS, SOLUTION
 from agents.control.qp_hpipm import HpipmQp
 from agents.control.qp_workspaces import ReducedQp
 from agents.control.stage import N_SETTINGS
 from agents.control.stage_ocp import StageWiseOcp
-from agents.vehicle.model import N_STATE
+from agents.vehicle.model import N_INPUT, N_STATE
 
 _pointer = ctypes.c_void_p
 CASADI_INT_BYTES = ctypes.sizeof(ctypes.c_longlong)
@@ -72,6 +76,19 @@ class Workspace(ctypes.Structure):
         ("status", ctypes.c_int),
         ("iterations", ctypes.c_int),
         *((name, _pointer) for name in "u x pi lam_lg lam_ug dropped_step step lam".split()),
+    ]
+
+
+class Acceptance(ctypes.Structure):
+    """``struct acceptance``: the test of a QP's step (``RtiController._attempt``'s) and its
+    buffers."""
+
+    _fields_ = [
+        *((name, ctypes.c_int) for name in ("n", "ny", "nx", "n_rows", "first_input", "n_inputs")),
+        ("attitude_limit", ctypes.c_double),
+        ("rate_limit", ctypes.c_double),
+        *((name, _pointer) for name in ("input_limit", "w", "stepped")),
+        ("accepted", ctypes.c_int),
     ]
 
 
@@ -148,8 +165,19 @@ class CompiledIteration:
         self._linearize = library.rti_linearize
         self._linearize.argtypes = [ctypes.POINTER(Linearization), ctypes.POINTER(Workspace)]
         self._linearize.restype = ctypes.c_int
-        self._solve = library.rti_solve
-        self._solve.argtypes = [ctypes.POINTER(Workspace)]
+        attitude_limit, rate_limit = plausibility_limits(ocp.spec)
+        self._input_limit = usable_input_limit(ocp.spec)
+        self.stepped = np.zeros(layout.n_w)
+        """w + Δw of the last QP solved (C writes it)."""
+        self._acceptance = Acceptance(
+            n, n_y, N_STATE, layout.n_rows, N_STATE, N_INPUT, attitude_limit, rate_limit,
+            _address(self._input_limit), _address(self.w), _address(self.stepped), 0,
+        )  # fmt: skip
+        self._no_bound_multipliers = np.zeros(layout.n_w)
+        """The variable bounds' multipliers HPIPM's interface does not return: zero."""
+        self._no_bound_multipliers.flags.writeable = False
+        self._solve = library.rti_solve_and_accept
+        self._solve.argtypes = [ctypes.POINTER(Workspace), ctypes.POINTER(Acceptance)]
         self._solve.restype = ctypes.c_int
         self._current: tuple[ReducedQp, _Bound] | None = None
 
@@ -187,15 +215,17 @@ class CompiledIteration:
             reduced.compiled_convexify.floor_flagged(hessians)
 
     def solve(self) -> QpResult:
-        """The QP ``fill`` set up, solved by HPIPM: as ``HpipmQp.solve`` returns it."""
+        """The QP ``fill`` set up, solved by HPIPM: as ``HpipmQp.solve`` returns it, with the
+        step added to the iterate and tested (``QpResult.stepped``, ``acceptable``)."""
         if self._current is None:
             raise RuntimeError("CompiledIteration.solve before fill")
         reduced, bound = self._current
         status = self.solved(bound.workspace)
         solver = reduced.solver
         solver.took(status, bound.workspace.iterations)
-        result = {"x": bound.step.copy(), "lam_a": bound.lam.copy(), "lam_x": np.zeros(self._layout.n_w)}
-        return QpResult(result, status == 0, solver.status_name, solver.iterations)
+        result = {"x": bound.step.copy(), "lam_a": bound.lam.copy(), "lam_x": self._no_bound_multipliers}
+        stepped, acceptable = self.stepped.copy(), bool(self._acceptance.accepted)
+        return QpResult(result, status == 0, solver.status_name, solver.iterations, stepped, acceptable)
 
     # ---- the two calls (``swarm.bench.profile`` times them) -----------------------------------
     def linearized(self, workspace: Workspace) -> int:
@@ -203,8 +233,9 @@ class CompiledIteration:
         return self._linearize(ctypes.byref(self._linearization), ctypes.byref(workspace))
 
     def solved(self, workspace: Workspace) -> int:
-        """``rti_solve``: HPIPM's status; its iterations are in ``workspace.iterations``."""
-        return self._solve(ctypes.byref(workspace))
+        """``rti_solve_and_accept``: HPIPM's status; its iterations are in
+        ``workspace.iterations``, the step's test in ``self._acceptance``."""
+        return self._solve(ctypes.byref(workspace), ctypes.byref(self._acceptance))
 
     # ---- binding ---------------------------------------------------------------------------
     def _bound(self, reduced: ReducedQp) -> _Bound:

@@ -60,6 +60,21 @@ class StageWiseLayout:
             [k * (N_STATE + n_c) + N_STATE + np.arange(n_c) for k in range(n)]
         )
 
+        # Gathers (one indexing call each, a copy): the planned states, and the shifts.
+        index = np.arange(self.n_w)
+        self._state_index = np.vstack(
+            (index[: n * n_y].reshape(n, n_y)[:, :N_STATE], index[self.terminal][None])
+        )
+        self._shift_index = {}
+        for terminal_state in (False, True):
+            stages = index[: n * n_y]
+            shifted = np.concatenate((stages[n_y:], stages[(n - 1) * n_y :], index[self.terminal]))
+            if terminal_state:
+                shifted[(n - 1) * n_y : (n - 1) * n_y + N_STATE] = index[self.terminal]
+            self._shift_index[terminal_state] = shifted
+        rows = np.arange(self.n_rows).reshape(n, N_STATE + n_c)
+        self._row_shift_index = np.concatenate((rows[1:], rows[-1:])).ravel()
+
         # Slices of the stage function's flat output.
         sizes = [N_STATE, N_STATE * n_y, 1, n_y, n_c, n_c * n_y, n_y * n_y]
         offsets = np.concatenate([[0], np.cumsum(sizes)])
@@ -76,8 +91,8 @@ class StageWiseLayout:
         return w[: self.horizon * self.dims.n_y].reshape(self.horizon, self.dims.n_y)
 
     def states(self, w: np.ndarray) -> np.ndarray:
-        """Planned states ξ_0..ξ_N, shape (N+1, 12)."""
-        return np.concatenate((self.stages(w)[:, :N_STATE], w[None, self.terminal]))
+        """Planned states ξ_0..ξ_N, shape (N+1, 12) (a copy)."""
+        return w[self._state_index]
 
     def inputs(self, w: np.ndarray) -> np.ndarray:
         """Planned inputs [N, N·m; body], shape (N, 6)."""
@@ -97,10 +112,16 @@ class StageWiseLayout:
         """s_v, shape (N,)."""
         return self.stages(w)[:, N_STATE + N_INPUT]
 
-    def shift(self, v: np.ndarray, width: int) -> np.ndarray:
-        """Drop the first of N blocks of ``width`` entries and repeat the last (Algorithm 1's Shift)."""
-        blocks = v.reshape(-1, width)
-        return np.concatenate((blocks[1:], blocks[-1:])).ravel()
+    def shift_stages(self, v: np.ndarray, terminal_state: bool) -> np.ndarray:
+        """Algorithm 1's Shift of a vector in w's layout (a plan, or its bounds' multipliers):
+        [y_1, …, y_{N−1}, y_{N−1}, ξ_N]; with ``terminal_state`` the repeated stage starts from
+        ξ_N, the state the plan ends in. Shape (n_w,), a new array."""
+        return v[self._shift_index[terminal_state]]
+
+    def shift_rows(self, v: np.ndarray) -> np.ndarray:
+        """Algorithm 1's Shift of the rows' multipliers (n_rows,): the first stage's rows dropped,
+        the last stage's repeated; a new array."""
+        return v[self._row_shift_index]
 
 
 def _sparsity(n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray) -> tuple[ca.Sparsity, np.ndarray]:

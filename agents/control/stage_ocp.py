@@ -165,16 +165,8 @@ class StageWiseOcp:
         return np.clip(np.nan_to_num(tau, nan=0.0, posinf=0.0, neginf=0.0), -bound, bound)
 
     def shift_stages(self, v: np.ndarray, terminal_state: bool) -> np.ndarray:
-        """A vector in w's layout (a plan, or its bounds' multipliers) one stage on:
-        [y_1, …, y_{N−1}, y_{N−1}, ξ_N]; with ``terminal_state`` the repeated stage starts from
-        ξ_N, the state the plan ends in."""
-        layout = self.layout
-        n_y = layout.dims.n_y
-        stages = layout.shift(v[: layout.horizon * n_y], n_y).reshape(layout.horizon, n_y)
-        terminal = v[layout.terminal]
-        if terminal_state:
-            stages[-1, :N_STATE] = terminal
-        return np.concatenate([stages.ravel(), terminal])
+        """``StageWiseLayout.shift_stages``: a vector in w's layout one stage on."""
+        return self.layout.shift_stages(v, terminal_state)
 
 
 def problem_changed(last: OcpParameters | None, parameters: OcpParameters, target_jump_m: float) -> bool:

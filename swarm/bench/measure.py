@@ -119,6 +119,7 @@ def compare_solvers(
         "mission": mission.name,
         "duration_s": mission.duration_s,
         "blasfeo": blasfeo.load().name,
+        "blasfeo_overrides": list(blasfeo.overrides()),
         "paths": figures,
     }
     measured = {solver: f for solver, f in figures.items() if "error" not in f}

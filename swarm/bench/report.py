@@ -79,6 +79,9 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
         )
     if result.get("blasfeo"):
         solvers.notes.append((f"HPIPM's BLASFEO: {result['blasfeo']}", True))
+    if result.get("blasfeo_overrides"):
+        replaced = ", ".join(result["blasfeo_overrides"])
+        solvers.notes.append((f"BLASFEO functions run from the project's own C: {replaced}", False))
     tables = [solvers]
     parts = ["solvers"]  # which part of the bench each table shows (``part_hosts``' keys)
     profile = result.get("rti_profile")

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from agents.control import qp_assembly
+from agents.control.controller import usable_input, usable_input_limit
+from agents.control.numerics import plan_is_plausible, plausibility_limits
 from agents.control.qp_hpipm import HpipmQp
 from agents.control.qp_workspaces import ReducedQp
 from agents.control.rti import RtiController
@@ -163,6 +165,65 @@ def test_two_call_iteration_hands_hpipm_the_same_qp_to_the_bit(model: VehicleMod
             for by_c, by_numpy in zip(written["two calls"], written["numpy"], strict=True):
                 np.testing.assert_array_equal(by_c, by_numpy, err_msg=f"{name}, disturbed={disturbed}")
     controller.iteration, backend._library = iteration, library
+
+
+def test_compiled_test_of_a_step_is_the_controllers_own(model: VehicleModel) -> None:
+    """``rti_accept`` against ``RtiController``'s Python test (finite multipliers,
+    ``plan_is_plausible``, ``usable_input``) on steps made to sit on each side of each bound:
+    the same verdict, and the same stepped plan to the bit."""
+    import ctypes
+
+    controller = RtiController(model, ControllerSpec(solver="rti"), DT, N_SLOTS)
+    iteration = controller.iteration
+    assert iteration is not None
+    parameters = INSTANCES["obstacle ahead"]()
+    controller.make_step(parameters)
+    q = stage_parameters(parameters, N_SLOTS)
+    controller.fill_qp(controller._w.copy(), controller._lam.copy(), parameters, q)
+    qp = controller.solve_qp()
+    _, bound = iteration._current
+    layout, spec = controller.layout, controller.spec
+    attitude, rate = plausibility_limits(spec)
+    limit = usable_input_limit(spec)
+    w0, step0, lam0 = iteration.w.copy(), qp.values["x"], qp.values["lam_a"]
+    rng = np.random.default_rng(11)
+    last = layout.horizon  # ξ_N: the terminal state, after the last stage
+
+    def case(stage: int, column: int, value: float) -> tuple[np.ndarray, np.ndarray]:
+        """The step that puts entry ``column`` of stage ``stage``'s y (ξ_N's, for N) at
+        ``value`` (to rounding) in the stepped plan."""
+        step = step0.copy()
+        offset = stage * layout.dims.n_y + column
+        step[offset] = value - w0[offset] if np.isfinite(value) else value
+        return step, lam0
+
+    cases = [(step0, lam0)]
+    for row in (1, 7, last):
+        for column, bound_value in ((3, attitude), (4, attitude), (9, rate), (11, rate)):
+            for value in (bound_value, np.nextafter(bound_value, np.inf), -np.nextafter(bound_value, np.inf)):
+                cases.append(case(row, column, value))
+        cases.append(case(row, 0, np.nan))
+        cases.append(case(row, 6, np.inf))
+    for axis in (0, 5):
+        for value in (limit[axis], np.nextafter(limit[axis], np.inf), -limit[axis], np.nan):
+            cases.append(case(0, N_STATE + axis, value))
+    bad_lam = lam0.copy()
+    bad_lam[int(rng.integers(len(bad_lam)))] = np.inf
+    cases.append((step0, bad_lam))
+    verdicts = []
+    for step, lam in cases:
+        bound.step[:], bound.lam[:] = step, lam
+        iteration._library.rti_accept(ctypes.byref(iteration._acceptance), ctypes.byref(bound.workspace))
+        stepped = w0 + step
+        expected = bool(
+            np.isfinite(lam).all()
+            and plan_is_plausible(layout.states(stepped), spec)
+            and usable_input(layout.inputs(stepped)[0], spec)
+        )
+        assert bool(iteration._acceptance.accepted) == expected
+        np.testing.assert_array_equal(iteration.stepped, stepped)
+        verdicts.append(expected)
+    assert verdicts[0] and sum(verdicts) >= 10 and len(verdicts) - sum(verdicts) >= 20
 
 
 def test_two_call_iteration_needs_compiled_stage_derivatives(model: VehicleModel) -> None:

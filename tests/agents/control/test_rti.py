@@ -183,7 +183,8 @@ def test_direct_hpipm_solves_the_same_qp_as_casadis_conic(model: VehicleModel, n
     for interface in ("casadi", "direct"):
         controller, results[interface] = solve_one_qp(model, name, qp_interface=interface)
         assert isinstance(controller.qp, HpipmQp) == (interface == "direct")
-    (via_casadi, ok_casadi, _, _), (direct, ok_direct, status, _) = results["casadi"], results["direct"]
+    via_casadi, ok_casadi, _, _ = results["casadi"][:4]
+    direct, ok_direct, status, _ = results["direct"][:4]
     assert ok_casadi and ok_direct, status
     step_scale = max(1.0, np.abs(via_casadi["x"]).max())
     np.testing.assert_allclose(direct["x"], via_casadi["x"], atol=1e-5 * step_scale)
@@ -208,7 +209,7 @@ def test_qp_without_the_empty_slots_takes_the_same_step(model: VehicleModel, nam
     unused_range = int(parameters.range_active < 0.5)
     assert widths[False] == (dims.n_z, dims.n_c)
     assert widths[True] == (dims.n_z - empty, dims.n_c - empty - unused_range)
-    (whole, ok_whole, _, _), (narrow, ok_narrow, status, _) = results[False], results[True]
+    (whole, ok_whole, _, _), (narrow, ok_narrow, status, _) = results[False][:4], results[True][:4]
     assert ok_whole and ok_narrow, status
     np.testing.assert_allclose(narrow["x"], whole["x"], atol=1e-5 * max(1.0, np.abs(whole["x"]).max()))
     scale = max(1.0, np.abs(whole["lam_a"]).max())
@@ -240,7 +241,8 @@ import json, sys
 from agents.compiled import blasfeo
 from agents.vehicle.model import VehicleModel
 from tests.support.ocp import solve_one_qp
-_, (result, ok, _, _) = solve_one_qp(VehicleModel(), "obstacle ahead")
+_, qp = solve_one_qp(VehicleModel(), "obstacle ahead")
+result, ok = qp.values, qp.solved
 json.dump({"blasfeo": blasfeo.load().name, "optimized": blasfeo.load().library is not None,
            "ok": ok, "x": result["x"].tolist(), "lam_a": result["lam_a"].tolist()}, sys.stdout)
 """
@@ -323,7 +325,7 @@ def test_qp_without_iterative_refinement_takes_the_same_step(model: VehicleModel
     for steps in (None, 0):
         controller, results[steps] = solve_one_qp(model, name, qp_refinement_steps=steps)
         assert controller.qp.solver.refinement_steps == (2 if steps is None else 0)
-    (refined, ok_refined, _, _), (plain, ok_plain, status, _) = results[None], results[0]
+    (refined, ok_refined, _, _), (plain, ok_plain, status, _) = results[None][:4], results[0][:4]
     assert ok_refined and ok_plain, status
     np.testing.assert_allclose(plain["x"], refined["x"], atol=1e-5 * max(1.0, np.abs(refined["x"]).max()))
 
@@ -337,7 +339,7 @@ def test_initial_barrier_reaches_hpipm_and_takes_the_same_step(model: VehicleMod
     for barrier in (None, 100.0):
         controller, results[barrier] = solve_one_qp(model, name, qp_initial_barrier=barrier)
         assert controller.qp.solver.initial_barrier == (10.0 if barrier is None else barrier)
-    (preset, ok_preset, _, _), (raised, ok_raised, status, _) = results[None], results[100.0]
+    (preset, ok_preset, _, _), (raised, ok_raised, status, _) = results[None][:4], results[100.0][:4]
     assert ok_preset and ok_raised, status
     np.testing.assert_allclose(raised["x"], preset["x"], atol=1e-5 * max(1.0, np.abs(preset["x"]).max()))
 
@@ -510,3 +512,28 @@ def test_a_fresh_iterate_keeps_station_where_a_refused_plan_cannot_be_rolled_out
     states = ocp.layout.states(fresh)
     assert np.max(np.abs(states[:, 2] - 2.0)) < 1e-3, "and so stays at its depth"
     assert numerics.plan_is_plausible(states, spec)
+
+
+@pytest.mark.parametrize("n_slots", [0, 3, 6])
+def test_the_layouts_gathers_are_its_blocks(n_slots: int) -> None:
+    """``StageWiseLayout``'s planned states and Algorithm 1's Shift, each one indexing call,
+    against the blocks they are defined by (w = [y_0, …, y_{N−1}, ξ_N]; rows by stage)."""
+    layout = StageWiseLayout(HORIZON, n_slots)
+    n, n_y = HORIZON, layout.dims.n_y
+    w = np.random.default_rng(n_slots).standard_normal(layout.n_w)
+    stages, terminal = w[: n * n_y].reshape(n, n_y), w[n * n_y :]
+
+    np.testing.assert_array_equal(layout.states(w), np.vstack((stages[:, :N_STATE], terminal)))
+    last = stages[-1].copy()
+    np.testing.assert_array_equal(
+        layout.shift_stages(w, terminal_state=False), np.concatenate((stages[1:].ravel(), last, terminal))
+    )
+    last[:N_STATE] = terminal
+    np.testing.assert_array_equal(
+        layout.shift_stages(w, terminal_state=True), np.concatenate((stages[1:].ravel(), last, terminal))
+    )
+    rows = np.random.default_rng(1).standard_normal(layout.n_rows).reshape(n, -1)
+    np.testing.assert_array_equal(layout.shift_rows(rows.ravel()), np.vstack((rows[1:], rows[-1:])).ravel())
+    flat_rows = rows.ravel()
+    assert not np.shares_memory(layout.states(w), w)
+    assert not np.shares_memory(layout.shift_rows(flat_rows), flat_rows)
