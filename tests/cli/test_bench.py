@@ -168,7 +168,7 @@ def test_the_benchmarks_page_shows_the_host_and_the_figures_of_a_real_bench(tmp_
     printed_json = done.stdout[re.search(r"^\{$", done.stdout, re.MULTILINE).start() :]
     result = json.loads(printed_json)
     assert set(result) == {
-        *("host", "mission", "duration_s", "blasfeo", "paths", "paper_runs", "scale"),
+        *("host", "mission", "duration_s", "blasfeo", "blasfeo_overrides", "paths", "paper_runs", "scale"),
         *("paper_simulate_runs", "paper_run_vs_simulate"),  # no pairs: none measured, no ratio
         "part_hosts",
     }
@@ -182,6 +182,8 @@ def test_the_benchmarks_page_shows_the_host_and_the_figures_of_a_real_bench(tmp_
 
     page = page_path.read_text(encoding="utf-8")
     assert page == bench_markdown(result)
+    assert result["blasfeo_overrides"] == ["blasfeo_dvecnrm_inf"]  # compiled here: this host has a C compiler
+    assert "- BLASFEO functions run from the project's own C: blasfeo_dvecnrm_inf" in page.splitlines()
     assert BENCH_REPORT_COMMAND in page.splitlines()[0]  # says at its top that it is generated, and how
     lines = page.splitlines()
     host_at = lines.index(f"**{host_line(host)}**")
