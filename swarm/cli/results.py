@@ -26,8 +26,11 @@ from swarm.cli._app import (
 
 @app.command()
 def bench(
-    mission_file: Path = typer.Option(
-        Path("mission_files/paper.yaml"), "--mission", help="Mission the solver comparison is cut from."
+    mission_file: Path | None = typer.Option(
+        None,
+        "--mission",
+        help="Mission the solver comparison is cut from (default: the paper's, mission_files/paper.yaml "
+        "beside the installed package).",
     ),
     duration: float | None = typer.Option(
         None, help="Seconds of the mission (leader + first follower) per path (default 45; --quick: 5)."
@@ -78,9 +81,16 @@ def bench(
     the runtime at scale."""
     import json
 
-    from swarm.bench import DEFAULT_SCALE, bench_markdown, default_solvers, print_bench
+    from swarm.bench import DEFAULT_MISSION, DEFAULT_SCALE, bench_markdown, default_solvers, print_bench
     from swarm.bench import bench as run_bench
     from swarm.mission import ControllerSpec
+
+    if mission_file is None:
+        if not DEFAULT_MISSION.exists():
+            # A wheel carries the package, not the repository's mission files.
+            _error(f"no paper mission at {DEFAULT_MISSION}: pass one with --mission PATH")
+            raise typer.Exit(code=2)
+        mission_file = DEFAULT_MISSION
 
     allowed = ControllerSpec.model_fields["solver"].annotation.__args__
     duration = duration if duration is not None else (5.0 if quick else 45.0)

@@ -402,3 +402,31 @@ def test_bench_json_keeps_standard_output_for_the_json_alone() -> None:
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
     assert done.stdout == '{"json": 1}\n'
     assert "native log line" in done.stderr and "python print" in done.stderr
+
+
+def test_the_bench_finds_the_paper_mission_from_any_working_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Without --mission, the paper mission beside the package, wherever the command runs; where
+    there is none (a wheel), a clear error that names the option."""
+    import re
+
+    from typer.testing import CliRunner
+
+    import swarm.bench
+    from swarm.cli import app
+
+    monkeypatch.chdir(tmp_path)  # no mission_files/ here
+    options = ["bench", "--quick", "--duration", "1", "--scale", "", "--no-profile", "--json"]
+    done = CliRunner().invoke(app, [*options, "--out", str(tmp_path / "runs")])
+
+    assert done.exit_code == 0, done.output
+    printed_json = done.stdout[re.search(r"^\{$", done.stdout, re.MULTILINE).start() :]
+    result = json.loads(printed_json)
+    assert result["mission"] == f"{load_mission(DEFAULT_MISSION).name}-excerpt"  # cut from the paper mission
+    assert result["paths"]["rti"]["steps"] > 0
+
+    monkeypatch.setattr(swarm.bench, "DEFAULT_MISSION", tmp_path / "missing" / "paper.yaml")
+    refused = CliRunner().invoke(app, options)
+    assert refused.exit_code == 2
+    assert "no paper mission at" in refused.output and "--mission PATH" in refused.output
