@@ -29,6 +29,7 @@ function of its derivatives that the QP and the converged first solve evaluate
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -111,12 +112,62 @@ def settings_vector(spec: ControllerSpec) -> np.ndarray:
 def stage_parameters(parameters: OcpParameters, n_slots: int) -> np.ndarray:
     """Per-stage parameters, shape (N, n_q): row k is what stage k reads (targets at k and k+1,
     current [m/s; NED], the leader's position at k+1 [m; NED], the range term, the spheres'
-    centres at k and k+1 [m; NED], radii [m] and on/off)."""
+    centres at k and k+1 [m; NED], radii [m] and on/off). Every entry is a copy of one of
+    ``parameters.flatten()``'s, so it is gathered from there in one indexing call
+    (``_stage_parameter_index``, which ``_stage_parameter_blocks`` defines)."""
+    n = parameters.target.shape[0] - 1
+    flat = parameters.flatten()
+    index = _stage_parameter_index(n, n_slots)
+    if flat.shape != (_flat_size(n, n_slots),):
+        raise ValueError(
+            f"OCP parameters of {flat.size} numbers, not the {_flat_size(n, n_slots)} of a horizon of "
+            f"{n} with {n_slots} CBF slots"
+        )
+    return flat[index]
+
+
+def _flat_sizes(n: int, n_slots: int) -> tuple[int, ...]:
+    """The lengths of ``OcpParameters.flatten()``'s fields, in its order, for horizon ``n`` and
+    ``n_slots`` slots."""
+    return (N_STATE, (n + 1) * N_STATE, N_CURRENT, (n + 1) * 3, 1, 1, n_slots * (n + 1) * 3, n_slots, n_slots)
+
+
+def _flat_size(n: int, n_slots: int) -> int:
+    return sum(_flat_sizes(n, n_slots))
+
+
+@functools.cache
+def _stage_parameter_index(n: int, n_slots: int) -> np.ndarray:
+    """Where each entry of ``stage_parameters`` is in ``OcpParameters.flatten()``, (N, n_q):
+    the blocks written with each parameter's positions in place of its values."""
+    positions = np.arange(_flat_size(n, n_slots), dtype=float)
+    fields, start = [], 0
+    for size in _flat_sizes(n, n_slots):
+        fields.append(positions[start : start + size])
+        start += size
+    state, target, current, leader, range_active, range_m, centres, radii, active = fields
+    located = OcpParameters(
+        state=state,
+        target=target.reshape(n + 1, N_STATE),
+        current_ned=current,
+        leader_positions=leader.reshape(n + 1, 3),
+        range_active=float(range_active[0]),
+        range_m=float(range_m[0]),
+        sphere_centres=centres.reshape(n_slots, n + 1, 3),
+        sphere_radii=radii,
+        sphere_active=active,
+    )
+    index = _stage_parameter_blocks(located, n_slots).astype(np.intp)
+    index.setflags(write=False)
+    return index
+
+
+def _stage_parameter_blocks(parameters: OcpParameters, n_slots: int) -> np.ndarray:
+    """``stage_parameters``, written block by block: its definition."""
     target = parameters.target
     n = target.shape[0] - 1
     centres = parameters.sphere_centres.reshape(n_slots, n + 1, 3)
     q = np.empty((n, StageDimensions(n_slots).n_q))
-    # Written block by block (broadcast rows) rather than tiled and stacked: this runs every step.
     ends = np.cumsum([N_STATE, N_STATE, N_CURRENT, 3, 2, 3 * n_slots, 3 * n_slots, n_slots, n_slots])
     q[:, : ends[0]] = target[:-1]
     q[:, ends[0] : ends[1]] = target[1:]

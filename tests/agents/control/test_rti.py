@@ -537,3 +537,31 @@ def test_the_layouts_gathers_are_its_blocks(n_slots: int) -> None:
     flat_rows = rows.ravel()
     assert not np.shares_memory(layout.states(w), w)
     assert not np.shares_memory(layout.shift_rows(flat_rows), flat_rows)
+
+
+@pytest.mark.parametrize(("horizon", "n_slots"), [(20, 6), (20, 0), (7, 3), (1, 1)])
+def test_stage_parameters_gathered_are_the_blocks_that_define_them(horizon: int, n_slots: int) -> None:
+    """``stage_parameters`` (one gather from ``OcpParameters.flatten()``) against its block-by-block
+    definition, to the bit; parameters of another size are refused, not misread."""
+    from agents.control.ocp import OcpParameters
+    from agents.control.stage import _stage_parameter_blocks
+
+    rng = np.random.default_rng(horizon + n_slots)
+    parameters = OcpParameters(
+        state=rng.standard_normal(N_STATE),
+        target=rng.standard_normal((horizon + 1, N_STATE)),
+        current_ned=rng.standard_normal(3),
+        leader_positions=rng.standard_normal((horizon + 1, 3)),
+        range_active=1.0,
+        range_m=rng.uniform(1.0, 5.0),
+        sphere_centres=rng.standard_normal((n_slots, horizon + 1, 3)),
+        sphere_radii=rng.uniform(0.5, 2.0, n_slots),
+        sphere_active=(rng.uniform(size=n_slots) > 0.5).astype(float),
+    )
+
+    gathered = stage_parameters(parameters, n_slots)
+    np.testing.assert_array_equal(gathered, _stage_parameter_blocks(parameters, n_slots))
+    assert gathered.shape == (horizon, StageWiseLayout(horizon, n_slots).dims.n_q)
+    assert gathered.flags.writeable  # a new array, not a view of the cached index
+    with pytest.raises(ValueError, match="CBF slots"):
+        stage_parameters(parameters, n_slots + 1)
