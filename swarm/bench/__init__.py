@@ -10,7 +10,11 @@ Four measurements, printed as tables and returned as one JSON-ready dict:
   extraction, from the controller's own clock, every step; the converged solve before the
   mission clock starts is reported apart; acados' own solve time beside it), fallbacks, steps
   without a command, tracking RMS and obstacle clearance, and ``p99_over_median`` of the step
-  time; and ``ratio_median`` = baseline median / fast median.
+  time; and ``ratio_median`` = baseline median / fast median. Each fast path flies the closed
+  loop ``FAST_PATH_RUNS`` times (``--fast-path-runs``), once before the baseline and the rest
+  after it, and its step figures are those of all its loops' steps together
+  (``step_ms_median_by_run`` keeps each loop's median): its loop lasts seconds against the
+  baseline's minutes, and a slow spell of a shared host would otherwise set its median alone.
 - **rti profile**: the rti path's closed loop once more, in this process, with its compiled calls
   timed (``swarm.bench.profile``): ``python_share``, the share of the step (controller step and
   safety filter) spent outside the CasADi map call, HPIPM and the filter's barrier function and
@@ -53,6 +57,7 @@ from swarm.bench.host import (
 from swarm.bench.measure import (
     DEFAULT_MISSION,
     DEFAULT_SCALE,
+    FAST_PATH_RUNS,
     OWN_PROCESS_SOLVERS,
     PEER_SOLVER,
     SOLVERS,
@@ -89,6 +94,7 @@ __all__ = [
     "CALIBRATION_RESULT",
     "DEFAULT_MISSION",
     "DEFAULT_SCALE",
+    "FAST_PATH_RUNS",
     "FIRST_STEPS",
     "FigureTable",
     "OWN_PROCESS_SOLVERS",

@@ -85,34 +85,57 @@ def path_figures(run_dir: Path) -> dict[str, Any]:
     }
 
 
+FAST_PATH_RUNS = 3
+"""How many times ``swarm bench`` flies each fast path's closed loop (``compare_solvers``)."""
+
+
 def compare_solvers(
     mission: Mission,
     out_dir: Path,
     solvers: Sequence[str] = SOLVERS,
     progress: Callable[[str, int, int], None] | None = None,
+    fast_path_runs: int = 1,
 ) -> dict[str, Any]:
-    """Run ``mission`` once per solver path, one after the other, and compare them."""
+    """Run ``mission`` once per solver path, one after the other, and compare them.
+
+    ``fast_path_runs``: each path but the baseline flies the closed loop that many times, the
+    first before the baseline and the others after it, and its step times are those of every
+    run together. The baseline's run lasts minutes and a fast path's seconds: a slow spell of a
+    shared host that lasts seconds would otherwise fall on one fast run whole and set its median
+    (CPython's calibration loop does not see it: it is the compiled code that slows). The runs
+    are the same closed loop (deterministic), so the other figures are the first run's;
+    ``step_ms_median_by_run`` keeps each run's own median."""
     from swarm.sim.simulate import simulate
 
-    figures: dict[str, Any] = {}
-    for solver in solvers:
+    if fast_path_runs < 1:
+        raise ValueError(f"fast_path_runs must be at least 1, not {fast_path_runs}")
+    fast = [solver for solver in solvers if solver != "baseline"]
+    schedule = [(solver, 0) for solver in fast]
+    if "baseline" in solvers:
+        schedule.append(("baseline", 0))
+    schedule += [(solver, run) for run in range(1, fast_path_runs) for solver in fast]
+    runs: dict[str, list[tuple[Path, dict[str, Any]]]] = {}
+    for solver, run in schedule:
         data = mission.model_dump(mode="json")
         data["controller"]["solver"] = solver
         # The solve at t = 0 is one of the figures: solved here, never taken from the cache.
         data["controller"]["solver_options"]["reuse_first_solve"] = False
         variant = mission_from_dict(data)
-        run_dir = out_dir / solver
+        run_dir = out_dir / (solver if run == 0 else f"{solver}-run{run + 1}")
+        label = f"{solver} {run + 1}/{fast_path_runs}" if solver in fast and fast_path_runs > 1 else solver
 
-        def report(step: int, total: int, _elapsed: float, solver: str = solver) -> None:
+        def report(step: int, total: int, _elapsed: float, label: str = label) -> None:
             if progress is not None:
-                progress(solver, step, total)
+                progress(label, step, total)
 
         if solver in OWN_PROCESS_SOLVERS:
             report(0, 1, 0.0)
-            figures[solver] = own_process_path(variant, run_dir)
-            continue
-        result = simulate(variant, run_dir, progress=report)
-        figures[solver] = path_figures(run_dir) | simulation_figures(result)
+            figures = own_process_path(variant, run_dir)
+        else:
+            result = simulate(variant, run_dir, progress=report)
+            figures = path_figures(run_dir) | simulation_figures(result)
+        runs.setdefault(solver, []).append((run_dir, figures))
+    figures = {solver: _pooled(runs[solver]) for solver in solvers}
     from agents.compiled import blasfeo
 
     out: dict[str, Any] = {
@@ -136,13 +159,51 @@ def compare_solvers(
 
 def simulation_figures(result: Any) -> dict[str, Any]:
     """What only the run itself knows: its wall time, the converged solve at t = 0, and the
-    solver's own time where the path reports one."""
+    solver's own time where the path reports one (``internal_solve_ms``, and every value of it
+    for ``_pooled``)."""
     internal = [ms for values in result.internal_solve_ms.values() for ms in values]
     return {
         "wall_s": result.wall_s,
         "initial_solve_ms": max(result.briefing_ms.values()),
         "internal_solve_ms": _percentiles(np.asarray(internal)) if internal else None,
+        INTERNAL_VALUES: internal,
     }
+
+
+INTERNAL_VALUES = "internal_solve_ms_values"
+"""The key under which a run's figures carry every internal solve time until ``_pooled`` takes
+them out (they are not reported)."""
+
+
+def _pooled(runs: list[tuple[Path, dict[str, Any]]]) -> dict[str, Any]:
+    """One path's figures from its runs (run directory, figures): the first run's, with the step
+    times and the solver's own times of all the runs together."""
+    first = dict(runs[0][1])
+    if "error" in first:
+        return first
+    measured = [(run_dir, figures) for run_dir, figures in runs if "error" not in figures]
+    internal = [ms for _, figures in measured for ms in figures.get(INTERNAL_VALUES, [])]
+    first.pop(INTERNAL_VALUES, None)
+    if len(runs) == 1:
+        return first
+    step_ms = np.concatenate([_step_times(run_dir) for run_dir, _ in measured])
+    percentiles = _percentiles(step_ms)
+    first["step_ms"] = percentiles
+    first["p99_over_median"] = (
+        percentiles["p99"] / percentiles["median"] if percentiles["median"] and percentiles["p99"] else None
+    )
+    first["internal_solve_ms"] = _percentiles(np.asarray(internal)) if internal else None
+    first["step_ms_median_by_run"] = [figures["step_ms"]["median"] for _, figures in measured]
+    first["runs"] = len(measured)
+    if len(measured) < len(runs):
+        first["runs_failed"] = [figures["error"] for _, figures in runs if "error" in figures]
+    return first
+
+
+def _step_times(run_dir: Path) -> np.ndarray:
+    """Every vehicle's step times [ms] of a run, one array."""
+    run = load_run(run_dir)
+    return np.concatenate([columns["solve_ms"] for columns in run.agents.values()])
 
 
 def own_process_path(mission: Mission, run_dir: Path) -> dict[str, Any]:
@@ -419,12 +480,15 @@ def bench(
     cold_paper_run: bool = False,
     profile: bool = True,
     paper_simulate: bool = True,
+    fast_path_runs: int = FAST_PATH_RUNS,
 ) -> dict[str, Any]:
     """``paper_runs`` whole runs of ``mission_path`` on the fast path (``paper_run``) after the
     solver comparison has filled the solver cache, each paired with a ``swarm simulate`` of the
     same mission (``interleaved_paper_runs``; not with ``paper_simulate=False``), and with
     ``cold_paper_run`` one more run on an empty cache. ``profile``: the rti path's closed loop
     once more, profiled (``swarm.bench.profile``), where rti is among ``solvers``.
+    ``fast_path_runs``: how many times each fast path flies the solver comparison
+    (``compare_solvers``).
     ``solvers``: by default ``default_solvers()``. The result's ``host`` is taken first, on the
     machine as the bench finds it; ``part_hosts`` has it again before each part (``solvers``,
     ``rti_profile``, ``paper``, ``scale``), its calibration loop timed anew."""
@@ -433,7 +497,8 @@ def bench(
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as scratch:
         root = out_dir or Path(scratch)
         mission = excerpt(load_mission(mission_path), duration_s, n_agents=2)
-        result = {"host": host, **compare_solvers(mission, root / "solvers", solvers, progress)}
+        compared = compare_solvers(mission, root / "solvers", solvers, progress, fast_path_runs)
+        result = {"host": host, **compared}
         # The host again before each later part: the load of a shared machine drifts over a bench.
         result["part_hosts"] = {"solvers": host}
         if profile and "rti" in solvers:

@@ -69,7 +69,26 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
                 lambda f: _fixed(f["internal_solve_ms"]["median"]) if f.get("internal_solve_ms") else "",
             ),
         )
+    if any(figures.get("step_ms_median_by_run") for figures in paths.values()):
+        rows.insert(
+            1,
+            (
+                "its closed loops' own medians [ms]",
+                lambda f: " / ".join(_fixed(m) for m in f["step_ms_median_by_run"])
+                if f.get("step_ms_median_by_run")
+                else "one closed loop",
+            ),
+        )
     solvers.rows = [[label, *(_cell(cell, paths[solver]) for solver in paths)] for label, cell in rows]
+    if any(figures.get("runs", 1) > 1 for figures in paths.values()):
+        solvers.notes.append(
+            (
+                "the fast paths flew the closed loop several times, once before the baseline and the rest "
+                "after it; their step figures are those of all their loops' steps together, the other "
+                "figures the first loop's (the loops are the same)",
+                False,
+            )
+        )
     for solver, figures in paths.items():
         if "error" in figures:
             solvers.notes.append((f"{solver}: not measured: {figures['error']}", False))

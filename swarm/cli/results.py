@@ -63,6 +63,13 @@ def bench(
     profile: bool = typer.Option(
         True, help="Profile the rti path's steps once more (the Python share, the tail's causes)."
     ),
+    fast_path_runs: int | None = typer.Option(
+        None,
+        "--fast-path-runs",
+        min=1,
+        help="Closed loops of each fast path in the solver comparison, one before the baseline and the "
+        "rest after it, their steps timed together (default 3; --quick: 1).",
+    ),
     cold_paper_run: bool = typer.Option(
         False, "--cold-paper-run", help="One more whole run on an empty solver cache (compilation included)."
     ),
@@ -81,7 +88,14 @@ def bench(
     the runtime at scale."""
     import json
 
-    from swarm.bench import DEFAULT_MISSION, DEFAULT_SCALE, bench_markdown, default_solvers, print_bench
+    from swarm.bench import (
+        DEFAULT_MISSION,
+        DEFAULT_SCALE,
+        FAST_PATH_RUNS,
+        bench_markdown,
+        default_solvers,
+        print_bench,
+    )
     from swarm.bench import bench as run_bench
     from swarm.mission import ControllerSpec
 
@@ -97,6 +111,7 @@ def bench(
     scale = scale if scale is not None else ("3" if quick else ",".join(map(str, DEFAULT_SCALE)))
     scale_duration = scale_duration if scale_duration is not None else (3.0 if quick else 10.0)
     paper_runs = paper_runs if paper_runs is not None else (0 if quick else 1)
+    fast_path_runs = fast_path_runs if fast_path_runs is not None else (1 if quick else FAST_PATH_RUNS)
     solvers = solver or (["rti"] if quick else list(default_solvers()))
     unknown = [s for s in solvers if s not in allowed]
     if unknown:
@@ -126,6 +141,7 @@ def bench(
         cold_paper_run,
         profile=profile,
         paper_simulate=paper_simulate,
+        fast_path_runs=fast_path_runs,
     )
     print_bench(result, console)
     if markdown is not None:

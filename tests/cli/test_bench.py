@@ -430,3 +430,34 @@ def test_the_bench_finds_the_paper_mission_from_any_working_directory(
     refused = CliRunner().invoke(app, options)
     assert refused.exit_code == 2
     assert "no paper mission at" in refused.output and "--mission PATH" in refused.output
+
+
+def test_fast_paths_fly_several_closed_loops_around_the_baseline_and_pool_their_steps(tmp_path: Path) -> None:
+    """``compare_solvers`` with two runs of the fast path: one before the baseline, one after,
+    the step figures of both runs' steps together, the closed-loop figures the same in both."""
+    from swarm.bench import compare_solvers, path_figures
+    from swarm.bench.measure import _percentiles, _step_times
+
+    mission = excerpt(load_mission(DEFAULT_MISSION), duration_s=1.0, n_agents=2)
+    order: list[str] = []
+
+    def progress(label: str, _step: int, _total: int) -> None:
+        if label not in order:
+            order.append(label)
+
+    result = compare_solvers(mission, tmp_path, ("baseline", "rti"), progress, fast_path_runs=2)
+
+    assert order == ["rti 1/2", "baseline", "rti 2/2"]
+    rti, baseline = result["paths"]["rti"], result["paths"]["baseline"]
+    first, second = tmp_path / "rti", tmp_path / "rti-run2"
+    pooled = np.concatenate([_step_times(first), _step_times(second)])
+    assert rti["step_ms"] == _percentiles(pooled) and rti["runs"] == 2
+    assert rti["step_ms_median_by_run"] == [float(np.median(_step_times(run))) for run in (first, second)]
+    assert rti["steps"] == 2 * 10 == baseline["steps"]  # one closed loop's steps
+    again = path_figures(second)
+    for figure in ("rms_tracking_error_m", "min_obstacle_clearance_m", "min_inter_agent_distance_m"):
+        assert again[figure] == rti[figure]  # the same closed loop
+    assert "runs" not in baseline and not (tmp_path / "baseline-run2").exists()
+    assert result["ratio_median"] == baseline["step_ms"]["median"] / rti["step_ms"]["median"]
+    with pytest.raises(ValueError, match="at least 1"):
+        compare_solvers(mission, tmp_path / "none", ("rti",), fast_path_runs=0)
