@@ -259,10 +259,16 @@ BENCHMARKS_PAGE = "docs/benchmarks.md"
 BENCH_REPORT_COMMAND = f"swarm bench-report BENCH_JSON --out {BENCHMARKS_PAGE}"
 
 
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+"""The folder the ``swarm`` package is in: the repository, for a source checkout."""
+
+
 def _markdown_cell(text: str) -> str:
     """``text`` on one line for a Markdown table, with the machine's own paths left out: a path
-    inside the environment is shown from the environment's root (``.venv/...``)."""
+    inside the environment is shown from the environment's root (``.venv/...``), one inside the
+    repository from the repository's (``mission_files/...``)."""
     text = text.replace(f"{sys.prefix}{os.sep}", f"{Path(sys.prefix).name}{os.sep}")
+    text = text.replace(f"{PROJECT_ROOT}{os.sep}", "")
     return " ".join(text.split()).replace("|", "\\|")
 
 
