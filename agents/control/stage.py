@@ -117,13 +117,14 @@ def stage_parameters(parameters: OcpParameters, n_slots: int) -> np.ndarray:
     (``_stage_parameter_index``, which ``_stage_parameter_blocks`` defines)."""
     n = parameters.target.shape[0] - 1
     flat = parameters.flatten()
-    index = _stage_parameter_index(n, n_slots)
+    if n < 1:
+        raise ValueError(f"a target of {n + 1} stage(s): a horizon of N stages has N + 1")
     if flat.shape != (_flat_size(n, n_slots),):
         raise ValueError(
             f"OCP parameters of {flat.size} numbers, not the {_flat_size(n, n_slots)} of a horizon of "
             f"{n} with {n_slots} CBF slots"
         )
-    return flat[index]
+    return flat[_stage_parameter_index(n, n_slots)]
 
 
 def _flat_sizes(n: int, n_slots: int) -> tuple[int, ...]:

@@ -11,6 +11,7 @@ obstacle on its path, with no fallback. No timing is asserted here; ``swarm benc
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import json
 import os
 import subprocess
@@ -565,3 +566,5 @@ def test_stage_parameters_gathered_are_the_blocks_that_define_them(horizon: int,
     assert gathered.flags.writeable  # a new array, not a view of the cached index
     with pytest.raises(ValueError, match="CBF slots"):
         stage_parameters(parameters, n_slots + 1)
+    with pytest.raises(ValueError, match="a horizon of N stages has N"):
+        stage_parameters(dataclasses.replace(parameters, target=parameters.target[:1]), n_slots)
