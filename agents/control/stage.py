@@ -119,48 +119,45 @@ def stage_parameters(parameters: OcpParameters, n_slots: int) -> np.ndarray:
     flat = parameters.flatten()
     if n < 1:
         raise ValueError(f"a target of {n + 1} stage(s): a horizon of N stages has N + 1")
-    if flat.shape != (_flat_size(n, n_slots),):
+    index, flat_size = _stage_parameter_index(n, n_slots)
+    if flat.shape != (flat_size,):
         raise ValueError(
-            f"OCP parameters of {flat.size} numbers, not the {_flat_size(n, n_slots)} of a horizon of "
-            f"{n} with {n_slots} CBF slots"
+            f"OCP parameters of {flat.size} numbers, not the {flat_size} of a horizon of {n} with "
+            f"{n_slots} CBF slots"
         )
-    return flat[_stage_parameter_index(n, n_slots)]
-
-
-def _flat_sizes(n: int, n_slots: int) -> tuple[int, ...]:
-    """The lengths of ``OcpParameters.flatten()``'s fields, in its order, for horizon ``n`` and
-    ``n_slots`` slots."""
-    return (N_STATE, (n + 1) * N_STATE, N_CURRENT, (n + 1) * 3, 1, 1, n_slots * (n + 1) * 3, n_slots, n_slots)
-
-
-def _flat_size(n: int, n_slots: int) -> int:
-    return sum(_flat_sizes(n, n_slots))
+    return flat[index]
 
 
 @functools.cache
-def _stage_parameter_index(n: int, n_slots: int) -> np.ndarray:
-    """Where each entry of ``stage_parameters`` is in ``OcpParameters.flatten()``, (N, n_q):
-    the blocks written with each parameter's positions in place of its values."""
-    positions = np.arange(_flat_size(n, n_slots), dtype=float)
-    fields, start = [], 0
-    for size in _flat_sizes(n, n_slots):
-        fields.append(positions[start : start + size])
+def _stage_parameter_index(n: int, n_slots: int) -> tuple[np.ndarray, int]:
+    """Where each entry of ``stage_parameters`` is in ``OcpParameters.flatten()``, (N, n_q), and
+    ``flatten()``'s length, for horizon ``n`` and ``n_slots`` slots. Each parameter holds
+    distinct labels (in the shapes ``OcpParameters`` documents), the blocks are written with the
+    labels in place of values, and each label is looked up in ``flatten()``'s output: the order
+    is ``flatten``'s own, written nowhere else."""
+    shapes = {
+        "state": (N_STATE,),
+        "target": (n + 1, N_STATE),
+        "current_ned": (N_CURRENT,),
+        "leader_positions": (n + 1, 3),
+        "range_active": (),
+        "range_m": (),
+        "sphere_centres": (n_slots, n + 1, 3),
+        "sphere_radii": (n_slots,),
+        "sphere_active": (n_slots,),
+    }
+    fields, start = {}, 0
+    for name, shape in shapes.items():
+        size = int(np.prod(shape))
+        labels = np.arange(start, start + size, dtype=float)
+        fields[name] = float(labels[0]) if shape == () else labels.reshape(shape)
         start += size
-    state, target, current, leader, range_active, range_m, centres, radii, active = fields
-    located = OcpParameters(
-        state=state,
-        target=target.reshape(n + 1, N_STATE),
-        current_ned=current,
-        leader_positions=leader.reshape(n + 1, 3),
-        range_active=float(range_active[0]),
-        range_m=float(range_m[0]),
-        sphere_centres=centres.reshape(n_slots, n + 1, 3),
-        sphere_radii=radii,
-        sphere_active=active,
-    )
-    index = _stage_parameter_blocks(located, n_slots).astype(np.intp)
+    located = OcpParameters(**fields)
+    position = np.empty(start, dtype=np.intp)
+    position[located.flatten().astype(np.intp)] = np.arange(start)  # label → place in flatten()
+    index = position[_stage_parameter_blocks(located, n_slots).astype(np.intp)]
     index.setflags(write=False)
-    return index
+    return index, start
 
 
 def _stage_parameter_blocks(parameters: OcpParameters, n_slots: int) -> np.ndarray:
