@@ -3,7 +3,8 @@
 Owns the vehicle's plant (the truth simulation) and its ``AuvAgent``. Each control step, on the
 coordinator's tick: publish the true state (simulation only) and the acoustic broadcast, read
 what the link emulator delivered, decide, integrate the plant, publish ``done`` and telemetry
-(in lockstep, step k+1's true state, sent at once, says that step k is done, but for the last).
+(in lockstep, step k+1's true state, sent at once, says that step k is done, but for the last;
+step k's telemetry row goes out with step k+2's state, in one batch, and the last row at once).
 
 Lockstep: the step waits for its delivery, so a run is deterministic. The true state and the
 broadcast of step k+1 go out as soon as step k is done (the plant is then at t_{k+1}), before
@@ -178,6 +179,18 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                 node.count_dropped("unexpected kind on key")
             return True
 
+        held_row: wire.Telemetry | None = None
+        """Lockstep: this step's telemetry, sent with the next step's state and broadcast. Zenoh
+        sends puts made back to back as one batch, and on a busy machine each batch apart costs
+        every process on its way a wake-up (the router's, the recorder's); the row is not on the
+        lockstep's critical path, the next step's state is."""
+
+        def send_held_row() -> None:
+            nonlocal held_row
+            if held_row is not None:
+                node.put(keys.telemetry(agent_id), held_row)
+                held_row = None
+
         try:
             while True:
                 while not ticks:
@@ -257,10 +270,15 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
                     send_step(next_step, next_step * dt, finished_previous=True)
                 else:
                     node.put(keys.done(agent_id), wire.Done(agent_id, k, t))
+                send_held_row()  # step k − 1's, in the same burst as step k + 1's state
                 row = telemetry_row(k, t, state, decision, plant, gauge)
-                node.put(keys.telemetry(agent_id), wire.Telemetry(agent_id, k, t, row))
+                held_row = wire.Telemetry(agent_id, k, t, row)
+                if realtime or next_step >= mission.n_steps:
+                    send_held_row()
         except Stopped as reason:
             print(f"agent {agent_id}: stopping: {reason}", file=sys.stderr)
+        finally:
+            send_held_row()  # before the counters (they say how many rows were sent), and on an error
         stats = {
             "deadline_misses": deadline_misses,
             "messages_ignored": agent.messages_ignored,

@@ -25,7 +25,9 @@ Four measurements, printed as tables and returned as one JSON-ready dict:
   mission loop and end by the ticks in its run.mcap; after the solver comparison (a warm solver
   cache) and, on request, once more on an empty cache (compilation included). Each run is paired
   with a ``swarm simulate`` of the same mission, the pairs interleaved (the order swapped every
-  pair): ``paper_run_vs_simulate`` is the ratio of their median wall times, run / simulate.
+  pair): ``paper_run_vs_simulate`` is the ratio of their median wall times, run / simulate, and
+  of the CPU time of all their processes (``cpu_ratio``, with their voluntary context switches,
+  from ``swarm.bench.usage``).
 - **scale**: the lockstep multi-process runtime (``swarm run``) on generated chains of n AUVs
   (3, 5, 10, 20 and 50 by default); for each n, the real-time factor (simulated seconds per
   wall-clock second of the mission loop, from the first step every agent reported to the last)
@@ -40,8 +42,9 @@ the same tables as ``print_bench``.
 ``swarm bench --quick`` is a short bench (seconds of the fast path alone, one small scale run,
 no whole runs); each of its parts has an option of its own.
 
-Modules: ``host`` (the machine), ``measure`` (the runs), ``profile`` (the rti step profiled),
-``report`` (tables and the page).
+Modules: ``host`` (the machine), ``measure`` (the runs), ``usage`` (a command's process tree's
+CPU time and context switches), ``profile`` (the rti step profiled), ``report`` (tables and the
+page).
 """
 
 from swarm.bench.host import (

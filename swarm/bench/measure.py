@@ -15,6 +15,7 @@ import numpy as np
 
 from agents.vehicle.model import INPUT_NAMES
 from swarm.bench.host import host_info
+from swarm.bench.usage import TreeUsage
 from swarm.mission import Mission, dump_mission, load_mission, mission_from_dict
 from swarm.results import compute_summary, load_run
 from swarm.wire.keys import TICK_PATH
@@ -332,7 +333,8 @@ def paper_run(
     the same way (one process, no recorder: no run.mcap, so no phases). ``cache``: the solver cache it uses
     ($SWARM_CACHE_DIR; an empty folder measures a first run, compilation included; default: the
     usual one). ``cache`` in the result says what the folder held before the run: ``empty`` (no
-    compiled solver) or ``warm``."""
+    compiled solver) or ``warm``. ``cpu_s`` and ``voluntary_switches``: what all the command's
+    processes used (``swarm.bench.usage``; None without Linux's /proc)."""
     import subprocess
     import sys
 
@@ -356,10 +358,16 @@ def paper_run(
     log = out_dir.parent / f"{out_dir.name}.log"
     started_ns = time.time_ns()
     with log.open("wb") as output:
-        exit_code = subprocess.run(
-            [*argv, "--out", str(out_dir)], stdout=output, stderr=subprocess.STDOUT, env=env, check=False
-        ).returncode
+        command_process = subprocess.Popen(
+            [*argv, "--out", str(out_dir)], stdout=output, stderr=subprocess.STDOUT, env=env
+        )
+        usage = TreeUsage(command_process.pid).start()
+        try:
+            exit_code = command_process.wait()
+        finally:
+            usage.stop()
     ended_ns = time.time_ns()
+    used = usage.figures()
     recording = out_dir / "run.mcap"
     ticks = tick_log_times(recording) if recording.exists() else []
     summary = _run_summary(out_dir)
@@ -382,6 +390,9 @@ def paper_run(
         "exit_code": exit_code,
         "wall_s": (ended_ns - started_ns) / 1e9,
         **phases,
+        "cpu_s": used.cpu_s if used else None,
+        "voluntary_switches": used.voluntary_switches if used else None,
+        "processes": used.processes if used else None,
         "ticks": len(ticks),
         "log": str(log),
     }
@@ -445,7 +456,9 @@ def run_against_simulate(runs: list[dict[str, Any]], simulations: list[dict[str,
     """The medians of the whole commands' wall times [s] of the interleaved pairs that both
     exited 0, and ``ratio`` = run / simulate (below 1: the multi-process runtime gains from the
     cores); the same of their mission loops alone (``loop_ratio``), which leaves out what both
-    commands do once (start-up, the converged first solves, the plots)."""
+    commands do once (start-up, the converged first solves, the plots); and of the CPU time of all
+    their processes (``cpu_ratio``: what the runtime's processes and messages add to the same
+    flights, which the cores must also carry) with their voluntary context switches."""
     pairs = [(r, s) for r, s in zip(runs, simulations, strict=False) if r["exit_code"] == s["exit_code"] == 0]
     if not pairs:
         return {"pairs": 0, "run_wall_s": None, "simulate_wall_s": None, "ratio": None}
@@ -454,6 +467,9 @@ def run_against_simulate(runs: list[dict[str, Any]], simulations: list[dict[str,
     loops = [(r["loop_s"], s["loop_s"]) for r, s in pairs if r.get("loop_s") and s.get("loop_s")]
     run_loop = float(np.median([r for r, _ in loops])) if loops else None
     simulate_loop = float(np.median([s for _, s in loops])) if loops else None
+    used = [(r, s) for r, s in pairs if r.get("cpu_s") and s.get("cpu_s")]
+    run_cpu = float(np.median([r["cpu_s"] for r, _ in used])) if used else None
+    simulate_cpu = float(np.median([s["cpu_s"] for _, s in used])) if used else None
     return {
         "pairs": len(pairs),
         "run_wall_s": run_wall,
@@ -462,7 +478,17 @@ def run_against_simulate(runs: list[dict[str, Any]], simulations: list[dict[str,
         "run_loop_s": run_loop,
         "simulate_loop_s": simulate_loop,
         "loop_ratio": run_loop / simulate_loop if run_loop and simulate_loop else None,
+        "run_cpu_s": run_cpu,
+        "simulate_cpu_s": simulate_cpu,
+        "cpu_ratio": run_cpu / simulate_cpu if run_cpu and simulate_cpu else None,
+        "run_voluntary_switches": _median_count([r.get("voluntary_switches") for r, _ in used]),
+        "simulate_voluntary_switches": _median_count([s.get("voluntary_switches") for _, s in used]),
     }
+
+
+def _median_count(counts: list[int | None]) -> int | None:
+    known = [count for count in counts if count is not None]
+    return int(np.median(known)) if known else None
 
 
 DEFAULT_SCALE = (3, 5, 10, 20, 50)

@@ -153,6 +153,22 @@ def bench_tables(result: dict[str, Any]) -> list[FigureTable]:
                     True,
                 )
             )
+        if versus and versus.get("cpu_ratio") is not None:
+            switches = [versus.get(f"{c}_voluntary_switches") for c in ("run", "simulate")]
+            runs.notes.append(
+                (
+                    f"CPU time of all their processes: {versus['run_cpu_s']:.1f} s / "
+                    f"{versus['simulate_cpu_s']:.1f} s = {versus['cpu_ratio']:.2f} (the same flights: "
+                    "what swarm run adds is its processes' own work and their messages, on the same "
+                    "cores)"
+                    + (
+                        f"; voluntary context switches {switches[0]:,} / {switches[1]:,}"
+                        if None not in switches
+                        else ""
+                    ),
+                    True,
+                )
+            )
         tables.append(runs)
         parts.append("paper")
     if result.get("scale"):

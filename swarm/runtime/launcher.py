@@ -17,7 +17,6 @@ the recorder is the one process that outlives the summary.)
 
 from __future__ import annotations
 
-import queue
 import signal
 import subprocess
 import sys
@@ -47,6 +46,9 @@ STOP_GRACE_S = 10.0
 EXIT_GRACE_S = 10.0
 """After a complete run, how long the processes get to close their sessions and exit on their own."""
 DRAIN_TIMEOUT_S = 30.0
+TAKE_EVERY_S = 0.05
+"""How often the launcher takes the rows and counters that have arrived, and with them looks at
+the run (progress, faults due, an interrupt)."""
 CHILD_CHECK_S = 0.1
 """How often, during the run, the launcher looks for a process that exited with an error: not at
 every batch of telemetry (a few hundred a second, each a poll of every process)."""
@@ -190,12 +192,8 @@ def run_swarm(
     else:
         endpoint = router
         bus = secured_client_config(router, security, LAUNCHER_ID)
-    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue()
     session: zenoh.Session = open_session(bus)
-    subscribers = [
-        session.declare_subscriber(keys.telemetry(), _enqueue(inbox)),
-        session.declare_subscriber(f"{keys.prefix}/stats/**", _enqueue(inbox)),
-    ]
+    inbox = Inbox(session, [keys.telemetry(), f"{keys.prefix}/stats/**"])
     children: dict[str, Child] = {}
     recorded = {agent_id: 0 for agent_id in order}
     stats: dict[str, dict] = {}
@@ -204,15 +202,20 @@ def run_swarm(
     started = time.perf_counter()
     faults = ProcessFaults(mission, children)
 
-    def drain(writer: TimeSeriesWriter, timeout_s: float) -> None:
-        """Take what has arrived (waiting up to ``timeout_s`` for the first message): the loop
-        around it then checks the children once per batch, not once per message."""
-        try:
-            take(writer, *inbox.get(timeout=timeout_s))
-            while True:
-                take(writer, *inbox.get_nowait())
-        except queue.Empty:
-            return
+    next_take = 0.0
+
+    def drain(writer: TimeSeriesWriter) -> int:
+        """Take what has arrived, ``TAKE_EVERY_S`` after the last take: the loop around it then
+        runs once per batch, not once per message. Returns how many were taken."""
+        nonlocal next_take
+        pause = next_take - time.monotonic()
+        if pause > 0:
+            time.sleep(pause)
+        next_take = time.monotonic() + TAKE_EVERY_S
+        samples = inbox.take()
+        for key, payload in samples:
+            take(writer, key, payload)
+        return len(samples)
 
     def take(writer: TimeSeriesWriter, key: str, payload: bytes) -> None:
         nonlocal dropped
@@ -275,8 +278,8 @@ def run_swarm(
 
             def owed() -> bool:
                 """Something is still to come from processes that have ended: the counters of one
-                that exited cleanly, or rows an agent's counters say it sent. The inbox can be
-                empty meanwhile (``_enqueue``), so its being empty does not end the wait."""
+                that exited cleanly, or rows an agent's counters say it sent. Nothing may have
+                arrived meanwhile (a busy machine), so an empty inbox does not end the wait."""
                 clean = [n for n, p in run_processes.items() if p.poll() == 0 and n not in faults.killed]
                 if len(stats) < len(clean):
                     return True
@@ -308,7 +311,7 @@ def run_swarm(
             next_preparing_check = time.monotonic() + PREPARING_NOTICE_S
             while coordinator.poll() is None and not all_in():
                 heed_interrupt()
-                drain(writer, 0.1)
+                drain(writer)
                 waiting = not told_preparing and not any(recorded.values())
                 if waiting and time.monotonic() > next_preparing_check:
                     # A first run compiles the solvers: say why nothing moves yet, once.
@@ -335,9 +338,8 @@ def run_swarm(
             while time.monotonic() < deadline and not all_in():
                 heed_interrupt()
                 ended = all(p.poll() is not None for p in run_processes.values())
-                if ended and inbox.empty() and not owed():
+                if drain(writer) == 0 and ended and not owed():
                     break
-                drain(writer, 0.1)
             if not stopping and owed():
                 print(
                     f"run: rows or counters still missing {DRAIN_TIMEOUT_S:g} s after the run ended: "
@@ -348,8 +350,8 @@ def run_swarm(
                 # What is still running gets its SIGTERM now; what it sends before it exits (its
                 # last row, its counters) is still taken below.
                 _stop_all(run_processes)
-            while not inbox.empty():
-                drain(writer, 0.0)
+            while drain(writer):
+                pass
         if series_written is not None:
             try:
                 series_written(writer.run(out_dir, mission))
@@ -386,24 +388,43 @@ def run_swarm(
                 )
     finally:
         exit_codes = _stop_all(children)  # whatever is still running (everything, after an error)
-        for sub in subscribers:
-            sub.undeclare()
+        inbox.close()
         session.close()
     assert outcome is not None  # set on every path that does not raise
     outcome.exit_codes = exit_codes
     return outcome
 
 
-def _enqueue(inbox: queue.Queue[tuple[str, bytes]]) -> Callable[[zenoh.Sample], None]:
-    """The launcher's subscription callback: each sample's key and payload into ``inbox``. Zenoh
-    runs it in a Python thread of its own, fed from a queue of Zenoh's (its default handler), so
-    that the router this process hosts never waits for the launcher's GIL; a sample received can
-    therefore still be on its way to the inbox (on a busy machine, thousands of them)."""
+INBOX_CAPACITY = 1 << 16
+"""Samples each of the launcher's subscriptions holds until the main loop takes them (every
+``TAKE_EVERY_S`` while the run goes): far more than a run sends in that time. A full channel
+makes Zenoh wait for room, the router with it, rather than drop a row."""
 
-    def on_sample(sample: zenoh.Sample) -> None:
-        inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
 
-    return on_sample
+class Inbox:
+    """The launcher's subscriptions, their samples held in Zenoh's own FIFO channels until the main
+    loop takes them in a batch (``take``). No Python code runs per sample as it arrives: a callback
+    would take the GIL in the thread of Zenoh's that the router this process hosts also forwards
+    with, and wake a Python thread for every row of every vehicle. A sample received can still be
+    on its way when a process has exited (on a busy machine, thousands of them)."""
+
+    def __init__(self, session: zenoh.Session, key_exprs: Sequence[str]) -> None:
+        self._subscribers = [
+            session.declare_subscriber(key, zenoh.handlers.FifoChannel(INBOX_CAPACITY)) for key in key_exprs
+        ]
+
+    def take(self) -> list[tuple[str, bytes]]:
+        """Every sample that has arrived, as (key, payload), in order of arrival per subscription."""
+        taken: list[tuple[str, bytes]] = []
+        for subscriber in self._subscribers:
+            while (sample := subscriber.try_recv()) is not None:
+                taken.append((str(sample.key_expr), sample.payload.to_bytes()))
+        return taken
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers.clear()
 
 
 def _rows_sent(counters: object) -> int:

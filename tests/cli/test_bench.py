@@ -305,6 +305,14 @@ def test_simulate_and_run_of_the_mission_in_interleaved_pairs(tmp_path: Path) ->
     assert versus["loop_ratio"] == pytest.approx(
         np.median([r["loop_s"] for r in runs]) / np.median([s["loop_s"] for s in simulations])
     )
+    # What all the processes used: a run is several processes, a simulation one.
+    for figures in runs + simulations:
+        assert figures["cpu_s"] > 0 and figures["voluntary_switches"] > 0
+    assert min(r["processes"] for r in runs) > 5 and {s["processes"] for s in simulations} == {1}
+    assert versus["cpu_ratio"] == pytest.approx(
+        np.median([r["cpu_s"] for r in runs]) / np.median([s["cpu_s"] for s in simulations])
+    )
+    assert versus["run_voluntary_switches"] == int(np.median([r["voluntary_switches"] for r in runs]))
     failed = [{**runs[0], "exit_code": 1}, runs[1]]
     assert run_against_simulate(failed, simulations)["pairs"] == 1  # a failed command's pair is left out
 

@@ -407,26 +407,28 @@ def test_follower_out_of_range_holds_until_its_leader_comes_within_d_c(tmp_path:
 def test_rows_still_on_their_way_when_every_process_has_ended_are_all_recorded(
     short_paper: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The launcher's samples reach its inbox through a queue of Zenoh's, so on a busy machine
-    every process of a run can have ended with many rows not yet in the inbox (the likely cause
-    of a 50-vehicle run that once recorded 72 steps too few). Here every sample reaches the
-    inbox 1.5 s late, long after the processes have exited: every step of every vehicle is
-    still recorded, from the counters' count of rows sent rather than from an empty inbox."""
+    """The launcher's samples wait in Zenoh's queues until its main loop takes them, so on a busy
+    machine every process of a run can have ended with many rows not yet taken (the likely cause
+    of a 50-vehicle run that once recorded 72 steps too few). Here every sample is handed over
+    1.5 s late, in the order it arrived, long after the processes have exited: every step of
+    every vehicle is still recorded, from the counters' count of rows sent rather than from an
+    empty inbox."""
     from swarm.runtime import launcher
 
     delay_s = 1.5
-    timers: list[threading.Timer] = []
+    arrived: list[tuple[float, tuple[str, bytes]]] = []
+    take_now = launcher.Inbox.take
 
-    def late(inbox):  # noqa: ANN001, ANN202 - launcher._enqueue's signature
-        def on_sample(sample: zenoh.Sample) -> None:
-            item = (str(sample.key_expr), sample.payload.to_bytes())
-            timer = threading.Timer(delay_s, inbox.put, args=(item,))
-            timers.append(timer)
-            timer.start()
+    def late(inbox: launcher.Inbox) -> list[tuple[str, bytes]]:
+        now = time.monotonic()
+        arrived.extend((now, sample) for sample in take_now(inbox))
+        due = 0
+        while due < len(arrived) and arrived[due][0] <= now - delay_s:
+            due += 1
+        handed, arrived[:due] = [sample for _, sample in arrived[:due]], []
+        return handed
 
-        return on_sample
-
-    monkeypatch.setattr(launcher, "_enqueue", late)
+    monkeypatch.setattr(launcher.Inbox, "take", late)
     mission = load_mission(short_paper)
     started = time.monotonic()
     outcome = run_swarm(mission, short_paper, tmp_path / "run", record=False)
@@ -436,5 +438,3 @@ def test_rows_still_on_their_way_when_every_process_has_ended_are_all_recorded(
     rows = load_run(tmp_path / "run").agents
     assert all(len(rows[a]["step"]) == mission.n_steps for a in mission.chain_order())
     assert {f"agent/{a}" for a in mission.chain_order()} <= set(outcome.stats)
-    for timer in timers:
-        timer.join()
