@@ -364,6 +364,10 @@ def paper_run(
         usage = TreeUsage(command_process.pid).start()
         try:
             exit_code = command_process.wait()
+        except BaseException:  # as subprocess.run does: the command does not outlive the bench
+            command_process.kill()
+            command_process.wait()
+            raise
         finally:
             usage.stop()
     ended_ns = time.time_ns()
