@@ -180,7 +180,8 @@ def run_agent(mission: Mission, agent_id: str, keys: Keys, bus: BusConfig, realt
             return True
 
         held_row: wire.Telemetry | None = None
-        """Lockstep: this step's telemetry, sent with the next step's state and broadcast. Zenoh
+        """Lockstep: step k's telemetry, held until the next state and broadcast this vehicle
+        sends (step k+2's, after step k+1 is flown) and sent right after them. Zenoh
         sends puts made back to back as one batch, and on a busy machine each batch apart costs
         every process on its way a wake-up (the router's, the recorder's); the row is not on the
         lockstep's critical path, the next step's state is."""
