@@ -140,8 +140,12 @@ the trails and the reference path then compress well."""
 
 
 def _xyz(p: Iterable[float]) -> tuple[float, float, float]:
-    x, y, z = (round(float(v), POSITION_DECIMALS) for v in p)
-    return x, y, z
+    x, y, z = p
+    return (
+        round(float(x), POSITION_DECIMALS),
+        round(float(y), POSITION_DECIMALS),
+        round(float(z), POSITION_DECIMALS),
+    )
 
 
 def _point(p: Iterable[float]) -> Point3:
@@ -190,16 +194,23 @@ def _line(kind: LinePrimitiveLineType, points: list[Point3], thickness: float, c
     )
 
 
-def _entity(
-    entity_id: str, ts: Timestamp, metadata: Mapping[str, str] | None = None, **primitives
-) -> SceneEntity:
+_FOREVER = Duration(sec=0, nsec=0)
+
+
+def _pairs(metadata: Mapping[str, str]) -> list[KeyValuePair]:
+    return [KeyValuePair(key=k, value=v) for k, v in metadata.items()]
+
+
+def _entity(entity_id: str, ts: Timestamp, metadata: list[KeyValuePair], **primitives) -> SceneEntity:
+    """``metadata``: the entity's key-value pairs (``_pairs``), which the entities of one step
+    share (the SDK copies them into each)."""
     return SceneEntity(
         timestamp=ts,
         frame_id=NED_FRAME,
         id=entity_id,
-        lifetime=Duration(sec=0, nsec=0),
+        lifetime=_FOREVER,
         frame_locked=False,
-        metadata=[KeyValuePair(key=k, value=v) for k, v in (metadata or {}).items()],
+        metadata=metadata,
         **primitives,
     )
 
@@ -233,6 +244,21 @@ class SceneBuilder:
         if samples[-1] < mission.duration_s:
             samples = np.append(samples, mission.duration_s)
         self.reference_path = [_point(pose[:3]) for pose in mission.reference_along(samples)[0]]
+        # What a step's scene shares with the last one, built once: the SDK copies a primitive
+        # into each message, so one object serves every step, and the recorder builds only what
+        # moved.
+        self._styles = {
+            a: (_color(rgb), _color(rgb, 0.2), _color(rgb, 0.8), _color(rgb, 0.7))
+            for a, rgb in self.colors.items()
+        }
+        """Agent → colours of its box and label, safety sphere, target and trail."""
+        self._box = Vector3(x=BLUEROV2_SIZE_M[0], y=BLUEROV2_SIZE_M[1], z=BLUEROV2_SIZE_M[2])
+        self._reference_line = _line(LINE_STRIP, self.reference_path, 1.5, _color((0.9, 0.9, 0.9), 0.6))
+        self._obstacle_color = _color((0.75, 0.2, 0.2), 0.6)
+        self._link_color = _color((0.2, 0.9, 0.4), 0.9)
+        self._obstacles: dict[int, tuple[tuple[float, float, float, float], SpherePrimitive]] = {}
+        """Obstacle index → (rounded centre and radius, its sphere) as last drawn: a still
+        obstacle's sphere is drawn again from it."""
         self.links = [link_field(a, b) for a in self.order for b in self.order if a != b]
         self.leaders = {v.id: v.leader for v in mission.team if v.leader is not None}
         """Follower → its leader: the pairs of the leader-distance plot."""
@@ -270,30 +296,32 @@ class SceneBuilder:
         at its true pose, its safety sphere, its controller target, its trail, its label), the
         obstacles at t, AUV1's reference path, and the acoustic links up."""
         ts = stamp(log_ns)
-        info = {"t": f"{t:.3f}", "step": str(step)}
+        info = _pairs({"t": f"{t:.3f}", "step": str(step)})
         entities = []
         for agent_id in self.order:
             row = rows.get(agent_id)
             if row is None:
                 continue
-            rgb = self.colors[agent_id]
+            body_color, safety_color, target_color, trail_color = self._styles[agent_id]
             position = (row["x"], row["y"], row["z"])
             orientation = quaternion_from_euler(float(row["phi"]), float(row["theta"]), float(row["psi"]))
-            size = Vector3(x=BLUEROV2_SIZE_M[0], y=BLUEROV2_SIZE_M[1], z=BLUEROV2_SIZE_M[2])
             label_at = (row["x"], row["y"], float(row["z"]) - 0.8)  # above it: up is −z in NED
+            status = _pairs({"mode": str(row.get("mode", "")), "status": str(row.get("status", ""))})
             entities.append(
                 _entity(
                     f"vehicle/{agent_id}",
                     ts,
-                    {**info, "mode": str(row.get("mode", "")), "status": str(row.get("status", ""))},
-                    cubes=[CubePrimitive(pose=_pose(position, orientation), size=size, color=_color(rgb))],
+                    info + status,
+                    cubes=[
+                        CubePrimitive(pose=_pose(position, orientation), size=self._box, color=body_color)
+                    ],
                     texts=[
                         TextPrimitive(
                             pose=_pose(label_at),
                             billboard=True,
                             font_size=14.0,
                             scale_invariant=True,
-                            color=_color(rgb),
+                            color=body_color,
                             text=agent_id,
                         )
                     ],
@@ -304,36 +332,29 @@ class SceneBuilder:
                     f"safety/{agent_id}",
                     ts,
                     info,
-                    spheres=[_sphere(position, 2 * self.r_rb, _color(rgb, 0.2))],
+                    spheres=[_sphere(position, 2 * self.r_rb, safety_color)],
                 )
             )
             target = (row["target_x"], row["target_y"], row["target_z"])
             if all(_finite_or_none(v) is not None for v in target):
                 entities.append(
-                    _entity(f"target/{agent_id}", ts, info, spheres=[_sphere(target, 0.15, _color(rgb, 0.8))])
+                    _entity(f"target/{agent_id}", ts, info, spheres=[_sphere(target, 0.15, target_color)])
                 )
             trail = [p for _, p in self.trails.get(agent_id, ())] + [_point(position)]
             entities.append(
-                _entity(
-                    f"trail/{agent_id}", ts, info, lines=[_line(LINE_STRIP, trail, 2.0, _color(rgb, 0.7))]
-                )
+                _entity(f"trail/{agent_id}", ts, info, lines=[_line(LINE_STRIP, trail, 2.0, trail_color)])
             )
         for j, (centre, radius) in enumerate(self.mission.obstacle_spheres(t)):
             entities.append(
                 _entity(
                     f"obstacle/{j}",
                     ts,
-                    {**info, "radius_m": f"{radius:g}"},
-                    spheres=[_sphere(centre, 2 * radius, _color((0.75, 0.2, 0.2), 0.6))],
+                    info + _pairs({"radius_m": f"{radius:g}"}),
+                    spheres=[self._obstacle_sphere(j, centre, radius)],
                 )
             )
         entities.append(
-            _entity(
-                "reference",
-                ts,
-                {**info, "of": self.mission.head},
-                lines=[_line(LINE_STRIP, self.reference_path, 1.5, _color((0.9, 0.9, 0.9), 0.6))],
-            )
+            _entity("reference", ts, info + _pairs({"of": self.mission.head}), lines=[self._reference_line])
         )
         link_points = []
         for a, b in self.links_up(t):
@@ -343,13 +364,21 @@ class SceneBuilder:
             _entity(
                 "links",
                 ts,
-                {**info, "window_s": f"{LINK_WINDOW_S:g}"},
-                lines=[_line(LINE_LIST, link_points, 2.0, _color((0.2, 0.9, 0.4), 0.9))]
-                if link_points
-                else [],
+                info + _pairs({"window_s": f"{LINK_WINDOW_S:g}"}),
+                lines=[_line(LINE_LIST, link_points, 2.0, self._link_color)] if link_points else [],
             )
         )
         return SceneUpdate(deletions=[], entities=entities)
+
+    def _obstacle_sphere(self, j: int, centre: Iterable[float], radius: float) -> SpherePrimitive:
+        """Obstacle j's sphere: the last one drawn while it has not moved or changed size."""
+        drawn = (*_xyz(centre), radius)
+        last = self._obstacles.get(j)
+        if last is not None and last[0] == drawn:
+            return last[1]
+        sphere = _sphere(drawn[:3], 2 * radius, self._obstacle_color)
+        self._obstacles[j] = (drawn, sphere)
+        return sphere
 
     def frame_transforms(self, rows: Mapping[str, Mapping[str, Any]], log_ns: int) -> FrameTransforms:
         """``world`` → ``ned`` (so that a 3D panel in ``world`` shows up as up), then ``ned`` → ``<id>``,
