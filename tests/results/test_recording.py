@@ -96,6 +96,32 @@ def test_scene_update_has_every_entity_at_its_size_in_the_sdks_schemas(
     assert distance["auv3"] == pytest.approx(math.dist(positions["auv3"], positions["auv2"]))
 
 
+def test_scenes_of_consecutive_steps_draw_each_steps_own_obstacles_and_metadata(
+    paper_mission: Mission,
+) -> None:
+    """A step's scene reuses what has not changed since the last (a still obstacle's sphere):
+    a moving obstacle is still drawn where it is at each step, and every entity carries its
+    own step's time."""
+    mission = paper_mission
+    moving = [j for j, ob in enumerate(mission.obstacles) if any(ob.velocity)]
+    still = [j for j, ob in enumerate(mission.obstacles) if not any(ob.velocity)]
+    assert moving and still, "the paper mission has both"
+    builder = SceneBuilder(mission)
+    rows = {a: telemetry_row(0, 0.0, (float(i), 0.0, 0.0)) for i, a in enumerate(mission.chain_order())}
+    for step, t in ((0, 0.0), (50, 5.0), (100, 10.0)):
+        update = builder.scene_update(step, t, rows, log_ns=1_000 + step)
+        entities = {e["id"]: e for e in decode_foxglove(update.get_schema(), update.encode())["entities"]}
+        for j, obstacle in enumerate(obstacles_at(mission, t)):
+            (sphere,) = entities[f"obstacle/{j}"]["spheres"]
+            drawn = [sphere["pose"]["position"][c] for c in "xyz"]
+            assert drawn == pytest.approx(list(obstacle.position), abs=1e-4), (step, j)
+        for entity in entities.values():
+            metadata = {kv["key"]: kv["value"] for kv in entity["metadata"]}
+            assert (metadata["t"], metadata["step"]) == (f"{t:.3f}", str(step)), entity["id"]
+        assert {kv["key"] for kv in entities["obstacle/0"]["metadata"]} == {"t", "step", "radius_m"}
+        assert {kv["key"] for kv in entities["vehicle/auv1"]["metadata"]} == {"t", "step", "mode", "status"}
+
+
 def _matrix(q: dict[str, float]) -> np.ndarray:
     x, y, z, w = q["x"], q["y"], q["z"], q["w"]
     return np.array(
