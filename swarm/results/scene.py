@@ -183,10 +183,15 @@ LINE_STRIP, LINE_LOOP, LINE_LIST = (
 )
 
 
+_ORIGIN = _pose((0.0, 0.0, 0.0))
+_NO_TRANSLATION = Vector3(x=0.0, y=0.0, z=0.0)
+_NED_IN_WORLD = _quaternion(NED_TO_ENU)
+
+
 def _line(kind: LinePrimitiveLineType, points: list[Point3], thickness: float, color: Color) -> LinePrimitive:
     return LinePrimitive(
         type=kind,
-        pose=_pose((0.0, 0.0, 0.0)),
+        pose=_ORIGIN,
         thickness=thickness,
         scale_invariant=True,
         points=points,
@@ -389,8 +394,8 @@ class SceneBuilder:
                 timestamp=ts,
                 parent_frame_id=WORLD_FRAME,
                 child_frame_id=NED_FRAME,
-                translation=Vector3(x=0.0, y=0.0, z=0.0),
-                rotation=_quaternion(NED_TO_ENU),
+                translation=_NO_TRANSLATION,
+                rotation=_NED_IN_WORLD,
             )
         ]
         for agent_id in self.order:
