@@ -83,8 +83,15 @@ def snr_db(
     )
 
 
+BER_FREE_EB_N0_DB = 30.0
+"""Above this Eb/N0 [dB] the BPSK bit error rate is taken as 0: ½·erfc(√1000) is below 1e-300,
+and 10^(Eb/N0 / 10) would overflow a float for the largest budgets."""
+
+
 def ber_bpsk(eb_n0_db: float) -> float:
     """Bit error rate of coherent, uncoded BPSK over AWGN at Eb/N0 [dB]: ½·erfc(√(Eb/N0)) [-]."""
+    if eb_n0_db > BER_FREE_EB_N0_DB:
+        return 0.0
     return 0.5 * math.erfc(math.sqrt(10.0 ** (eb_n0_db / 10.0)))
 
 

@@ -100,7 +100,8 @@ class LinkCounters:
     """Modem frames of the transmissions offered on this link."""
     frames_delivered: int = 0
     bits_on_air: int = 0
-    """Bits the sender put on the air for the transmissions offered on this link [bit]."""
+    """Bits the sender put on the air for the transmissions offered on this link [bit]: not those
+    its full transmit queue dropped."""
     delay_sum_s: float = 0.0
     """Sum over delivered packets of arrival − send time [s]."""
     delay_max_s: float = 0.0
@@ -236,10 +237,10 @@ class AcousticChannel:
                         link = self.counters[key] = LinkCounters()
                     link.sent += 1
                     link.frames_sent += frames
-                    link.bits_on_air += bits
                     if not accepted:
                         link.dropped_queue += 1
                         continue
+                    link.bits_on_air += bits  # a packet dropped at the full queue never left
                     if outages and self.link_down(sender, receiver, t):
                         link.dropped_outage += 1
                         continue
@@ -342,11 +343,13 @@ class AcousticChannel:
     def link_summary(self) -> dict[str, dict[str, float | int]]:
         """Counters of every directed link, by "sender->receiver", in sorted order; on a link with
         a bit rate also ``bits_per_s`` (the sender's bits on the air over the channel's time so
-        far [bit/s]) against ``capacity_bps`` (the link's bit rate [bit/s])."""
+        far, or until its last transmission ends if that is later: what its queue still held
+        [bit/s]) against ``capacity_bps`` (the link's bit rate [bit/s])."""
         summary = {key: self.counters[key].as_dict() for key in sorted(self.counters)}
         if self.link.bit_rate_bps is not None and self._now > 0.0:
-            for row in summary.values():
-                row["bits_per_s"] = row["bits_on_air"] / self._now
+            for key, row in summary.items():
+                sender = key.partition("->")[0]
+                row["bits_per_s"] = row["bits_on_air"] / max(self._now, self._busy_until.get(sender, 0.0))
                 row["capacity_bps"] = self.link.bit_rate_bps
         return summary
 

@@ -37,6 +37,13 @@ from swarm.strict import Strict
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
+MIN_FREQUENCY_KHZ = 0.1
+MAX_FREQUENCY_KHZ = 1000.0
+"""The carrier frequencies [kHz] the link budget accepts: Thorp's absorption is stated for a few
+hundred hertz and up, and acoustic modems work from about 1 kHz to a few hundred kHz."""
+MAX_SOURCE_LEVEL_DB = 250.0
+"""The highest source level [dB re 1 µPa @ 1 m] accepted: well above any acoustic modem (about
+160-200) or other man-made source, so a larger number is a typing error, not a louder modem."""
 
 Preset = Literal["ideal", "propagation", "modem", "acoustic", "m64", "micromodem_fsk", "micromodem_psk"]
 Codec = Literal["msgpack", "acoustic"]
@@ -343,10 +350,11 @@ class LinkSettings(Strict):
     None: off under every preset (burst statistics are site-specific: opt in with numbers)."""
 
     # ---- link budget (acoustic preset only) -------------------------------------------------
-    frequency_khz: PositiveFloat | None = None
-    """Carrier (band-centre) frequency f [kHz]. None → 26, the centre of an 18-34 kHz band."""
-    source_level_db: float | None = None
-    """Source level SL [dB re 1 µPa @ 1 m]. None → 170, at the low end of what medium-range
+    frequency_khz: Annotated[float, Field(ge=MIN_FREQUENCY_KHZ, le=MAX_FREQUENCY_KHZ)] | None = None
+    """Carrier (band-centre) frequency f [kHz], 0.1 to 1000 (where Thorp's absorption and the
+    noise model are used; ``link_emulator.acoustics``). None → 26, the centre of an 18-34 kHz band."""
+    source_level_db: Annotated[float, Field(ge=0.0, le=MAX_SOURCE_LEVEL_DB)] | None = None
+    """Source level SL [dB re 1 µPa @ 1 m], 0 to 250. None → 170, at the low end of what medium-range
     modems can be set to (roughly 160-185). With the other defaults the SNR is ≈ 70 dB at 20 m
     and a 174-B packet's PER passes 50 % near 4.5 km (≈ 3e-5 at 4 km): at the paper's d_c = 20 m
     the budget leaves PER ≈ 0 and the range gate decides."""

@@ -99,6 +99,20 @@ def _load(
     return mission
 
 
+def _output_directory(out: Path) -> Path:
+    """``out``, created if need be, for a command's results; exit 2 with the reason where it cannot
+    be (a file of that name, no permission), before any work is done."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        _error(f"--out {out}: a file of that name is in the way; give a directory")
+        raise typer.Exit(code=2) from None
+    except OSError as exc:
+        _error(f"--out {out}: cannot create the directory: {exc.strerror or exc}")
+        raise typer.Exit(code=2) from None
+    return out
+
+
 def _write(path: Path | None, text: str) -> None:
     """``text`` into the file ``path`` (said on stderr), or on stdout for None."""
     if path is None:
@@ -143,9 +157,8 @@ def _print_results(out: Path, summary: dict, plots: list[Path] | Exception | Non
     for path in plots or ():
         console.print(f"plot: {path}")
     print_summary_table(summary)
-    console.print(f"results in {out}/ (timeseries/*.csv, summary.json, *.png)")
-
-
+    drawn = ", *.png" if plots else ""
+    console.print(f"results in {out}/ (timeseries/*.csv, summary.json{drawn})")
 
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -175,5 +188,3 @@ def _process_context(
         _error(str(exc))
         raise typer.Exit(code=2) from None
     return mission, keys, bus
-
-

@@ -19,6 +19,7 @@ from swarm.cli._app import (
     _error,
     _live_settings,
     _load,
+    _output_directory,
     _print_results,
     _write,
     app,
@@ -33,7 +34,7 @@ def simulate(
     mission_file: Path = typer.Argument(..., help="Mission file (YAML)."),
     out: Path = typer.Option(Path("runs/simulate"), "--out", "-o", help="Output directory."),
     steps: int | None = typer.Option(
-        None, help="Stop after this many control steps (default: the whole mission)."
+        None, min=1, help="Stop after this many control steps (default: the whole mission)."
     ),
     plots: bool = typer.Option(True, help="Draw the PNG plots at the end."),
     overrides: list[str] | None = SetOption,
@@ -50,6 +51,7 @@ def simulate(
     from swarm.sim.simulate import simulate as run_simulation
 
     mission = _load(mission_file, overrides, runs=True)
+    _output_directory(out)
     if mission.process_faults():
         labels = [f.label() for f in mission.process_faults()]
         _error(f"{mission_file}: faults {labels} act on processes; use swarm run")
@@ -252,6 +254,7 @@ def run(
             f"security.credentials_file={credentials.resolve()}",
         ]
     mission = _load(mission_file, overrides, fault, runs=True)
+    _output_directory(out)
     if run_id is not None:
         from swarm.wire.keys import Keys
 

@@ -18,6 +18,7 @@ from swarm.cli._app import (
     RealtimeOption,
     RunIdOption,
     SetOption,
+    _output_directory,
     _process_context,
     app,
     console,
@@ -102,10 +103,10 @@ def record(
     from swarm.runtime.recorder import run_recorder
 
     mission, keys, bus = _process_context(mission_file, run_id, connect, RECORDER_ID, overrides)
+    _output_directory(out)
     if overrides:  # the recording keeps the mission that was flown, overrides applied
         from swarm.mission import dump_mission
 
-        out.mkdir(parents=True, exist_ok=True)
         mission_file = out / "mission.yaml"
         dump_mission(mission, mission_file)
     settings = None

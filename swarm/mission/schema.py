@@ -10,6 +10,7 @@ All positions are [m; NED world], velocities [m/s; NED world] unless said otherw
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 import numpy as np
@@ -40,6 +41,9 @@ from swarm.mission.security import SecuritySpec
 from swarm.strict import Strict
 
 SCHEMA_VERSION = 1
+WHOLE_STEPS_TOLERANCE = 1e-6
+"""How far duration_s / control_dt_s may be from a whole number [control periods, relative to
+their count], for decimal periods such as 0.1 s that a float does not hold exactly."""
 
 
 class VehicleSpec(Strict):
@@ -176,9 +180,10 @@ class Mission(Strict):
     name: str
     """The mission's name, in the results and the recording."""
     duration_s: PositiveFloat
-    """Length of the mission [s]; the run has duration_s / timing.control_dt_s control steps."""
-    seed: int = 0
-    """Seeds every random process (current, link losses) so a run is reproducible."""
+    """Length of the mission [s], a whole number of control periods: the run has
+    duration_s / timing.control_dt_s control steps."""
+    seed: Annotated[int, Field(ge=0)] = 0
+    """Seeds every random process (current, link losses) so a run is reproducible; 0 or more."""
     timing: TimingSpec = TimingSpec()
     """Control period and integration step."""
     team: Annotated[list[VehicleSpec], Field(min_length=1, max_length=MAX_TEAM)]
@@ -288,6 +293,16 @@ class Mission(Strict):
                 )
         if self.reference[0].start_s > 0:
             raise ValueError("reference: the first segment must start at 0 s")
+        dt = self.timing.control_dt_s
+        periods = self.duration_s / dt
+        if abs(periods - round(periods)) > WHOLE_STEPS_TOLERANCE * max(1.0, periods) or round(periods) < 1:
+            # A mission flies whole control steps: rounding would change its length unsaid.
+            shorter, longer = math.floor(periods) * dt, math.ceil(periods) * dt
+            choices = f"{longer:g}" if shorter <= 0 else f"{shorter:g} or {longer:g}"
+            raise ValueError(
+                f"duration_s ({self.duration_s:g}) is not a whole number of control periods "
+                f"(timing.control_dt_s = {dt:g}): {periods:g} of them; make it {choices}"
+            )
         mac = self.link.resolve().mac
         if mac != "none" and self.controller.broadcast_period_s is not None:
             raise ValueError(
@@ -376,5 +391,3 @@ class Mission(Strict):
     @property
     def n_steps(self) -> int:
         return int(round(self.duration_s / self.timing.control_dt_s))
-
-

@@ -120,7 +120,7 @@ def flight_extent(mission: Mission, steps_flown: int, complete: bool, interrupte
     return {
         "complete": complete,
         "interrupted": interrupted,
-        "mission_time_reached_s": steps_flown * mission.timing.control_dt_s,
+        "mission_time_reached_s": round(steps_flown * mission.timing.control_dt_s, 9),
     }
 
 

@@ -317,7 +317,10 @@ def run_swarm(
                     # A first run compiles the solvers: say why nothing moves yet, once.
                     next_preparing_check = time.monotonic() + PREPARING_NOTICE_S
                     told_preparing = say_who_prepares(session, keys)
-                if not stopping:  # no fault is injected into a run that is being stopped
+                # No fault goes into a run that is being stopped, nor before the mission clock has
+                # started (a first row is in): a vehicle killed while it prepares would never come
+                # up, and the coordinator would wait for it instead of losing it.
+                if not stopping and any(recorded.values()):
                     faults.poll(live_steps(recorded, faults.killed) * mission.timing.control_dt_s)
                 if time.monotonic() < next_check:
                     continue
@@ -331,6 +334,13 @@ def run_swarm(
                         file=sys.stderr,
                     )
                     break
+            if crashed and not stopping:
+                # The run cannot complete: the clock is stopped as for an interrupt, so that the
+                # others finish their step, report and exit now rather than wait for the crashed one.
+                stopping = True
+                faults.release()
+                if coordinator.poll() is None:
+                    coordinator.send_signal(signal.SIGTERM)
             deadline = time.monotonic() + (INTERRUPT_GRACE_S if stopping else DRAIN_TIMEOUT_S)
             if stopping and coordinator.poll() not in (None, 0):
                 deadline = time.monotonic()  # it died before its stop tick: nobody will hear one

@@ -220,6 +220,16 @@ def test_transmissions_across_calls_back_up_and_counters_hold_mean_and_max_delay
     assert counters.delay_sum_s == pytest.approx(2 * first + second, abs=1e-12)
 
 
+def test_a_backed_up_queue_reports_no_more_bits_a_second_than_the_link_carries() -> None:
+    settings = LinkSettings(preset="ideal", bit_rate_bps=1000.0)
+    channel = AcousticChannel(settings, D_C, seed=0)
+    channel.transmit(0.01, {"a": [bytes(10)] * 4}, {"a": at(0.0), "b": at(5.0)})  # air until 0.33 s
+    row = channel.link_summary()["a->b"]
+    assert row["bits_on_air"] == 4 * settings.resolve().packet_bits(10)
+    assert row["bits_per_s"] == pytest.approx(row["bits_on_air"] / (0.01 + 4 * 0.08))
+    assert row["bits_per_s"] <= row["capacity_bps"]
+
+
 @pytest.mark.parametrize(("limit", "delivered", "dropped"), [(None, 4, 0), (2, 3, 1), (1, 2, 2), (0, 1, 3)])
 def test_a_bounded_transmit_queue_drops_what_it_cannot_hold(
     limit: int | None, delivered: int, dropped: int
@@ -235,6 +245,9 @@ def test_a_bounded_transmit_queue_drops_what_it_cannot_hold(
     assert channel.counters["a->c"].dropped_queue == dropped
     assert channel.counters["a->c"].dropped_range == 4 - dropped
     assert channel.counters["a->b"].delay_max_s == pytest.approx(0.08 * delivered)
+    # only what left the sender was on the air: never more bits a second than the link's rate
+    assert channel.counters["a->b"].bits_on_air == (4 - dropped) * settings.resolve().packet_bits(10)
+    assert channel.counters["a->b"].frames_sent == 4  # offered, as ``sent``
     channel.transmit(1.0, {"a": bytes(10)}, positions)  # the queue has drained
     channel.due(2.0)
     assert channel.counters["a->b"].delivered == delivered + 1
@@ -390,6 +403,9 @@ def test_bpsk_ber_and_per_by_hand() -> None:
     assert acoustics.per_from_ber(1e-4, 1000) == pytest.approx(1.0 - 0.9999**1000, rel=1e-9)  # 0.0952
     assert acoustics.per_from_ber(1e-15, 8) == pytest.approx(8e-15, rel=1e-6)  # no cancellation
     assert acoustics.eb_n0_db(10.0, 16000.0, 9600.0) == pytest.approx(10.0 + 10 * math.log10(16000 / 9600))
+    # A budget far beyond any modem's has no bit errors, and no overflow on the way
+    assert acoustics.ber_bpsk(1e6) == 0.0 and acoustics.per_from_snr(1e6, 1392, 16000.0, 9600.0) == 0.0
+    assert acoustics.ber_bpsk(acoustics.BER_FREE_EB_N0_DB) < 1e-300
 
 
 def test_snr_falls_and_per_rises_with_distance() -> None:

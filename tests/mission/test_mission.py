@@ -256,6 +256,27 @@ INVALID_CASES: list[tuple[str, Edit | object, list[str]]] = [
     ),
     ("bad_literal", _set("controller", {"solver": "fast"}), ["controller.solver", "baseline"]),
     (
+        "boolean_for_a_number",
+        _set("duration_s", True),
+        ["duration_s", "a number is expected here, got a boolean"],
+    ),
+    (
+        "boolean_in_a_vector",
+        _set("team.1.initial_pose", [0, True, 0, 0, 0, 0]),
+        ["team.1.initial_pose", "got a boolean"],
+    ),
+    ("boolean_in_a_section", _set("link", {"loss_at_range": False}), ["link.loss_at_range", "got a boolean"]),
+    (
+        "source_level_beyond_any_source",
+        _set("link", {"preset": "acoustic", "source_level_db": 1e6}),
+        ["link.source_level_db", "less than or equal to 250"],
+    ),
+    (
+        "carrier_below_the_link_budget",
+        _set("link", {"preset": "acoustic", "frequency_khz": 1e-6}),
+        ["link.frequency_khz", "greater than or equal to 0.1"],
+    ),
+    (
         "horizon_too_short",
         _set("controller", {"horizon": 1}),
         ["controller.horizon", "greater than or equal to 2"],

@@ -11,6 +11,8 @@ tests/agents/test_reattachment.py, solver failures in tests/agents/control/test_
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 import time
 from pathlib import Path
@@ -24,7 +26,7 @@ from swarm import wire
 from swarm.mission import mission_from_dict
 from swarm.results import compute_summary, load_run
 from swarm.runtime.bus import free_loopback_port, open_session
-from swarm.runtime.launcher import run_swarm
+from swarm.runtime.launcher import DRAIN_TIMEOUT_S, run_swarm
 from swarm.wire.keys import Keys
 from tests.support.missions import MissionFile, chain_mission, write_mission
 from tests.support.runs import STATE_COLUMNS
@@ -57,6 +59,16 @@ def test_killed_vehicle_is_lost_and_its_follower_reattaches(tmp_path: Path) -> N
     assert summary["team"]["min_inter_agent_distance_m"] >= 2 * mission.controller.safety_radius_m
     reattached = outcome.stats["agent/auv3"]["reconfigurations"]
     assert reattached[0]["event"] == "reattached" and reattached[0]["lost"] == ["auv2"]
+
+
+def test_vehicle_killed_as_the_clock_starts_is_lost_and_the_others_fly_every_step(tmp_path: Path) -> None:
+    mission, path = short_chain(tmp_path, [{"kind": "kill", "agent": "auv4", "at_s": 0.0}])
+    outcome = run_swarm(mission, path, tmp_path / "run", record=False)
+    assert outcome.killed == {"auv4"} and outcome.exit_codes["auv4"] == -9
+    assert all(code == 0 for name, code in outcome.exit_codes.items() if name != "auv4"), outcome.exit_codes
+    assert all(outcome.steps_recorded[a] == mission.n_steps for a in ("auv1", "auv2", "auv3"))
+    assert [entry["agent"] for entry in outcome.stats["coordinator/coordinator"]["lost"]] == ["auv4"]
+    assert outcome.fault_log[0]["event"] == "injected" and outcome.fault_log[0]["t"] < 1.0
 
 
 def garbage(rng: np.random.Generator, keys: Keys, agents: list[str]) -> list[tuple[str, bytes]]:
@@ -239,3 +251,40 @@ def test_hung_vehicle_is_lost_after_its_silence_and_the_run_goes_on(tmp_path: Pa
     summary = compute_summary(load_run(tmp_path / "run"))
     assert ("auv3", "auv2", "auv1") in [(e["agent"], e["from"], e["to"]) for e in summary["reconfigurations"]]
     assert summary["team"]["min_inter_agent_distance_m"] >= 2 * mission.controller.safety_radius_m
+
+
+def test_a_service_that_dies_ends_the_run_at_once_and_the_others_exit_cleanly(tmp_path: Path) -> None:
+    """The link emulator is killed from outside (not a mission fault) mid-run: the launcher stops
+    the clock as for an interrupt, the vehicles and the coordinator report and exit by themselves
+    (exit 0), every row they sent is kept, and the run ends without waiting out the drain limit."""
+    mission, path = short_chain(tmp_path)
+    data = mission.model_dump(mode="json")
+    data["duration_s"] = 30.0
+    mission = mission_from_dict(data)
+    write_mission(path, data)
+    run_id = f"crash{time.monotonic_ns() % 10**9}"
+    killed: list[int] = []
+
+    def kill_the_emulator(done: int, _total: int, _wall_s: float) -> None:
+        if done >= 20 and not killed:
+            for entry in Path("/proc").iterdir():
+                try:
+                    command = (entry / "cmdline").read_bytes().replace(b"\0", b" ")
+                except OSError:
+                    continue
+                if b"link-emulator" in command and run_id.encode() in command and entry.name.isdigit():
+                    os.kill(int(entry.name), signal.SIGKILL)
+                    killed.append(int(entry.name))
+
+    outcome = run_swarm(
+        mission, path, tmp_path / "run", record=False, progress=kill_the_emulator, run_id=run_id
+    )
+    assert len(killed) == 1 and outcome.exit_codes["link_emulator"] == -9
+    assert all(code == 0 for name, code in outcome.exit_codes.items() if name != "link_emulator"), (
+        outcome.exit_codes
+    )
+    assert outcome.wall_s < DRAIN_TIMEOUT_S
+    flown = outcome.steps_recorded
+    assert all(20 <= steps < mission.n_steps for steps in flown.values()), flown
+    series = load_run(tmp_path / "run")
+    assert all(len(series.agents[a]["t"]) == flown[a] for a in flown)
