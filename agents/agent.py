@@ -204,6 +204,11 @@ class AuvAgent:
         )
 
     @property
+    def prepared(self) -> bool:
+        """Whether ``prepare`` has built the solver (a stopped start may leave a vehicle unbuilt)."""
+        return self._controller is not None
+
+    @property
     def controller(self) -> InjectedSolverFailures:
         self.prepare()
         return self._controller

@@ -14,6 +14,7 @@ file lock lets the first one compile it while the others wait for it and load it
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import fcntl
 import hashlib
@@ -21,8 +22,10 @@ import logging
 import os
 import platform
 import shutil
+import signal
 import subprocess
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -192,18 +195,66 @@ def _cached_library(
     return library, built
 
 
+_stopping = threading.Event()
+COMPILER_POLL_S = 0.2
+"""How often a compile under way looks whether the command has been asked to stop [s]."""
+
+
+def stop_compiling() -> None:
+    """From now on in this process no compile starts, and one under way is stopped, its library
+    not cached: for a command asked to stop (Ctrl-C) while a first run compiles, which takes
+    minutes. What would have been compiled then runs in CasADi's virtual machine, as where there
+    is no compiler."""
+    _stopping.set()
+
+
+def _run_compiler(command: list[str]) -> tuple[int, str]:
+    """The compiler's exit code and its stderr; stopped (``CompilationError``) once
+    ``stop_compiling`` is called. It runs in a process group of its own, which is killed whole
+    when it is stopped or the caller is interrupted: the driver (``cc``) and the compiler proper
+    it runs (``cc1``), which would otherwise go on for minutes."""
+    process = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        while True:
+            try:
+                _, stderr = process.communicate(timeout=COMPILER_POLL_S)
+                return process.returncode, stderr
+            except subprocess.TimeoutExpired:
+                if _stopping.is_set():
+                    raise CompilationError("not compiled: the command is stopping") from None
+    finally:
+        if process.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(process.pid, signal.SIGKILL)
+            process.communicate()
+
+
 def _build(write_source: Callable[[Path], Path], library: Path) -> None:
     cc = compiler()
     if cc is None:
         raise CompilationError("no C compiler found (set CC, or install gcc)")
+    if _stopping.is_set():
+        raise CompilationError("not compiled: the command is stopping")
     started = time.perf_counter()
+    # Said, not only logged: a first run can compile for minutes before anything moves.
+    log.warning(
+        "compiling %s into the solver cache %s (once for these settings on this machine; "
+        "`swarm compile` does it ahead)",
+        library.stem.rpartition("_")[0],
+        library.parent,
+    )
     with tempfile.TemporaryDirectory(dir=library.parent) as work:
         source = write_source(Path(work))
         partial = Path(work) / library.name
         command = [cc, *compiler_flags(), str(source), "-o", str(partial), "-lm"]
-        result = subprocess.run(command, capture_output=True, text=True)
-        if result.returncode != 0:
-            raise CompilationError(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
+        returncode, stderr = _run_compiler(command)
+        if returncode < 0:
+            stopped_by = signal.Signals(-returncode).name
+            raise CompilationError(f"the C compiler was stopped by {stopped_by}; nothing was cached")
+        if returncode != 0:
+            raise CompilationError(f"{' '.join(command)} failed:\n{stderr[-2000:]}")
         # Renamed into place only when whole, so a process that dies mid-build leaves no library.
         os.replace(partial, library)
     log.info("compiled %s in %.1f s → %s", source.name, time.perf_counter() - started, library)

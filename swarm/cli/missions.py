@@ -46,6 +46,7 @@ def simulate(
     """Run a mission in one process (every agent, its plant, the channel model) and write results.
     Ctrl-C stops it after the step under way and writes the results of the steps flown
     (summary.json: ``complete`` false), then exits 130."""
+    from agents.compiled.codegen import stop_compiling
     from swarm.runtime.commands import finish_results, flight_extent
     from swarm.runtime.interrupt import Interrupt
     from swarm.sim.simulate import simulate as run_simulation
@@ -60,7 +61,8 @@ def simulate(
     total = mission.n_steps if steps is None else min(steps, mission.n_steps)
     dt = mission.timing.control_dt_s
     with contextlib.ExitStack() as stack:
-        interrupt = stack.enter_context(Interrupt())
+        # Asked to stop while a first run compiles (minutes), it stops compiling too.
+        interrupt = stack.enter_context(Interrupt(on_request=stop_compiling))
         on_step = None
         if settings is not None:
             from swarm.runtime.live import LivePortBusy, LiveSimulation

@@ -53,7 +53,8 @@ def schema_text() -> str:
 
 INTRODUCTION = """\
 A mission file is YAML, validated against these models before anything runs: a key that is not
-listed here is an error, and so is a number that is not finite. Positions are [m; NED world],
+listed here is an error, and so is a number that is not finite, or `true`/`false` where a number
+is meant. Positions are [m; NED world],
 velocities [m/s; NED world], angles [rad] and times [s] from mission start unless a field says
 otherwise. `swarm validate MISSION` checks a file; `--set KEY=VALUE` overrides one setting for
 one run (`swarm simulate`, `swarm run` and every command that loads a mission). A command given no

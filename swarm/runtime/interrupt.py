@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import signal
 import threading
+from collections.abc import Callable
 from types import FrameType, TracebackType
 from typing import Any
 
@@ -32,7 +33,10 @@ class Interrupt:
     thread; elsewhere the handlers cannot be set and nothing changes). A signal ignored when the
     block starts stays ignored; the previous handlers are put back at its end."""
 
-    def __init__(self) -> None:
+    def __init__(self, on_request: Callable[[], None] | None = None) -> None:
+        """``on_request``: called at the first request, in the signal handler (it must be quick:
+        set a flag)."""
+        self._on_request = on_request
         self.count = 0
         """Requests so far."""
         self.signal: signal.Signals | None = None
@@ -59,6 +63,8 @@ class Interrupt:
         self.count += 1
         if self.signal is None:
             self.signal = signal.Signals(signum)
+            if self._on_request is not None:
+                self._on_request()
         self._event.set()
         if self.count >= ABANDON_AT:
             raise KeyboardInterrupt

@@ -136,6 +136,9 @@ def simulate(
     for agent_id in order:
         if stop is not None and stop():
             break
+        agents[agent_id].prepare()  # a first run compiles here, for minutes: Ctrl-C is heard after it
+        if stop is not None and stop():
+            break
         initial = plants[agent_id].state.copy()
         agents[agent_id].brief(
             initial, sense_obstacles(obstacles_at(mission, 0.0), initial[:3], mission.sensing_range_m)
@@ -179,7 +182,7 @@ def simulate(
     internal = {
         agent_id: list(agents[agent_id].controller.internal_solve_ms)
         for agent_id in order
-        if hasattr(agents[agent_id].controller, "internal_solve_ms")
+        if agents[agent_id].prepared and hasattr(agents[agent_id].controller, "internal_solve_ms")
     }
     return SimulationResult(
         out_dir,

@@ -49,7 +49,7 @@ def test_the_descriptions_are_the_attribute_docstrings() -> None:
     horizon = schema["$defs"]["ControllerSpec"]["properties"]["horizon"]["description"]
     assert horizon.startswith("N, prediction steps")  # swarm.mission.controller
     page = reference_markdown()
-    assert "| `seed` | integer | `0` |  | Seeds every random process" in page
+    assert "| `seed` | integer | `0` | ≥ 0 | Seeds every random process" in page
     assert "| `horizon` | integer | `20` | ≥ 2, ≤ 200 | N, prediction steps" in page
 
 

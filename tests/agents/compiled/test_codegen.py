@@ -5,6 +5,9 @@ CPU and are part of the key.
 
 from __future__ import annotations
 
+import threading
+import time
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -67,3 +70,42 @@ def test_vector_flags_only_where_the_cpu_has_avx2(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setattr(codegen, "_cpu_flags", lambda: {"avx2"})
     monkeypatch.setattr(codegen.platform, "machine", lambda: "aarch64")
     assert codegen.compiler_flags() == codegen.COMPILER_FLAGS
+
+
+def test_a_compile_under_way_stops_whole_when_the_command_is_asked_to_stop(
+    tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``stop_compiling`` (Ctrl-C in ``swarm simulate``) kills the compiler's whole process group,
+    the compiler proper that the driver runs too, caches nothing, and no compile starts after it."""
+    fake = tmp_path / "slow-cc"
+    pid_file = tmp_path / "compiler-proper.pid"
+    # Like gcc: a driver that runs the compiler proper as its child and waits for it.
+    fake.write_text(f"#!/bin/sh\nsleep 60 &\necho $! > {pid_file}\nwait\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("CC", str(fake))
+    monkeypatch.setattr(codegen, "_stopping", threading.Event())
+    x = ca.SX.sym("x", 2)
+    function = ca.Function("stop_probe", [x], [x * x])
+    timer = threading.Timer(0.5, codegen.stop_compiling)
+    timer.start()
+    started = time.monotonic()
+    with pytest.raises(codegen.CompilationError, match="the command is stopping"):
+        compiled(function, tmp_path)
+    assert time.monotonic() - started < 10.0  # not the 60 s the compiler would take
+    compiler_proper = int(pid_file.read_text())
+    deadline = time.monotonic() + 5.0
+    while _running(compiler_proper) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _running(compiler_proper)
+    assert not list(tmp_path.glob("stop_probe_*.so"))
+    with pytest.raises(codegen.CompilationError, match="the command is stopping"):
+        compiled(ca.Function("stop_probe_later", [x], [x + 1]), tmp_path)
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (not a zombie)."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
