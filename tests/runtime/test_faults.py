@@ -44,15 +44,22 @@ def short_chain(tmp_path: Path, faults: list[dict] | None = None) -> tuple:
     return mission, write_mission(tmp_path / "mission.yaml", data)
 
 
-def test_killed_vehicle_is_lost_and_its_follower_reattaches(tmp_path: Path) -> None:
-    mission, path = short_chain(tmp_path, [{"kind": "kill", "agent": "auv2", "at_s": 1.5}])
+def run_with_a_kill(tmp_path: Path, agent_id: str, at_s: float) -> tuple:
+    """A short chain whose ``agent_id`` is killed at ``at_s``: it is lost, and every other
+    vehicle flies every step and exits 0."""
+    mission, path = short_chain(tmp_path, [{"kind": "kill", "agent": agent_id, "at_s": at_s}])
     outcome = run_swarm(mission, path, tmp_path / "run", record=False)
-    assert outcome.killed == {"auv2"} and outcome.exit_codes["auv2"] == -9
-    assert all(code == 0 for name, code in outcome.exit_codes.items() if name != "auv2"), outcome.exit_codes
-    assert all(outcome.steps_recorded[a] == mission.n_steps for a in ("auv1", "auv3", "auv4"))
-    assert outcome.steps_recorded["auv2"] < mission.n_steps
-    lost = outcome.stats["coordinator/coordinator"]["lost"]
-    assert [entry["agent"] for entry in lost] == ["auv2"]
+    assert outcome.killed == {agent_id} and outcome.exit_codes[agent_id] == -9
+    others = {name: code for name, code in outcome.exit_codes.items() if name != agent_id}
+    assert all(code == 0 for code in others.values()), others
+    assert all(outcome.steps_recorded[a] == mission.n_steps for a in mission.chain_order() if a != agent_id)
+    assert outcome.steps_recorded[agent_id] < mission.n_steps
+    assert [entry["agent"] for entry in outcome.stats["coordinator/coordinator"]["lost"]] == [agent_id]
+    return mission, outcome
+
+
+def test_killed_vehicle_is_lost_and_its_follower_reattaches(tmp_path: Path) -> None:
+    mission, outcome = run_with_a_kill(tmp_path, "auv2", 1.5)
     summary = compute_summary(load_run(tmp_path / "run"))
     changes = [(e["agent"], e["from"], e["to"]) for e in summary["reconfigurations"]]
     assert changes == [("auv3", "auv2", "auv1")]
@@ -62,12 +69,7 @@ def test_killed_vehicle_is_lost_and_its_follower_reattaches(tmp_path: Path) -> N
 
 
 def test_vehicle_killed_as_the_clock_starts_is_lost_and_the_others_fly_every_step(tmp_path: Path) -> None:
-    mission, path = short_chain(tmp_path, [{"kind": "kill", "agent": "auv4", "at_s": 0.0}])
-    outcome = run_swarm(mission, path, tmp_path / "run", record=False)
-    assert outcome.killed == {"auv4"} and outcome.exit_codes["auv4"] == -9
-    assert all(code == 0 for name, code in outcome.exit_codes.items() if name != "auv4"), outcome.exit_codes
-    assert all(outcome.steps_recorded[a] == mission.n_steps for a in ("auv1", "auv2", "auv3"))
-    assert [entry["agent"] for entry in outcome.stats["coordinator/coordinator"]["lost"]] == ["auv4"]
+    _, outcome = run_with_a_kill(tmp_path, "auv4", 0.0)
     assert outcome.fault_log[0]["event"] == "injected" and outcome.fault_log[0]["t"] < 1.0
 
 
