@@ -196,6 +196,8 @@ def _cached_library(
 
 
 _stopping = threading.Event()
+STOPPING = "not compiled: the command is stopping"
+"""The ``CompilationError`` of a compile refused or stopped by ``stop_compiling``."""
 COMPILER_POLL_S = 0.2
 """How often a compile under way looks whether the command has been asked to stop [s]."""
 
@@ -223,7 +225,7 @@ def _run_compiler(command: list[str]) -> tuple[int, str]:
                 return process.returncode, stderr
             except subprocess.TimeoutExpired:
                 if _stopping.is_set():
-                    raise CompilationError("not compiled: the command is stopping") from None
+                    raise CompilationError(STOPPING) from None
     finally:
         if process.poll() is None:
             with contextlib.suppress(ProcessLookupError):
@@ -236,7 +238,7 @@ def _build(write_source: Callable[[Path], Path], library: Path) -> None:
     if cc is None:
         raise CompilationError("no C compiler found (set CC, or install gcc)")
     if _stopping.is_set():
-        raise CompilationError("not compiled: the command is stopping")
+        raise CompilationError(STOPPING)
     started = time.perf_counter()
     # Said, not only logged: a first run can compile for minutes before anything moves.
     log.warning(

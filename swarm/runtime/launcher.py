@@ -291,15 +291,21 @@ def run_swarm(
             urged = False
             """Every process of the run has been told to stop (a second interrupt)."""
 
+            def stop_the_clock() -> None:
+                """Have the coordinator end the clock with a stop tick at the step reached, on which
+                every other process finishes its step, reports and exits."""
+                nonlocal stopping
+                stopping = True
+                faults.release()  # a frozen vehicle must be able to hear the stop tick
+                coordinator.send_signal(signal.SIGTERM)
+
             def heed_interrupt() -> None:
-                nonlocal stopping, urged
+                nonlocal urged
                 if interrupt is None or not interrupt.requested:
                     return
                 if not stopping:
-                    stopping = True
                     print(f"run: {interrupt.name}: stopping the clock", file=sys.stderr)
-                    faults.release()  # a frozen vehicle must be able to hear the stop tick
-                    coordinator.send_signal(signal.SIGTERM)
+                    stop_the_clock()
                 if interrupt.urgent and not urged:
                     urged = True
                     print("run: asked again: stopping every process now", file=sys.stderr)
@@ -337,10 +343,7 @@ def run_swarm(
             if crashed and not stopping:
                 # The run cannot complete: the clock is stopped as for an interrupt, so that the
                 # others finish their step, report and exit now rather than wait for the crashed one.
-                stopping = True
-                faults.release()
-                if coordinator.poll() is None:
-                    coordinator.send_signal(signal.SIGTERM)
+                stop_the_clock()
             deadline = time.monotonic() + (INTERRUPT_GRACE_S if stopping else DRAIN_TIMEOUT_S)
             if stopping and coordinator.poll() not in (None, 0):
                 deadline = time.monotonic()  # it died before its stop tick: nobody will hear one

@@ -136,7 +136,7 @@ def simulate(
     for agent_id in order:
         if stop is not None and stop():
             break
-        agents[agent_id].prepare()  # a first run compiles here, for minutes: Ctrl-C is heard after it
+        agents[agent_id].prepare()  # a first run compiles here, for minutes (Ctrl-C stops that)
         if stop is not None and stop():
             break
         initial = plants[agent_id].state.copy()
